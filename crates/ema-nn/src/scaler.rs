@@ -1,0 +1,156 @@
+//! `mapminmax`-style scaling of each feature to [-1, 1].
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{NnError, Result, check_finite};
+
+/// Lower end of the scaled range (MATLAB `mapminmax` default `ymin`).
+pub const Y_MIN: f64 = -1.0;
+/// Upper end of the scaled range (MATLAB `mapminmax` default `ymax`).
+pub const Y_MAX: f64 = 1.0;
+
+/// Per-feature affine scaling `y = (x - x_offset) * gain + Y_MIN`, fitted like MATLAB's
+/// `mapminmax`: `x_offset = min`, `gain = 2 / (max - min)`.
+///
+/// A constant feature (or one whose gain would exceed 1e10 or be non-finite) gets `gain = 1`,
+/// `x_offset = Y_MIN`, exactly as `mapminmax` does, so it passes through unchanged.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MinMaxScaler {
+    /// Minimum of each feature over the fitting data.
+    pub x_min: Vec<f64>,
+    /// Maximum of each feature over the fitting data.
+    pub x_max: Vec<f64>,
+    /// Offset subtracted before scaling (per feature).
+    pub x_offset: Vec<f64>,
+    /// Multiplicative gain (per feature).
+    pub gain: Vec<f64>,
+}
+
+impl MinMaxScaler {
+    /// Fits the scaler on a row-major `n_rows × n_features` matrix.
+    pub fn fit(data: &[f64], n_features: usize) -> Result<Self> {
+        if n_features == 0 {
+            return Err(crate::error::invalid("n_features", 0, "at least 1"));
+        }
+        if data.is_empty() || data.len() % n_features != 0 {
+            return Err(NnError::ShapeMismatch {
+                what: "scaler fitting data (a non-empty multiple of n_features)".into(),
+                expected: n_features,
+                got: data.len(),
+            });
+        }
+        check_finite("scaler fitting data", data)?;
+        let mut x_min = vec![f64::INFINITY; n_features];
+        let mut x_max = vec![f64::NEG_INFINITY; n_features];
+        for row in data.chunks_exact(n_features) {
+            for ((lo, hi), &v) in x_min.iter_mut().zip(x_max.iter_mut()).zip(row) {
+                *lo = lo.min(v);
+                *hi = hi.max(v);
+            }
+        }
+        let mut x_offset = x_min.clone();
+        let mut gain = vec![0.0; n_features];
+        for f in 0..n_features {
+            let range = x_max[f] - x_min[f];
+            let g = (Y_MAX - Y_MIN) / range;
+            if !range.is_finite() || range == 0.0 || !g.is_finite() || g.abs() > 1e10 {
+                gain[f] = 1.0;
+                x_offset[f] = Y_MIN;
+            } else {
+                gain[f] = g;
+            }
+        }
+        Ok(Self {
+            x_min,
+            x_max,
+            x_offset,
+            gain,
+        })
+    }
+
+    /// The identity scaling for `n` features (gain 1, offset `Y_MIN`).
+    pub fn identity(n: usize) -> Self {
+        Self {
+            x_min: vec![Y_MIN; n],
+            x_max: vec![Y_MAX; n],
+            x_offset: vec![Y_MIN; n],
+            gain: vec![1.0; n],
+        }
+    }
+
+    /// Number of features.
+    pub fn len(&self) -> usize {
+        self.gain.len()
+    }
+
+    /// Whether the scaler has no features.
+    pub fn is_empty(&self) -> bool {
+        self.gain.is_empty()
+    }
+
+    /// Checks internal consistency (equal lengths, finite values, non-zero gains).
+    pub fn validate(&self) -> Result<()> {
+        let n = self.gain.len();
+        for (what, v) in [
+            ("x_min", &self.x_min),
+            ("x_max", &self.x_max),
+            ("x_offset", &self.x_offset),
+        ] {
+            if v.len() != n {
+                return Err(NnError::ShapeMismatch {
+                    what: format!("scaler {what}"),
+                    expected: n,
+                    got: v.len(),
+                });
+            }
+        }
+        check_finite("scaler x_min", &self.x_min)?;
+        check_finite("scaler x_max", &self.x_max)?;
+        check_finite("scaler x_offset", &self.x_offset)?;
+        check_finite("scaler gain", &self.gain)?;
+        if let Some(i) = self.gain.iter().position(|&g| g == 0.0) {
+            return Err(NnError::InvalidParam {
+                name: "gain",
+                value: format!("0 at feature {i}"),
+                expected: "non-zero gains",
+            });
+        }
+        Ok(())
+    }
+
+    /// Scales one sample (`x.len() == out.len() == self.len()`) into `out`.
+    #[inline]
+    pub fn transform_into(&self, x: &[f64], out: &mut [f64]) {
+        for (((o, &v), &off), &g) in out.iter_mut().zip(x).zip(&self.x_offset).zip(&self.gain) {
+            *o = (v - off) * g + Y_MIN;
+        }
+    }
+
+    /// Maps one scaled sample back to original units.
+    #[inline]
+    pub fn inverse_into(&self, y: &[f64], out: &mut [f64]) {
+        for (((o, &v), &off), &g) in out.iter_mut().zip(y).zip(&self.x_offset).zip(&self.gain) {
+            *o = (v - Y_MIN) / g + off;
+        }
+    }
+
+    /// Scales a row-major matrix whose rows have `self.len()` features.
+    pub fn transform(&self, data: &[f64]) -> Vec<f64> {
+        let n = self.len().max(1);
+        let mut out = vec![0.0; data.len()];
+        for (row, o) in data.chunks_exact(n).zip(out.chunks_exact_mut(n)) {
+            self.transform_into(row, o);
+        }
+        out
+    }
+
+    /// Maps a row-major scaled matrix back to original units.
+    pub fn inverse(&self, data: &[f64]) -> Vec<f64> {
+        let n = self.len().max(1);
+        let mut out = vec![0.0; data.len()];
+        for (row, o) in data.chunks_exact(n).zip(out.chunks_exact_mut(n)) {
+            self.inverse_into(row, o);
+        }
+        out
+    }
+}

@@ -1,0 +1,25 @@
+//! `ema-sim`: the monitoring model `mm-1` of an aerospace electromechanical actuator — a BLDC
+//! motor under PID position and PI current control, a gearbox with friction and backlash — with
+//! eight injectable progressive faults k1..k8 (`shared/docs/ema-model.md`).
+//!
+//! ```
+//! use ema_sim::{FaultVector, Simulator};
+//! let sim = Simulator::nominal();
+//! let signal = sim.run(&FaultVector::NOMINAL);
+//! assert_eq!(signal.current.len(), 100);
+//! ```
+
+mod command;
+mod fault;
+mod model;
+mod noise;
+mod params;
+
+pub use command::{Command, CommandError, Sampling};
+pub use fault::{FaultError, FaultVector, K_MEANINGS, K_NAMES, K_NOMINAL, N_FAULTS, fault_index};
+pub use model::{FineTrace, Signal, SimError, Simulator};
+pub use noise::{add_measurement_noise, rms, standard_normal};
+pub use params::{ParamError, Params};
+
+/// Version of the monitoring model's equations; stamped into every dataset and model file.
+pub const MODEL_VERSION: &str = "mm-1";

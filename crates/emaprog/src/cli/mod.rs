@@ -1,0 +1,4 @@
+//! One module per subcommand: argument parsing and printing only; the work lives in the library.
+
+pub mod bench;
+pub mod simulate;

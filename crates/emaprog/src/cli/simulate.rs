@@ -1,0 +1,238 @@
+//! `emaprog simulate`: one fault vector through the monitoring model.
+
+use anyhow::{Context, Result, bail};
+use ema_sim::{Command, FaultVector, FineTrace, MODEL_VERSION, Params, Sampling, Simulator};
+use emaprog::plot::{Chart, Mark, Series};
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Position command choices.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum CommandKind {
+    /// 0.1 rad step at t = 0 (the paper's).
+    Step,
+    /// 0.05 rad sine at 4 Hz.
+    Sine,
+}
+
+/// Arguments of `emaprog simulate`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The eight fault levels k1..k8, comma-separated, each in [0, 1]
+    /// (nominal: 0,0,0,0,0,0,0.5,0.5).
+    #[arg(long, value_name = "K1,...,K8")]
+    k: String,
+    /// Position command.
+    #[arg(long, value_enum, default_value = "step")]
+    command: CommandKind,
+    /// A CSV of position demands (header `t,position`, s and rad) instead of --command.
+    #[arg(long, value_name = "FILE.csv", conflicts_with = "command")]
+    series: Option<PathBuf>,
+    /// Output resampling: point samples (the paper's) or 5 ms window means (anti-aliased).
+    #[arg(long, value_enum, default_value = "point")]
+    sampling: SamplingArg,
+    /// Write the fine trace (every integration step) to this CSV file.
+    #[arg(long, value_name = "FILE.csv")]
+    fine: Option<PathBuf>,
+    /// Draw the fine and the sampled current to this chart (.svg or .png).
+    #[arg(long, value_name = "FILE")]
+    plot: Option<PathBuf>,
+    /// Gaussian measurement noise added to the samples, standard deviation in A.
+    #[arg(long, default_value_t = 0.0)]
+    noise: f64,
+    /// Seed of the measurement noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `--sampling` choices.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum SamplingArg {
+    /// The value at each 5 ms instant.
+    Point,
+    /// The mean over each 5 ms window.
+    Window,
+}
+
+impl From<SamplingArg> for Sampling {
+    fn from(s: SamplingArg) -> Self {
+        match s {
+            SamplingArg::Point => Sampling::Point,
+            SamplingArg::Window => Sampling::Window,
+        }
+    }
+}
+
+/// Parses `--k`: exactly eight comma-separated numbers, validated by [`FaultVector`].
+pub fn parse_k(text: &str) -> Result<FaultVector> {
+    let values = text
+        .split(',')
+        .enumerate()
+        .map(|(i, part)| {
+            part.trim()
+                .parse::<f64>()
+                .with_context(|| format!("--k: k{} = {:?} is not a number", i + 1, part.trim()))
+        })
+        .collect::<Result<Vec<f64>>>()?;
+    FaultVector::from_slice(&values).with_context(|| format!("--k {text:?}"))
+}
+
+/// Reads a `t,position` CSV into a command series.
+fn read_series(path: &Path) -> Result<Command> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let header: Vec<String> = lines
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(|h| h.trim().to_ascii_lowercase())
+        .collect();
+    let column = |name: &str| header.iter().position(|h| h == name);
+    let (Some(t_col), Some(p_col)) = (column("t"), column("position")) else {
+        bail!(
+            "{}: the header must name the columns `t` and `position`",
+            path.display()
+        );
+    };
+    let (mut times, mut positions) = (Vec::new(), Vec::new());
+    for (row, line) in lines.enumerate() {
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        let cell = |col: usize| -> Result<f64> {
+            cells
+                .get(col)
+                .with_context(|| {
+                    format!(
+                        "{}: data row {} is missing a column",
+                        path.display(),
+                        row + 1
+                    )
+                })?
+                .parse::<f64>()
+                .with_context(|| {
+                    format!(
+                        "{}: data row {} holds a non-number",
+                        path.display(),
+                        row + 1
+                    )
+                })
+        };
+        times.push(cell(t_col)?);
+        positions.push(cell(p_col)?);
+    }
+    Command::series(times, positions).with_context(|| format!("{}", path.display()))
+}
+
+/// Runs `emaprog simulate`.
+pub fn run(args: Args) -> Result<()> {
+    let k = parse_k(&args.k)?;
+    if !(args.noise.is_finite() && args.noise >= 0.0) {
+        bail!(
+            "--noise {} must be a finite standard deviation >= 0 A",
+            args.noise
+        );
+    }
+    let command = match &args.series {
+        Some(path) => read_series(path)?,
+        None => match args.command {
+            CommandKind::Step => Command::step(),
+            CommandKind::Sine => Command::sine(),
+        },
+    };
+    let sim = Simulator::new(Params::default(), command, args.sampling.into())?;
+    let (mut signal, fine) = sim.run_fine(&k);
+    ema_sim::add_measurement_noise(&mut signal.current, args.noise, args.seed, 0);
+    let t = sim.sample_times();
+
+    if let Some(path) = &args.fine {
+        write_fine_csv(path, &fine)?;
+    }
+    if let Some(path) = &args.plot {
+        fine_and_coarse_chart(&k, &sim, &fine, &t, &signal.current).save(path)?;
+    }
+    if args.json {
+        let out = json!({
+            "model": MODEL_VERSION,
+            "params_hash": sim.params().hash(),
+            "command": sim.command().label(),
+            "sampling": sim.sampling().as_str(),
+            "k": k.values(),
+            "t": t,
+            "current": signal.current,
+            "theta_u_final": signal.theta_u_final,
+        });
+        println!("{out}");
+    } else {
+        println!(
+            "# model {MODEL_VERSION}, command {}, sampling {}, k = [{k}]",
+            sim.command(),
+            sim.sampling()
+        );
+        println!("{:>8} {:>12}", "t [s]", "current [A]");
+        for (t, i) in t.iter().zip(&signal.current) {
+            println!("{t:>8.3} {i:>12.6}");
+        }
+        println!("# theta_u(end) = {:.6} rad", signal.theta_u_final);
+    }
+    Ok(())
+}
+
+/// The fine trace and the output samples on one chart, like the paper's Fig. 2.
+pub fn fine_and_coarse_chart(
+    k: &FaultVector,
+    sim: &Simulator,
+    fine: &FineTrace,
+    t: &[f64],
+    coarse: &[f64],
+) -> Chart {
+    Chart {
+        title: format!("EMA current, k = [{k}] ({} sampling)", sim.sampling()),
+        x_label: "t [s]".into(),
+        y_label: "current [A]".into(),
+        series: vec![
+            Series::new(
+                "fine (every 10 µs step)",
+                &fine.t,
+                &fine.current,
+                Mark::Line,
+            ),
+            Series::new(
+                format!("sampled every 5 ms ({})", sim.sampling()),
+                t,
+                coarse,
+                Mark::LineWithDots,
+            ),
+        ],
+    }
+}
+
+/// Writes every step of the fine trace as CSV (header row; SI units in the names).
+pub fn write_fine_csv(path: &Path, fine: &FineTrace) -> Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    writeln!(
+        w,
+        "t_s,current_a,i_ref_a,voltage_v,theta_m_rad,omega_m_rad_s,theta_u_rad,omega_u_rad_s"
+    )?;
+    for s in 0..fine.t.len() {
+        writeln!(
+            w,
+            "{},{},{},{},{},{},{},{}",
+            fine.t[s],
+            fine.current[s],
+            fine.i_ref[s],
+            fine.voltage[s],
+            fine.theta_m[s],
+            fine.omega_m[s],
+            fine.theta_u[s],
+            fine.omega_u[s]
+        )?;
+    }
+    w.flush()?;
+    Ok(())
+}

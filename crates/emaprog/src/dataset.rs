@@ -1,0 +1,1 @@
+//! Training databases: generation, Parquet I/O, verification (being written).

@@ -1,0 +1,37 @@
+//! The `emaprog` command line.
+
+use clap::{Parser, Subcommand};
+
+mod cli;
+
+/// Machine-learning prognostics of electromechanical actuators.
+#[derive(Parser)]
+#[command(name = "emaprog", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate the actuator for one fault vector.
+    Simulate(cli::simulate::Args),
+    /// Benchmark programs (JSON output with --json).
+    #[command(subcommand)]
+    Bench(cli::bench::Bench),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Simulate(args) => cli::simulate::run(args),
+        Command::Bench(bench) => cli::bench::run(bench),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("error: {error:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

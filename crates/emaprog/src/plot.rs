@@ -1,0 +1,285 @@
+//! Line charts written as SVG or PNG, with an embedded font so output is the same on every
+//! machine (no system font lookup).
+
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+
+/// DejaVu Sans (Bitstream Vera licence, `assets/DejaVuSans.LICENSE`).
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+/// Errors while drawing.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// The file name does not end in a known image format.
+    #[error("plot file {path:?} must end in .svg or .png")]
+    UnknownFormat {
+        /// The rejected path.
+        path: String,
+    },
+    /// A series without finite points.
+    #[error("chart {title:?} has no finite data to draw")]
+    NoData {
+        /// Chart title.
+        title: String,
+    },
+    /// The drawing backend failed (e.g. the file could not be written).
+    #[error("drawing {path:?} failed: {message}")]
+    Backend {
+        /// Target path.
+        path: String,
+        /// Backend message.
+        message: String,
+    },
+}
+
+/// How a series is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mark {
+    /// A continuous line.
+    Line,
+    /// A line through circles at the data points.
+    LineWithDots,
+    /// Circles only.
+    Dots,
+}
+
+/// One named series of (x, y) points.
+#[derive(Debug, Clone)]
+pub struct Series {
+    /// Legend label.
+    pub name: String,
+    /// The data.
+    pub points: Vec<(f64, f64)>,
+    /// How it is drawn.
+    pub mark: Mark,
+}
+
+impl Series {
+    /// A series from parallel x and y slices.
+    pub fn new(name: impl Into<String>, x: &[f64], y: &[f64], mark: Mark) -> Self {
+        Self {
+            name: name.into(),
+            points: x.iter().copied().zip(y.iter().copied()).collect(),
+            mark,
+        }
+    }
+}
+
+/// A chart: title, axis labels and its series.
+#[derive(Debug, Clone)]
+pub struct Chart {
+    /// Title above the plot area.
+    pub title: String,
+    /// Horizontal axis label, with unit.
+    pub x_label: String,
+    /// Vertical axis label, with unit.
+    pub y_label: String,
+    /// The series, drawn in order with the palette's colours.
+    pub series: Vec<Series>,
+}
+
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(23, 190, 207),
+];
+
+impl Chart {
+    /// Draws the chart to `path` (`.svg` or `.png`, 1000 × 560 pixels).
+    pub fn save(&self, path: &Path) -> Result<(), PlotError> {
+        REGISTER.call_once(|| {
+            // The embedded font is a fixed, valid TrueType file.
+            let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+        });
+        let name = path.display().to_string();
+        let extension = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
+        let size = (1000, 560);
+        let result = match extension.as_deref() {
+            Some("svg") => self.draw(SVGBackend::new(path, size).into_drawing_area()),
+            Some("png") => self.draw(BitMapBackend::new(path, size).into_drawing_area()),
+            _ => return Err(PlotError::UnknownFormat { path: name }),
+        };
+        result.map_err(|message| match message {
+            DrawOutcome::NoData => PlotError::NoData {
+                title: self.title.clone(),
+            },
+            DrawOutcome::Backend(message) => PlotError::Backend {
+                path: name,
+                message,
+            },
+        })
+    }
+
+    /// Renders into an in-memory SVG document (for self-contained HTML reports).
+    pub fn to_svg_string(&self) -> Result<String, PlotError> {
+        REGISTER.call_once(|| {
+            let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+        });
+        let mut svg = String::new();
+        {
+            let area = SVGBackend::with_string(&mut svg, (1000, 560)).into_drawing_area();
+            self.draw(area).map_err(|outcome| match outcome {
+                DrawOutcome::NoData => PlotError::NoData {
+                    title: self.title.clone(),
+                },
+                DrawOutcome::Backend(message) => PlotError::Backend {
+                    path: "<memory>".into(),
+                    message,
+                },
+            })?;
+        }
+        Ok(svg)
+    }
+
+    fn bounds(&self) -> Option<((f64, f64), (f64, f64))> {
+        let finite = self
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter())
+            .filter(|(x, y)| x.is_finite() && y.is_finite());
+        let mut bounds: Option<((f64, f64), (f64, f64))> = None;
+        for &(x, y) in finite {
+            let ((x0, x1), (y0, y1)) = bounds.get_or_insert(((x, x), (y, y)));
+            *x0 = x0.min(x);
+            *x1 = x1.max(x);
+            *y0 = y0.min(y);
+            *y1 = y1.max(y);
+        }
+        bounds.map(|((x0, x1), (y0, y1))| {
+            let pad = |lo: f64, hi: f64| {
+                let span = if hi > lo { hi - lo } else { lo.abs().max(1.0) };
+                (lo - 0.05 * span, hi + 0.05 * span)
+            };
+            (pad(x0, x1), pad(y0, y1))
+        })
+    }
+
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: DrawingArea<DB, plotters::coord::Shift>,
+    ) -> Result<(), DrawOutcome>
+    where
+        DB::ErrorType: 'static,
+    {
+        let ((x0, x1), (y0, y1)) = self.bounds().ok_or(DrawOutcome::NoData)?;
+        let backend = |e: DrawingAreaErrorKind<DB::ErrorType>| DrawOutcome::Backend(e.to_string());
+        area.fill(&WHITE).map_err(backend)?;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(&self.title, ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(44)
+            .y_label_area_size(64)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(backend)?;
+        chart
+            .configure_mesh()
+            .x_desc(&self.x_label)
+            .y_desc(&self.y_label)
+            .label_style(("sans-serif", 14))
+            .axis_desc_style(("sans-serif", 16))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(backend)?;
+        for (index, series) in self.series.iter().enumerate() {
+            let color = PALETTE[index % PALETTE.len()];
+            let points: Vec<(f64, f64)> = series
+                .points
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect();
+            let legend = move |(x, y): (i32, i32)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            };
+            if series.mark != Mark::Dots {
+                chart
+                    .draw_series(LineSeries::new(
+                        points.clone(),
+                        color.stroke_width(if index == 0 { 1 } else { 2 }),
+                    ))
+                    .map_err(backend)?
+                    .label(series.name.as_str())
+                    .legend(legend);
+            }
+            if series.mark != Mark::Line {
+                let dots = chart
+                    .draw_series(points.iter().map(|&p| Circle::new(p, 3, color.filled())))
+                    .map_err(backend)?;
+                if series.mark == Mark::Dots {
+                    dots.label(series.name.as_str()).legend(legend);
+                }
+            }
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(backend)?;
+        area.present().map_err(backend)?;
+        Ok(())
+    }
+}
+
+enum DrawOutcome {
+    NoData,
+    Backend(String),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chart() -> Chart {
+        let x: Vec<f64> = (0..50).map(|i| i as f64 * 0.01).collect();
+        let y: Vec<f64> = x.iter().map(|v| v.sin()).collect();
+        Chart {
+            title: "test".into(),
+            x_label: "t [s]".into(),
+            y_label: "i [A]".into(),
+            series: vec![
+                Series::new("fine", &x, &y, Mark::Line),
+                Series::new("coarse", &x, &y, Mark::Dots),
+            ],
+        }
+    }
+
+    #[test]
+    fn writes_svg_and_png() {
+        let dir = tempfile::tempdir().unwrap();
+        let svg = dir.path().join("a.svg");
+        chart().save(&svg).unwrap();
+        let text = std::fs::read_to_string(&svg).unwrap();
+        assert!(text.contains("<svg") && text.contains("coarse"));
+        let png = dir.path().join("a.png");
+        chart().save(&png).unwrap();
+        assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    }
+
+    #[test]
+    fn rejects_unknown_format_and_empty_data() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(matches!(
+            chart().save(&dir.path().join("a.jpg")),
+            Err(PlotError::UnknownFormat { .. })
+        ));
+        let empty = Chart {
+            series: vec![],
+            ..chart()
+        };
+        assert!(matches!(
+            empty.save(&dir.path().join("b.svg")),
+            Err(PlotError::NoData { .. })
+        ));
+    }
+}
