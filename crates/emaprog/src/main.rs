@@ -16,6 +16,9 @@ struct Cli {
 enum Command {
     /// Simulate the actuator for one fault vector.
     Simulate(cli::simulate::Args),
+    /// Training databases: generate, merge, inspect and verify.
+    #[command(subcommand)]
+    Dataset(cli::dataset::Dataset),
     /// Benchmark programs (JSON output with --json).
     #[command(subcommand)]
     Bench(cli::bench::Bench),
@@ -25,6 +28,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Simulate(args) => cli::simulate::run(args),
+        Command::Dataset(dataset) => cli::dataset::run(dataset),
         Command::Bench(bench) => cli::bench::run(bench),
     };
     match result {

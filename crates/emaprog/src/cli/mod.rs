@@ -1,4 +1,5 @@
 //! One module per subcommand: argument parsing and printing only; the work lives in the library.
 
 pub mod bench;
+pub mod dataset;
 pub mod simulate;

@@ -1,0 +1,302 @@
+//! Training hyperparameters, with MATLAB `trainlm`/`fitnet` defaults, validated once.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, invalid};
+use crate::kernels::JtjForm;
+
+/// Everything that defines a training run (besides the data). Defaults follow `fitnet`/`trainlm`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    /// Hidden neurons N (≥ 1).
+    pub hidden: usize,
+    /// Seed of the initialisation, the split and any sampling (ChaCha8 streams).
+    pub seed: u64,
+    /// Fraction of samples held out for validation, in [0, 0.5] (paper: 0.05).
+    pub val_fraction: f64,
+    /// Maximum number of epochs (trainlm: 1000).
+    pub max_epochs: usize,
+    /// Stop after this many consecutive validation increases (trainlm `max_fail`: 6; ≥ 1).
+    pub max_fail: usize,
+    /// Wall-clock limit in seconds (none by default); the run stops resumably when it is exceeded.
+    pub time_limit_s: Option<f64>,
+    /// Threads for the linear-algebra kernels (0 = all of rayon's threads).
+    pub threads: usize,
+    /// Samples per chunk in the streamed kernels (bounds memory; ≥ 1).
+    pub chunk_size: usize,
+    /// The optimiser and its hyperparameters.
+    pub method: Method,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 10,
+            seed: 0,
+            val_fraction: 0.05,
+            max_epochs: 1000,
+            max_fail: 6,
+            time_limit_s: None,
+            threads: 0,
+            chunk_size: 1024,
+            method: Method::Lm(LmParams::default()),
+        }
+    }
+}
+
+/// The optimiser.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "name", rename_all = "snake_case")]
+pub enum Method {
+    /// Levenberg–Marquardt (MATLAB `trainlm`).
+    Lm(LmParams),
+    /// Adam on shuffled mini-batches.
+    Adam(AdamParams),
+    /// Full-batch L-BFGS with a backtracking Armijo line search.
+    Lbfgs(LbfgsParams),
+}
+
+impl Method {
+    /// Short name: `lm`, `adam` or `lbfgs`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Lm(_) => "lm",
+            Method::Adam(_) => "adam",
+            Method::Lbfgs(_) => "lbfgs",
+        }
+    }
+}
+
+/// Levenberg–Marquardt hyperparameters (MATLAB `trainlm` defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LmParams {
+    /// Initial damping mu (1e-3).
+    pub mu: f64,
+    /// Factor applied to mu after a successful step (0.1), in (0, 1).
+    pub mu_dec: f64,
+    /// Factor applied to mu after a failed step (10), > 1.
+    pub mu_inc: f64,
+    /// Stop when mu exceeds this (1e10).
+    pub mu_max: f64,
+    /// Stop when the gradient norm of the training MSE falls below this (1e-7).
+    pub min_grad: f64,
+    /// JᵀJ algorithm (structured by default; the textbook form is for checks and benchmarks).
+    pub jtj: JtjForm,
+}
+
+impl Default for LmParams {
+    fn default() -> Self {
+        Self {
+            mu: 1e-3,
+            mu_dec: 0.1,
+            mu_inc: 10.0,
+            mu_max: 1e10,
+            min_grad: 1e-7,
+            jtj: JtjForm::Structured,
+        }
+    }
+}
+
+/// Learning-rate schedule for Adam, as a function of the epoch.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// The base rate throughout.
+    Constant,
+    /// `lr · factor^(epoch / every)` (integer division).
+    Step {
+        /// Epochs between decays (≥ 1).
+        every: usize,
+        /// Multiplicative decay in (0, 1].
+        factor: f64,
+    },
+    /// Cosine annealing from the base rate to `final_lr` over `max_epochs`.
+    Cosine {
+        /// Rate reached at the last epoch (≥ 0, ≤ base rate).
+        final_lr: f64,
+    },
+}
+
+impl LrSchedule {
+    /// The rate for `epoch` (0-based) out of `max_epochs`.
+    pub fn rate(&self, base: f64, epoch: usize, max_epochs: usize) -> f64 {
+        match *self {
+            LrSchedule::Constant => base,
+            LrSchedule::Step { every, factor } => base * factor.powi((epoch / every.max(1)) as i32),
+            LrSchedule::Cosine { final_lr } => {
+                let t = if max_epochs > 1 {
+                    epoch as f64 / (max_epochs - 1) as f64
+                } else {
+                    1.0
+                };
+                final_lr + 0.5 * (base - final_lr) * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+            }
+        }
+    }
+}
+
+/// Adam hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AdamParams {
+    /// Base learning rate (1e-3), > 0.
+    pub lr: f64,
+    /// First-moment decay (0.9), in [0, 1).
+    pub beta1: f64,
+    /// Second-moment decay (0.999), in [0, 1).
+    pub beta2: f64,
+    /// Denominator guard (1e-8), > 0.
+    pub eps: f64,
+    /// Samples per mini-batch (64), ≥ 1.
+    pub batch_size: usize,
+    /// Learning-rate schedule (cosine to 1 % of `lr` by default).
+    pub schedule: LrSchedule,
+    /// Stop when the full-batch gradient norm falls below this (0 = never).
+    pub min_grad: f64,
+}
+
+impl Default for AdamParams {
+    fn default() -> Self {
+        Self {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            batch_size: 64,
+            schedule: LrSchedule::Cosine { final_lr: 1e-5 },
+            min_grad: 0.0,
+        }
+    }
+}
+
+/// L-BFGS hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LbfgsParams {
+    /// Number of (s, y) pairs kept (10), ≥ 1.
+    pub history: usize,
+    /// Stop when the gradient norm falls below this (1e-7).
+    pub min_grad: f64,
+    /// Armijo sufficient-decrease constant (1e-4), in (0, 0.5).
+    pub c1: f64,
+    /// Step shrink factor of the backtracking line search (0.5), in (0, 1).
+    pub backtrack: f64,
+    /// Maximum function evaluations per line search (30), ≥ 1.
+    pub max_line_search: usize,
+}
+
+impl Default for LbfgsParams {
+    fn default() -> Self {
+        Self {
+            history: 10,
+            min_grad: 1e-7,
+            c1: 1e-4,
+            backtrack: 0.5,
+            max_line_search: 30,
+        }
+    }
+}
+
+fn pos(name: &'static str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(name, v, "a finite value > 0"))
+    }
+}
+
+fn nonneg(name: &'static str, v: f64) -> Result<()> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(name, v, "a finite value ≥ 0"))
+    }
+}
+
+impl TrainConfig {
+    /// Checks every hyperparameter, naming the first one out of range.
+    pub fn validate(&self) -> Result<()> {
+        if self.hidden == 0 {
+            return Err(invalid("hidden", self.hidden, "at least 1"));
+        }
+        if !(0.0..=0.5).contains(&self.val_fraction) {
+            return Err(invalid("val_fraction", self.val_fraction, "a fraction in [0, 0.5]"));
+        }
+        if self.max_epochs == 0 {
+            return Err(invalid("max_epochs", self.max_epochs, "at least 1"));
+        }
+        if self.max_fail == 0 {
+            return Err(invalid("max_fail", self.max_fail, "at least 1"));
+        }
+        if let Some(t) = self.time_limit_s {
+            pos("time_limit_s", t)?;
+        }
+        if self.chunk_size == 0 {
+            return Err(invalid("chunk_size", self.chunk_size, "at least 1"));
+        }
+        match &self.method {
+            Method::Lm(p) => {
+                pos("mu", p.mu)?;
+                if !(p.mu_dec > 0.0 && p.mu_dec < 1.0) {
+                    return Err(invalid("mu_dec", p.mu_dec, "a factor in (0, 1)"));
+                }
+                if !(p.mu_inc > 1.0 && p.mu_inc.is_finite()) {
+                    return Err(invalid("mu_inc", p.mu_inc, "a finite factor > 1"));
+                }
+                pos("mu_max", p.mu_max)?;
+                if p.mu > p.mu_max {
+                    return Err(invalid("mu", p.mu, "at most mu_max"));
+                }
+                nonneg("min_grad", p.min_grad)?;
+            }
+            Method::Adam(p) => {
+                pos("lr", p.lr)?;
+                if !(0.0..1.0).contains(&p.beta1) {
+                    return Err(invalid("beta1", p.beta1, "a value in [0, 1)"));
+                }
+                if !(0.0..1.0).contains(&p.beta2) {
+                    return Err(invalid("beta2", p.beta2, "a value in [0, 1)"));
+                }
+                pos("eps", p.eps)?;
+                if p.batch_size == 0 {
+                    return Err(invalid("batch_size", p.batch_size, "at least 1"));
+                }
+                nonneg("min_grad", p.min_grad)?;
+                match p.schedule {
+                    LrSchedule::Constant => {}
+                    LrSchedule::Step { every, factor } => {
+                        if every == 0 {
+                            return Err(invalid("schedule.every", every, "at least 1"));
+                        }
+                        if !(factor > 0.0 && factor <= 1.0) {
+                            return Err(invalid("schedule.factor", factor, "a factor in (0, 1]"));
+                        }
+                    }
+                    LrSchedule::Cosine { final_lr } => {
+                        if !(final_lr >= 0.0 && final_lr <= p.lr) {
+                            return Err(invalid("schedule.final_lr", final_lr, "a rate in [0, lr]"));
+                        }
+                    }
+                }
+            }
+            Method::Lbfgs(p) => {
+                if p.history == 0 {
+                    return Err(invalid("history", p.history, "at least 1"));
+                }
+                nonneg("min_grad", p.min_grad)?;
+                if !(p.c1 > 0.0 && p.c1 < 0.5) {
+                    return Err(invalid("c1", p.c1, "a constant in (0, 0.5)"));
+                }
+                if !(p.backtrack > 0.0 && p.backtrack < 1.0) {
+                    return Err(invalid("backtrack", p.backtrack, "a factor in (0, 1)"));
+                }
+                if p.max_line_search == 0 {
+                    return Err(invalid("max_line_search", p.max_line_search, "at least 1"));
+                }
+            }
+        }
+        Ok(())
+    }
+}
