@@ -2,6 +2,11 @@
 //! databases, evaluation, reports and plots. The `emaprog` binary is a thin CLI over this library.
 
 pub mod dataset;
+pub mod document;
 pub mod doe;
+pub mod evaluate;
+pub mod health;
 pub mod plot;
 pub mod provenance;
+pub mod signal;
+pub mod stats;

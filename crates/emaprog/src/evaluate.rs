@@ -1,0 +1,454 @@
+//! The paper's evaluation (paper-protocol.md, steps 6–8): a seeded test set, per-k error
+//! statistics, a larger held-out set, robustness to measurement noise, the re-simulation check of
+//! the worst case, and the inference latency. Any [`Estimator`] — the network, a metaheuristic,
+//! a refined network — goes through the same code.
+
+use crate::stats::{ErrorStats, Spread, per_output_stats};
+use ema_sim::{FaultVector, FineTrace, K_NAMES, Simulator, add_measurement_noise, rms};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+/// Anything that maps a 100-sample current signal to estimates of some of k1..k8.
+pub trait Estimator: Sync {
+    /// Short name for tables ("net", "de", ...).
+    fn name(&self) -> String;
+    /// 0-based indices (into k1..k8) of the faults it estimates, in output order.
+    fn fault_indices(&self) -> &[usize];
+    /// Estimates for one signal, one value per fault index.
+    fn estimate(&self, signal: &[f64]) -> Vec<f64>;
+    /// Estimates for many signals (row-major), in parallel; override when a batch path is faster.
+    fn estimate_batch(&self, signals: &[f64], samples: usize) -> Vec<f64> {
+        signals
+            .par_chunks(samples)
+            .flat_map_iter(|s| self.estimate(s))
+            .collect()
+    }
+}
+
+/// How the test sets are drawn and what is measured.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalConfig {
+    /// Test signals for the paper's table (100).
+    pub tests: usize,
+    /// Held-out signals for RMSE and max |error| that do not rest on 100 draws (10,000).
+    pub heldout: usize,
+    /// Seed of the test sets; the same seed gives the same signals for every network.
+    pub seed: u64,
+    /// Lower bound of the test box (each considered k).
+    pub lo: f64,
+    /// Upper bound of the test box.
+    pub hi: f64,
+    /// Noise levels for the robustness study, % of each signal's RMS.
+    pub noise_percent: Vec<f64>,
+    /// Latency repetitions per test signal.
+    pub latency_repeats: usize,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            tests: 100,
+            heldout: 10_000,
+            seed: 1,
+            lo: 0.25,
+            hi: 0.75,
+            noise_percent: vec![0.0, 0.5, 1.0, 2.0],
+            latency_repeats: 100,
+        }
+    }
+}
+
+/// Signals and their true k.
+#[derive(Debug, Clone)]
+pub struct TestSet {
+    /// The full fault vectors.
+    pub faults: Vec<FaultVector>,
+    /// The true levels of the considered faults, row-major (cases × fault indices).
+    pub truth: Vec<f64>,
+    /// The simulated signals, row-major (cases × samples).
+    pub signals: Vec<f64>,
+    /// Samples per signal.
+    pub samples: usize,
+}
+
+impl TestSet {
+    /// Simulates `faults` and keeps the levels at `indices` as the truth.
+    pub fn simulate(sim: &Simulator, faults: Vec<FaultVector>, indices: &[usize]) -> Self {
+        let samples = sim.n_samples();
+        let mut signals = vec![0.0; faults.len() * samples];
+        sim.run_batch_into(&faults, &mut signals);
+        let truth = faults
+            .iter()
+            .flat_map(|k| indices.iter().map(|&i| k.values()[i]))
+            .collect();
+        Self {
+            faults,
+            truth,
+            signals,
+            samples,
+        }
+    }
+
+    /// Number of cases.
+    pub fn len(&self) -> usize {
+        self.faults.len()
+    }
+
+    /// Whether there are no cases.
+    pub fn is_empty(&self) -> bool {
+        self.faults.is_empty()
+    }
+
+    /// The signal of case `i`.
+    pub fn signal(&self, i: usize) -> &[f64] {
+        &self.signals[i * self.samples..(i + 1) * self.samples]
+    }
+
+    /// A copy with Gaussian noise of `percent` % of each signal's RMS, seeded per case.
+    pub fn with_noise(&self, percent: f64, seed: u64) -> Self {
+        let mut noisy = self.clone();
+        noisy
+            .signals
+            .par_chunks_mut(self.samples)
+            .enumerate()
+            .for_each(|(i, signal)| {
+                let std = percent / 100.0 * rms(signal);
+                add_measurement_noise(signal, std, seed, i as u64);
+            });
+        noisy
+    }
+}
+
+/// Error statistics per fault name.
+pub type PerK = BTreeMap<String, ErrorStats>;
+
+/// Error statistics at one noise level.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct NoiseLevel {
+    /// Noise standard deviation, % of each signal's RMS.
+    pub percent_of_rms: f64,
+    /// Statistics per k.
+    pub per_k: PerK,
+}
+
+/// The re-simulation check of the worst test case (the paper's Figs. 3–8).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Resimulation {
+    /// 0-based test case.
+    pub case: usize,
+    /// The fault with the largest |error| over the test set.
+    pub worst_k: String,
+    /// Its error in that case.
+    pub error: f64,
+    /// The true fault vector (all eight).
+    pub true_k: Vec<f64>,
+    /// The estimated fault vector (estimates clamped to [0, 1], the rest as in the truth).
+    pub estimated_k: Vec<f64>,
+    /// RMS of the difference of the two 100-sample signals, A.
+    pub rms_difference_coarse: f64,
+    /// RMS of the difference of the two fine traces, A.
+    pub rms_difference_fine: f64,
+    /// RMS of the true coarse signal, A (for scale).
+    pub rms_true_coarse: f64,
+}
+
+/// Everything measured for one estimator.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Evaluation {
+    /// The estimator's name.
+    pub method: String,
+    /// Names of the estimated faults.
+    pub k_names: Vec<String>,
+    /// The evaluation settings.
+    pub config: EvalConfig,
+    /// Statistics over the test set (the paper's Table 1 layout).
+    pub per_k: PerK,
+    /// Statistics over the held-out set.
+    pub heldout: PerK,
+    /// Statistics per noise level over the test set.
+    pub robustness: Vec<NoiseLevel>,
+    /// The worst case re-simulated.
+    pub resimulation: Resimulation,
+    /// Latency of one estimate on one thread, µs.
+    pub latency_us: Spread,
+}
+
+/// A worst-case re-simulation with its traces, for plotting.
+pub struct ResimulationTraces {
+    /// Output sample times, s.
+    pub t: Vec<f64>,
+    /// True and estimated 100-sample signals, A.
+    pub coarse: (Vec<f64>, Vec<f64>),
+    /// True and estimated fine traces.
+    pub fine: (FineTrace, FineTrace),
+}
+
+/// Uniform fault vectors in [lo, hi] over `indices` (the rest nominal): case i is a pure
+/// function of (seed, i).
+pub fn uniform_faults(
+    indices: &[usize],
+    lo: f64,
+    hi: f64,
+    count: usize,
+    seed: u64,
+) -> Vec<FaultVector> {
+    use rand::{Rng, SeedableRng};
+    (0..count)
+        .map(|i| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(i as u64);
+            let levels: Vec<f64> = indices.iter().map(|_| rng.random_range(lo..=hi)).collect();
+            FaultVector::with_levels(indices, &levels).expect("levels inside [0, 1]")
+        })
+        .collect()
+}
+
+fn names(indices: &[usize]) -> Vec<String> {
+    indices.iter().map(|&i| K_NAMES[i].to_string()).collect()
+}
+
+fn per_k(estimator: &dyn Estimator, set: &TestSet) -> (PerK, Vec<f64>) {
+    let indices = estimator.fault_indices();
+    let estimates = estimator.estimate_batch(&set.signals, set.samples);
+    let stats = per_output_stats(&set.truth, &estimates, indices.len());
+    let map = names(indices)
+        .into_iter()
+        .zip(stats)
+        .map(|(name, s)| {
+            let nan = f64::NAN;
+            let fallback = ErrorStats {
+                count: 0,
+                mean: nan,
+                std: nan,
+                min: nan,
+                max: nan,
+                max_abs: nan,
+                rmse: nan,
+            };
+            (name, s.unwrap_or(fallback))
+        })
+        .collect();
+    (map, estimates)
+}
+
+/// Times one estimate per call over the test signals, on the calling thread.
+pub fn latency(estimator: &dyn Estimator, set: &TestSet, repeats: usize) -> Spread {
+    let mut micros = Vec::with_capacity(set.len() * repeats);
+    for i in 0..set.len() {
+        for _ in 0..repeats.max(1) {
+            let start = Instant::now();
+            std::hint::black_box(estimator.estimate(std::hint::black_box(set.signal(i))));
+            micros.push(start.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    Spread::of(&micros).unwrap_or(Spread {
+        median: f64::NAN,
+        max: f64::NAN,
+        min: f64::NAN,
+    })
+}
+
+/// Runs the whole evaluation of one estimator on test sets drawn from `config`.
+/// The caller may pass pre-simulated sets (shared between networks); see [`draw_sets`].
+pub fn evaluate(
+    estimator: &dyn Estimator,
+    sim: &Simulator,
+    config: &EvalConfig,
+    tests: &TestSet,
+    heldout: &TestSet,
+) -> (Evaluation, ResimulationTraces) {
+    let indices = estimator.fault_indices();
+    let (test_stats, estimates) = per_k(estimator, tests);
+    let (heldout_stats, _) = if heldout.is_empty() {
+        (PerK::new(), Vec::new())
+    } else {
+        per_k(estimator, heldout)
+    };
+    let robustness = config
+        .noise_percent
+        .iter()
+        .map(|&percent| {
+            let noisy = tests.with_noise(percent, config.seed ^ 0x6e6f697365);
+            NoiseLevel {
+                percent_of_rms: percent,
+                per_k: per_k(estimator, &noisy).0,
+            }
+        })
+        .collect();
+    let (resimulation, traces) = resimulate(sim, tests, indices, &estimates);
+    let evaluation = Evaluation {
+        method: estimator.name(),
+        k_names: names(indices),
+        config: config.clone(),
+        per_k: test_stats,
+        heldout: heldout_stats,
+        robustness,
+        resimulation,
+        latency_us: latency(estimator, tests, config.latency_repeats),
+    };
+    (evaluation, traces)
+}
+
+/// Simulates the shared test and held-out sets of `config` for the faults at `indices`.
+pub fn draw_sets(sim: &Simulator, indices: &[usize], config: &EvalConfig) -> (TestSet, TestSet) {
+    let tests = uniform_faults(indices, config.lo, config.hi, config.tests, config.seed);
+    // A different seed stream keeps the held-out set disjoint in draws from the test set.
+    let heldout = uniform_faults(
+        indices,
+        config.lo,
+        config.hi,
+        config.heldout,
+        config.seed.wrapping_add(0x9e37_79b9),
+    );
+    (
+        TestSet::simulate(sim, tests, indices),
+        TestSet::simulate(sim, heldout, indices),
+    )
+}
+
+/// The case with the largest |error| on the worst k, simulated with the true and estimated k.
+fn resimulate(
+    sim: &Simulator,
+    tests: &TestSet,
+    indices: &[usize],
+    estimates: &[f64],
+) -> (Resimulation, ResimulationTraces) {
+    let outputs = indices.len();
+    let error =
+        |case: usize, o: usize| estimates[case * outputs + o] - tests.truth[case * outputs + o];
+    let (case, output) = (0..tests.len())
+        .flat_map(|case| (0..outputs).map(move |o| (case, o)))
+        .max_by(|&(a, i), &(b, j)| error(a, i).abs().total_cmp(&error(b, j).abs()))
+        .unwrap_or((0, 0));
+    let true_k = tests.faults[case];
+    let mut estimated = *true_k.values();
+    for (o, &index) in indices.iter().enumerate() {
+        estimated[index] = estimates[case * outputs + o].clamp(0.0, 1.0);
+    }
+    let estimated_k = FaultVector::new(estimated).expect("clamped into [0, 1]");
+    let (true_signal, true_fine) = sim.run_fine(&true_k);
+    let (est_signal, est_fine) = sim.run_fine(&estimated_k);
+    let rms_diff = |a: &[f64], b: &[f64]| {
+        let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
+        rms(&d)
+    };
+    let report = Resimulation {
+        case,
+        worst_k: K_NAMES[indices[output]].to_string(),
+        error: error(case, output),
+        true_k: true_k.values().to_vec(),
+        estimated_k: estimated.to_vec(),
+        rms_difference_coarse: rms_diff(&true_signal.current, &est_signal.current),
+        rms_difference_fine: rms_diff(&true_fine.current, &est_fine.current),
+        rms_true_coarse: rms(&true_signal.current),
+    };
+    let traces = ResimulationTraces {
+        t: sim.sample_times(),
+        coarse: (true_signal.current, est_signal.current),
+        fine: (true_fine, est_fine),
+    };
+    (report, traces)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Knows the test set: returns each case's truth plus a fixed offset, so the statistics
+    /// must show exactly that offset.
+    struct Lookup {
+        indices: Vec<usize>,
+        set: TestSet,
+        offset: f64,
+    }
+
+    impl Estimator for Lookup {
+        fn name(&self) -> String {
+            "lookup".into()
+        }
+        fn fault_indices(&self) -> &[usize] {
+            &self.indices
+        }
+        fn estimate(&self, signal: &[f64]) -> Vec<f64> {
+            let n = self.indices.len();
+            let case = (0..self.set.len())
+                .find(|&i| self.set.signal(i) == signal)
+                .expect("a known signal");
+            self.set.truth[case * n..(case + 1) * n]
+                .iter()
+                .map(|v| v + self.offset)
+                .collect()
+        }
+    }
+
+    #[test]
+    fn uniform_faults_are_seeded_and_boxed() {
+        let a = uniform_faults(&[0, 1, 2], 0.25, 0.75, 50, 9);
+        assert_eq!(a, uniform_faults(&[0, 1, 2], 0.25, 0.75, 50, 9));
+        assert_ne!(a, uniform_faults(&[0, 1, 2], 0.25, 0.75, 50, 10));
+        for k in &a {
+            assert!(k.values()[..3].iter().all(|v| (0.25..=0.75).contains(v)));
+            assert_eq!(k.values()[3..], ema_sim::K_NOMINAL[3..]);
+        }
+    }
+
+    #[test]
+    fn a_constant_offset_shows_in_every_statistic() {
+        let sim = Simulator::nominal();
+        let indices = vec![0, 1];
+        let set = TestSet::simulate(&sim, uniform_faults(&indices, 0.25, 0.75, 6, 3), &indices);
+        let lookup = Lookup {
+            indices,
+            set: set.clone(),
+            offset: 0.01,
+        };
+        let config = EvalConfig {
+            tests: 6,
+            heldout: 0,
+            noise_percent: vec![0.0],
+            latency_repeats: 2,
+            ..EvalConfig::default()
+        };
+        let empty = TestSet {
+            faults: vec![],
+            truth: vec![],
+            signals: vec![],
+            samples: 100,
+        };
+        let (evaluation, traces) = evaluate(&lookup, &sim, &config, &set, &empty);
+        assert_eq!(evaluation.k_names, ["k1", "k2"]);
+        for s in evaluation
+            .per_k
+            .values()
+            .chain(evaluation.robustness[0].per_k.values())
+        {
+            assert_eq!(s.count, 6);
+            assert!(
+                (s.mean - 0.01).abs() < 1e-12 && s.std < 1e-12 && (s.max_abs - 0.01).abs() < 1e-12
+            );
+        }
+        assert!((evaluation.resimulation.error - 0.01).abs() < 1e-12);
+        assert!(evaluation.resimulation.rms_difference_coarse > 0.0);
+        assert_eq!(traces.coarse.0.len(), 100);
+        assert!(evaluation.latency_us.median > 0.0);
+    }
+
+    #[test]
+    fn noise_scales_with_signal_rms_and_is_seeded() {
+        let sim = Simulator::nominal();
+        let set = TestSet::simulate(&sim, uniform_faults(&[0], 0.25, 0.75, 3, 1), &[0]);
+        let a = set.with_noise(1.0, 5);
+        assert_eq!(a.signals, set.with_noise(1.0, 5).signals);
+        assert_eq!(set.with_noise(0.0, 5).signals, set.signals);
+        let diff: Vec<f64> = a
+            .signals
+            .iter()
+            .zip(&set.signals)
+            .map(|(x, y)| x - y)
+            .collect();
+        let ratio = rms(&diff) / rms(&set.signals);
+        assert!((0.005..0.02).contains(&ratio), "noise ratio {ratio}");
+    }
+}
