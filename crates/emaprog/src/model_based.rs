@@ -1,0 +1,574 @@
+//! Model-based identification: fit the simulator to a measured signal by searching k.
+//! This is the method the paper's network replaces (metaheuristics over many simulations per
+//! identification), plus a local bounded Levenberg–Marquardt on k that refines any start — the
+//! network's answer included.
+//!
+//! Every optimiser is seeded and evaluates its simulations in parallel but decides sequentially,
+//! so the same seed gives the same answer whatever the thread count.
+
+use crate::evaluate::Estimator;
+use ema_sim::{FaultVector, K_NOMINAL, Simulator};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// Why an identification could not start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IdentifyError {
+    /// A box that is empty or leaves [0, 1].
+    #[error("box [{lo}, {hi}] is not allowed: need 0 <= lo < hi <= 1")]
+    BadBox {
+        /// Lower bound.
+        lo: f64,
+        /// Upper bound.
+        hi: f64,
+    },
+    /// No faults to identify, or a fault index out of range.
+    #[error("the faults to identify must be a non-empty subset of k1..k8")]
+    BadFaults,
+    /// A measured signal of the wrong length.
+    #[error("the measured signal has {got} samples, the simulator produces {expected}")]
+    WrongLength {
+        /// Samples given.
+        got: usize,
+        /// Samples expected.
+        expected: usize,
+    },
+    /// A setting out of range.
+    #[error("{name} = {value} is not allowed: {allowed}")]
+    BadSetting {
+        /// Setting name.
+        name: &'static str,
+        /// The value.
+        value: f64,
+        /// What is allowed.
+        allowed: &'static str,
+    },
+}
+
+/// The fitting problem: which faults, within which box, against which measured signal.
+pub struct Problem<'a> {
+    sim: &'a Simulator,
+    measured: &'a [f64],
+    indices: Vec<usize>,
+    lo: f64,
+    hi: f64,
+    simulations: AtomicUsize,
+}
+
+impl<'a> Problem<'a> {
+    /// Checks the box, the fault subset and the signal length.
+    pub fn new(sim: &'a Simulator, measured: &'a [f64], indices: &[usize], lo: f64, hi: f64) -> Result<Self, IdentifyError> {
+        if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo < hi && hi <= 1.0) {
+            return Err(IdentifyError::BadBox { lo, hi });
+        }
+        if indices.is_empty() || indices.iter().any(|&i| i >= K_NOMINAL.len()) {
+            return Err(IdentifyError::BadFaults);
+        }
+        if measured.len() != sim.n_samples() {
+            return Err(IdentifyError::WrongLength { got: measured.len(), expected: sim.n_samples() });
+        }
+        Ok(Self { sim, measured, indices: indices.to_vec(), lo, hi, simulations: AtomicUsize::new(0) })
+    }
+
+    /// Number of faults searched.
+    pub fn dims(&self) -> usize {
+        self.indices.len()
+    }
+
+    /// Simulations run so far.
+    pub fn simulations(&self) -> usize {
+        self.simulations.load(Ordering::Relaxed)
+    }
+
+    fn clamp(&self, levels: &mut [f64]) {
+        for v in levels {
+            *v = v.clamp(self.lo, self.hi);
+        }
+    }
+
+    fn fault_vector(&self, levels: &[f64]) -> FaultVector {
+        FaultVector::with_levels(&self.indices, levels).expect("levels are kept inside the box")
+    }
+
+    /// The simulated signal for these levels.
+    fn simulate(&self, levels: &[f64]) -> Vec<f64> {
+        self.simulations.fetch_add(1, Ordering::Relaxed);
+        self.sim.run(&self.fault_vector(levels)).current
+    }
+
+    /// Sum of squared differences between the simulated and the measured signal, A².
+    pub fn cost(&self, levels: &[f64]) -> f64 {
+        self.simulate(levels).iter().zip(self.measured).map(|(s, m)| (s - m).powi(2)).sum()
+    }
+
+    fn costs(&self, candidates: &[Vec<f64>]) -> Vec<f64> {
+        candidates.par_iter().map(|c| self.cost(c)).collect()
+    }
+}
+
+/// When to stop searching.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Budget {
+    /// At most this many simulations.
+    pub max_simulations: usize,
+    /// Stop once the cost (A²) falls below this.
+    pub tolerance: f64,
+}
+
+impl Default for Budget {
+    fn default() -> Self {
+        Self { max_simulations: 5_000, tolerance: 1e-10 }
+    }
+}
+
+/// What an identification found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Identification {
+    /// Estimated levels, in the order of the problem's faults.
+    pub k: Vec<f64>,
+    /// Final cost: sum of squared signal differences, A².
+    pub residual: f64,
+    /// Simulations used.
+    pub simulations: usize,
+    /// Wall time, s.
+    pub seconds: f64,
+}
+
+/// Differential evolution (rand/1/bin) settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DeParams {
+    /// Population size.
+    pub population: usize,
+    /// Differential weight F.
+    pub weight: f64,
+    /// Crossover probability CR.
+    pub crossover: f64,
+    /// Generations at most.
+    pub generations: usize,
+}
+
+impl Default for DeParams {
+    fn default() -> Self {
+        Self { population: 40, weight: 0.7, crossover: 0.9, generations: 200 }
+    }
+}
+
+/// Particle swarm settings (constriction coefficients of Clerc and Kennedy).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PsoParams {
+    /// Particles.
+    pub particles: usize,
+    /// Inertia weight.
+    pub inertia: f64,
+    /// Attraction to the particle's own best.
+    pub cognitive: f64,
+    /// Attraction to the swarm's best.
+    pub social: f64,
+    /// Iterations at most.
+    pub iterations: usize,
+}
+
+impl Default for PsoParams {
+    fn default() -> Self {
+        Self { particles: 40, inertia: 0.7298, cognitive: 1.49618, social: 1.49618, iterations: 200 }
+    }
+}
+
+/// Bounded Levenberg–Marquardt on k with a forward-difference Jacobian of the simulator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RefineParams {
+    /// Iterations at most.
+    pub iterations: usize,
+    /// Finite-difference step in k.
+    pub fd_step: f64,
+    /// Initial damping (relative to the diagonal of JᵀJ).
+    pub damping: f64,
+    /// Stop when a step moves no level by more than this.
+    pub min_step: f64,
+}
+
+impl Default for RefineParams {
+    fn default() -> Self {
+        Self { iterations: 30, fd_step: 1e-3, damping: 1e-3, min_step: 1e-7 }
+    }
+}
+
+fn check_positive(name: &'static str, value: f64) -> Result<(), IdentifyError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(IdentifyError::BadSetting { name, value, allowed: "a finite value > 0" })
+    }
+}
+
+fn random_point(rng: &mut ChaCha8Rng, problem: &Problem) -> Vec<f64> {
+    (0..problem.dims()).map(|_| rng.random_range(problem.lo..=problem.hi)).collect()
+}
+
+fn best_of(costs: &[f64]) -> usize {
+    costs.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i)
+}
+
+/// Differential evolution over the problem's box.
+pub fn differential_evolution(problem: &Problem, params: &DeParams, budget: &Budget, seed: u64) -> Result<Identification, IdentifyError> {
+    if params.population < 4 {
+        return Err(IdentifyError::BadSetting { name: "population", value: params.population as f64, allowed: "at least 4" });
+    }
+    check_positive("weight", params.weight)?;
+    if !(0.0..=1.0).contains(&params.crossover) {
+        return Err(IdentifyError::BadSetting { name: "crossover", value: params.crossover, allowed: "[0, 1]" });
+    }
+    let start = Instant::now();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut population: Vec<Vec<f64>> = (0..params.population).map(|_| random_point(&mut rng, problem)).collect();
+    let mut costs = problem.costs(&population);
+    let dims = problem.dims();
+    for _ in 0..params.generations {
+        let best = best_of(&costs);
+        if costs[best] < budget.tolerance || problem.simulations() + params.population > budget.max_simulations {
+            break;
+        }
+        let trials: Vec<Vec<f64>> = (0..params.population)
+            .map(|i| {
+                let pick = |rng: &mut ChaCha8Rng, not: &[usize]| loop {
+                    let j = rng.random_range(0..params.population);
+                    if !not.contains(&j) {
+                        return j;
+                    }
+                };
+                let a = pick(&mut rng, &[i]);
+                let b = pick(&mut rng, &[i, a]);
+                let c = pick(&mut rng, &[i, a, b]);
+                let forced = rng.random_range(0..dims);
+                let mut trial = population[i].clone();
+                for d in 0..dims {
+                    if d == forced || rng.random::<f64>() < params.crossover {
+                        trial[d] = population[a][d] + params.weight * (population[b][d] - population[c][d]);
+                    }
+                }
+                problem.clamp(&mut trial);
+                trial
+            })
+            .collect();
+        let trial_costs = problem.costs(&trials);
+        for (i, (trial, cost)) in trials.into_iter().zip(trial_costs).enumerate() {
+            if cost <= costs[i] {
+                population[i] = trial;
+                costs[i] = cost;
+            }
+        }
+    }
+    let best = best_of(&costs);
+    Ok(Identification {
+        k: population[best].clone(),
+        residual: costs[best],
+        simulations: problem.simulations(),
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Particle swarm optimisation over the problem's box.
+pub fn particle_swarm(problem: &Problem, params: &PsoParams, budget: &Budget, seed: u64) -> Result<Identification, IdentifyError> {
+    if params.particles < 2 {
+        return Err(IdentifyError::BadSetting { name: "particles", value: params.particles as f64, allowed: "at least 2" });
+    }
+    check_positive("inertia", params.inertia)?;
+    let start = Instant::now();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let dims = problem.dims();
+    let span = problem.hi - problem.lo;
+    let max_speed = 0.2 * span;
+    let mut positions: Vec<Vec<f64>> = (0..params.particles).map(|_| random_point(&mut rng, problem)).collect();
+    let mut velocities: Vec<Vec<f64>> = (0..params.particles)
+        .map(|_| (0..dims).map(|_| rng.random_range(-max_speed..=max_speed)).collect())
+        .collect();
+    let costs = problem.costs(&positions);
+    let mut own_best = positions.clone();
+    let mut own_cost = costs.clone();
+    let mut swarm = best_of(&own_cost);
+    for _ in 0..params.iterations {
+        if own_cost[swarm] < budget.tolerance || problem.simulations() + params.particles > budget.max_simulations {
+            break;
+        }
+        let leader = own_best[swarm].clone();
+        for (p, (x, v)) in positions.iter_mut().zip(velocities.iter_mut()).enumerate() {
+            for d in 0..dims {
+                let (r1, r2): (f64, f64) = (rng.random(), rng.random());
+                v[d] = (params.inertia * v[d]
+                    + params.cognitive * r1 * (own_best[p][d] - x[d])
+                    + params.social * r2 * (leader[d] - x[d]))
+                    .clamp(-max_speed, max_speed);
+                x[d] = (x[d] + v[d]).clamp(problem.lo, problem.hi);
+            }
+        }
+        let costs = problem.costs(&positions);
+        for (p, cost) in costs.into_iter().enumerate() {
+            if cost < own_cost[p] {
+                own_cost[p] = cost;
+                own_best[p] = positions[p].clone();
+            }
+        }
+        swarm = best_of(&own_cost);
+    }
+    Ok(Identification {
+        k: own_best[swarm].clone(),
+        residual: own_cost[swarm],
+        simulations: problem.simulations(),
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Bounded Levenberg–Marquardt on k from `start`: forward-difference Jacobian (one simulation
+/// per fault, in parallel), damped normal equations, steps projected onto the box.
+pub fn refine(problem: &Problem, start: &[f64], params: &RefineParams, budget: &Budget) -> Result<Identification, IdentifyError> {
+    check_positive("fd_step", params.fd_step)?;
+    check_positive("damping", params.damping)?;
+    if start.len() != problem.dims() {
+        return Err(IdentifyError::BadSetting { name: "start", value: start.len() as f64, allowed: "one level per fault searched" });
+    }
+    let clock = Instant::now();
+    let dims = problem.dims();
+    let mut k = start.to_vec();
+    problem.clamp(&mut k);
+    let mut signal = problem.simulate(&k);
+    let residual = |s: &[f64]| -> Vec<f64> { s.iter().zip(problem.measured).map(|(a, b)| a - b).collect() };
+    let mut r = residual(&signal);
+    let mut cost: f64 = r.iter().map(|v| v * v).sum();
+    let mut damping = params.damping;
+    for _ in 0..params.iterations {
+        if cost < budget.tolerance || problem.simulations() + dims + 1 > budget.max_simulations {
+            break;
+        }
+        // Step inwards at the upper bound so every perturbed point stays in the box.
+        let steps: Vec<f64> = k.iter().map(|&v| if v + params.fd_step > problem.hi { -params.fd_step } else { params.fd_step }).collect();
+        let columns: Vec<Vec<f64>> = (0..dims)
+            .into_par_iter()
+            .map(|d| {
+                let mut shifted = k.clone();
+                shifted[d] += steps[d];
+                let s = problem.simulate(&shifted);
+                s.iter().zip(&signal).map(|(a, b)| (a - b) / steps[d]).collect()
+            })
+            .collect();
+        let mut jtj = vec![0.0; dims * dims];
+        let mut jtr = vec![0.0; dims];
+        for a in 0..dims {
+            jtr[a] = columns[a].iter().zip(&r).map(|(j, e)| j * e).sum();
+            for b in 0..=a {
+                let v: f64 = columns[a].iter().zip(&columns[b]).map(|(x, y)| x * y).sum();
+                jtj[a * dims + b] = v;
+                jtj[b * dims + a] = v;
+            }
+        }
+        let mut improved = false;
+        while problem.simulations() < budget.max_simulations {
+            let mut system = jtj.clone();
+            for d in 0..dims {
+                system[d * dims + d] += damping * jtj[d * dims + d].max(1e-12);
+            }
+            let Some(delta) = solve_spd(&system, &jtr, dims) else {
+                damping *= 10.0;
+                continue;
+            };
+            let mut candidate: Vec<f64> = k.iter().zip(&delta).map(|(v, d)| v - d).collect();
+            problem.clamp(&mut candidate);
+            let moved = candidate.iter().zip(&k).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            if moved < params.min_step {
+                break;
+            }
+            let candidate_signal = problem.simulate(&candidate);
+            let candidate_r = residual(&candidate_signal);
+            let candidate_cost: f64 = candidate_r.iter().map(|v| v * v).sum();
+            if candidate_cost < cost {
+                (k, signal, r, cost) = (candidate, candidate_signal, candidate_r, candidate_cost);
+                damping = (damping / 3.0).max(1e-12);
+                improved = true;
+                break;
+            }
+            damping *= 4.0;
+            if damping > 1e8 {
+                break;
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+    Ok(Identification { k, residual: cost, simulations: problem.simulations(), seconds: clock.elapsed().as_secs_f64() })
+}
+
+/// Solves the small symmetric positive definite system A x = b by Cholesky; `None` if A is not SPD.
+fn solve_spd(a: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let s: f64 = a[i * n + j] - (0..j).map(|m| l[i * n + m] * l[j * n + m]).sum::<f64>();
+            if i == j {
+                if !(s > 0.0) {
+                    return None;
+                }
+                l[i * n + i] = s.sqrt();
+            } else {
+                l[i * n + j] = s / l[j * n + j];
+            }
+        }
+    }
+    let mut y = vec![0.0; n];
+    for i in 0..n {
+        y[i] = (b[i] - (0..i).map(|m| l[i * n + m] * y[m]).sum::<f64>()) / l[i * n + i];
+    }
+    let mut x = vec![0.0; n];
+    for i in (0..n).rev() {
+        x[i] = (y[i] - (i + 1..n).map(|m| l[m * n + i] * x[m]).sum::<f64>()) / l[i * n + i];
+    }
+    Some(x)
+}
+
+/// Which model-based search an estimator runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Search {
+    /// Differential evolution.
+    De(DeParams),
+    /// Particle swarm.
+    Pso(PsoParams),
+}
+
+/// An [`Estimator`] that identifies k by fitting the simulator (optionally refining a first guess).
+pub struct ModelBasedEstimator<'a> {
+    /// The simulator that produced the training data.
+    pub sim: &'a Simulator,
+    /// Faults searched (0-based).
+    pub indices: Vec<usize>,
+    /// Search box.
+    pub lo: f64,
+    /// Search box.
+    pub hi: f64,
+    /// Stopping budget per identification.
+    pub budget: Budget,
+    /// Seed of the search.
+    pub seed: u64,
+    /// A global search, or `None` to refine the `start` estimator's answer.
+    pub search: Option<Search>,
+    /// The first guess to refine (e.g. the network) when `search` is `None`.
+    pub start: Option<&'a dyn Estimator>,
+    /// Refinement settings.
+    pub refine: RefineParams,
+}
+
+impl ModelBasedEstimator<'_> {
+    /// The full identification record for one signal.
+    pub fn identify(&self, signal: &[f64]) -> Result<Identification, IdentifyError> {
+        let problem = Problem::new(self.sim, signal, &self.indices, self.lo, self.hi)?;
+        match (&self.search, self.start) {
+            (Some(Search::De(p)), _) => differential_evolution(&problem, p, &self.budget, self.seed),
+            (Some(Search::Pso(p)), _) => particle_swarm(&problem, p, &self.budget, self.seed),
+            (None, Some(start)) => {
+                let clock = Instant::now();
+                let guess = start.estimate(signal);
+                let mut found = refine(&problem, &guess, &self.refine, &self.budget)?;
+                found.seconds = clock.elapsed().as_secs_f64();
+                Ok(found)
+            }
+            (None, None) => Err(IdentifyError::BadSetting { name: "start", value: 0.0, allowed: "a first-guess estimator or a search" }),
+        }
+    }
+}
+
+impl Estimator for ModelBasedEstimator<'_> {
+    fn name(&self) -> String {
+        match (&self.search, self.start) {
+            (Some(Search::De(_)), _) => "de".into(),
+            (Some(Search::Pso(_)), _) => "pso".into(),
+            (None, Some(start)) => format!("{}+refine", start.name()),
+            (None, None) => "refine".into(),
+        }
+    }
+
+    fn fault_indices(&self) -> &[usize] {
+        &self.indices
+    }
+
+    fn estimate(&self, signal: &[f64]) -> Vec<f64> {
+        self.identify(signal).map(|found| found.k).unwrap_or_else(|_| vec![f64::NAN; self.indices.len()])
+    }
+
+    /// One identification at a time: each already uses every core for its simulations.
+    fn estimate_batch(&self, signals: &[f64], samples: usize) -> Vec<f64> {
+        signals.chunks(samples).flat_map(|s| self.estimate(s)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn target(sim: &Simulator, indices: &[usize], levels: &[f64]) -> Vec<f64> {
+        sim.run(&FaultVector::with_levels(indices, levels).unwrap()).current
+    }
+
+    #[test]
+    fn refine_recovers_a_known_k_from_a_nearby_start() {
+        let sim = Simulator::new(ema_sim::Params::default(), ema_sim::Command::step(), ema_sim::Sampling::Window).unwrap();
+        let indices = [0, 1, 2, 3, 4];
+        let truth = [0.41, 0.62, 0.33, 0.55, 0.47];
+        let measured = target(&sim, &indices, &truth);
+        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let start = [0.415, 0.615, 0.335, 0.545, 0.475];
+        let found = refine(&problem, &start, &RefineParams::default(), &Budget { max_simulations: 300, tolerance: 1e-14 }).unwrap();
+        for (f, t) in found.k.iter().zip(&truth) {
+            assert!((f - t).abs() < 1e-3, "found {:?}, truth {truth:?}", found.k);
+        }
+        assert!(found.simulations <= 300);
+    }
+
+    #[test]
+    fn de_and_pso_recover_a_known_k_in_two_dimensions() {
+        let sim = Simulator::nominal();
+        let indices = [0, 1];
+        let truth = [0.6, 0.35];
+        let measured = target(&sim, &indices, &truth);
+        let budget = Budget { max_simulations: 600, tolerance: 1e-12 };
+        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let de = differential_evolution(&problem, &DeParams { population: 20, generations: 29, ..DeParams::default() }, &budget, 3).unwrap();
+        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let pso = particle_swarm(&problem, &PsoParams { particles: 20, iterations: 29, ..PsoParams::default() }, &budget, 3).unwrap();
+        for found in [&de, &pso] {
+            for (f, t) in found.k.iter().zip(&truth) {
+                assert!((f - t).abs() < 0.02, "found {:?}, truth {truth:?}", found.k);
+            }
+            assert!(found.k.iter().all(|v| (0.25..=0.75).contains(v)), "bounds");
+            assert!(found.simulations <= 600);
+        }
+        // Same seed, same answer.
+        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let again = differential_evolution(&problem, &DeParams { population: 20, generations: 29, ..DeParams::default() }, &budget, 3).unwrap();
+        assert_eq!(again.k, de.k);
+    }
+
+    #[test]
+    fn bad_inputs_are_rejected() {
+        let sim = Simulator::nominal();
+        let signal = vec![0.0; 100];
+        assert!(matches!(Problem::new(&sim, &signal, &[0], 0.8, 0.2), Err(IdentifyError::BadBox { .. })));
+        assert!(matches!(Problem::new(&sim, &signal, &[0], -0.1, 0.5), Err(IdentifyError::BadBox { .. })));
+        assert!(matches!(Problem::new(&sim, &signal, &[], 0.2, 0.5), Err(IdentifyError::BadFaults)));
+        assert!(matches!(Problem::new(&sim, &signal, &[9], 0.2, 0.5), Err(IdentifyError::BadFaults)));
+        assert!(matches!(Problem::new(&sim, &signal[..50], &[0], 0.2, 0.5), Err(IdentifyError::WrongLength { got: 50, .. })));
+        let problem = Problem::new(&sim, &signal, &[0], 0.25, 0.75).unwrap();
+        let bad = DeParams { population: 2, ..DeParams::default() };
+        assert!(differential_evolution(&problem, &bad, &Budget::default(), 0).is_err());
+    }
+
+    #[test]
+    fn spd_solver_solves_and_refuses_indefinite() {
+        let a = [4.0, 2.0, 2.0, 3.0];
+        let x = solve_spd(&a, &[2.0, 1.0], 2).unwrap();
+        assert!((4.0 * x[0] + 2.0 * x[1] - 2.0).abs() < 1e-12 && (2.0 * x[0] + 3.0 * x[1] - 1.0).abs() < 1e-12);
+        assert!(solve_spd(&[1.0, 2.0, 2.0, 1.0], &[1.0, 1.0], 2).is_none());
+    }
+}
