@@ -20,7 +20,12 @@ pub struct Dataset {
 impl Dataset {
     /// Builds a dataset, checking lengths (`inputs.len() == n·n_inputs`,
     /// `targets.len() == n·n_outputs`, the same `n ≥ 1`) and finiteness.
-    pub fn new(inputs: Vec<f64>, targets: Vec<f64>, n_inputs: usize, n_outputs: usize) -> Result<Self> {
+    pub fn new(
+        inputs: Vec<f64>,
+        targets: Vec<f64>,
+        n_inputs: usize,
+        n_outputs: usize,
+    ) -> Result<Self> {
         if n_inputs == 0 {
             return Err(invalid("n_inputs", n_inputs, "at least 1"));
         }
@@ -131,7 +136,11 @@ pub struct Split {
 /// (stream 1). `val_fraction` must lie in [0, 0.5].
 pub fn split(n_samples: usize, val_fraction: f64, seed: u64) -> Result<Split> {
     if !(0.0..=0.5).contains(&val_fraction) {
-        return Err(invalid("val_fraction", val_fraction, "a fraction in [0, 0.5]"));
+        return Err(invalid(
+            "val_fraction",
+            val_fraction,
+            "a fraction in [0, 0.5]",
+        ));
     }
     if n_samples == 0 {
         return Err(invalid("n_samples", n_samples, "at least 1"));

@@ -106,7 +106,11 @@ pub(crate) fn json_err(path: impl Into<PathBuf>) -> impl FnOnce(serde_json::Erro
     move |source| NnError::Json { path, source }
 }
 
-pub(crate) fn invalid(name: &'static str, value: impl std::fmt::Display, expected: &'static str) -> NnError {
+pub(crate) fn invalid(
+    name: &'static str,
+    value: impl std::fmt::Display,
+    expected: &'static str,
+) -> NnError {
     NnError::InvalidParam {
         name,
         value: value.to_string(),

@@ -34,6 +34,9 @@ pub enum JtjForm {
     Structured,
     /// One Jacobian row per (sample, output), accumulated by SYRK over chunks.
     Textbook,
+    /// The structured form with the hidden–hidden SYRK of each chunk in f32, accumulated into
+    /// f64 (faster; JᵀJ relative error ~1e-6, gradient and errors stay f64).
+    StructuredMixed,
 }
 
 fn cm(s: &[f64], nrows: usize, ncols: usize) -> MatRef<'_, f64> {
@@ -81,7 +84,6 @@ impl Rows<'_> {
 /// Per-chunk buffers, column-major, sized once for `cap` samples.
 #[derive(Debug, Default)]
 struct ChunkBuf {
-    cap: usize,
     xt: Vec<f64>,
     ht: Vec<f64>,
     y: Vec<f64>,
@@ -92,7 +94,6 @@ struct ChunkBuf {
 impl ChunkBuf {
     fn new(s: Shape, cap: usize) -> Self {
         Self {
-            cap,
             xt: vec![0.0; cap * (s.n_in + 1)],
             ht: vec![0.0; cap * (s.n_hidden + 1)],
             y: vec![0.0; cap * s.n_out],
@@ -104,7 +105,19 @@ impl ChunkBuf {
     /// Loads rows `[k0, k0 + c)` of the selection, runs the forward pass, leaves
     /// `ht = [tanh(X̃ W1augᵀ), 1]` and `y = errors (output − target)` (or outputs when
     /// `targets == false`). Returns the sum of squared errors.
-    fn forward(&mut self, s: Shape, p: &[f64], data: &Dataset, rows: Rows<'_>, k0: usize, c: usize, targets: bool, par: Par) -> f64 {
+    // Internal hot-path helper: the arguments are the chunk's coordinates, not a config.
+    #[allow(clippy::too_many_arguments)]
+    fn forward(
+        &mut self,
+        s: Shape,
+        p: &[f64],
+        data: &Dataset,
+        rows: Rows<'_>,
+        k0: usize,
+        c: usize,
+        targets: bool,
+        par: Par,
+    ) -> f64 {
         let (n_in, n, k) = (s.n_in, s.n_hidden, s.n_out);
         for i in 0..n_in {
             let col = &mut self.xt[i * c..(i + 1) * c];
@@ -123,7 +136,14 @@ impl ChunkBuf {
             *v = v.tanh();
         }
         self.ht[n * c..(n + 1) * c].fill(1.0);
-        matmul(cm_mut(&mut self.y, c, k), Accum::Replace, cm(&self.ht, c, n + 1), w2aug(s, p).transpose(), 1.0, par);
+        matmul(
+            cm_mut(&mut self.y, c, k),
+            Accum::Replace,
+            cm(&self.ht, c, n + 1),
+            w2aug(s, p).transpose(),
+            1.0,
+            par,
+        );
         if !targets {
             return 0.0;
         }
@@ -145,7 +165,14 @@ impl ChunkBuf {
             *d = 1.0 - h * h;
         }
         let w2 = w2aug(s, p).subcols(0, n);
-        matmul(cm_mut(&mut self.delta, c, n), Accum::Replace, cm(&self.y, c, s.n_out), w2, 1.0, par);
+        matmul(
+            cm_mut(&mut self.delta, c, n),
+            Accum::Replace,
+            cm(&self.y, c, s.n_out),
+            w2,
+            1.0,
+            par,
+        );
         for (g, d) in self.delta[..n * c].iter_mut().zip(&self.d[..n * c]) {
             *g *= d;
         }
@@ -155,8 +182,22 @@ impl ChunkBuf {
     /// `go` (K × (N+1), column-major).
     fn add_grad(&self, s: Shape, c: usize, gh: &mut [f64], go: &mut [f64], par: Par) {
         let (n_in, n, k) = (s.n_in, s.n_hidden, s.n_out);
-        matmul(cm_mut(gh, n, n_in + 1), Accum::Add, cm(&self.delta, c, n).transpose(), cm(&self.xt, c, n_in + 1), 1.0, par);
-        matmul(cm_mut(go, k, n + 1), Accum::Add, cm(&self.y, c, k).transpose(), cm(&self.ht, c, n + 1), 1.0, par);
+        matmul(
+            cm_mut(gh, n, n_in + 1),
+            Accum::Add,
+            cm(&self.delta, c, n).transpose(),
+            cm(&self.xt, c, n_in + 1),
+            1.0,
+            par,
+        );
+        matmul(
+            cm_mut(go, k, n + 1),
+            Accum::Add,
+            cm(&self.y, c, k).transpose(),
+            cm(&self.ht, c, n + 1),
+            1.0,
+            par,
+        );
     }
 }
 
@@ -188,7 +229,10 @@ pub(crate) fn forward_batch(s: Shape, p: &[f64], inputs: &[f64], out: &mut [f64]
         Err(_) => {
             // Non-finite inputs: fall back to the scalar path, which propagates NaN honestly.
             let mut h = vec![0.0; s.n_hidden];
-            for (x, y) in inputs.chunks_exact(s.n_in).zip(out.chunks_exact_mut(s.n_out)) {
+            for (x, y) in inputs
+                .chunks_exact(s.n_in)
+                .zip(out.chunks_exact_mut(s.n_out))
+            {
                 crate::network::forward_unchecked(s, p, x, &mut h, y);
             }
             return;
@@ -210,7 +254,14 @@ pub(crate) fn forward_batch(s: Shape, p: &[f64], inputs: &[f64], out: &mut [f64]
 }
 
 /// Sum of squared errors over the selected rows (scaled units).
-pub(crate) fn sse(s: Shape, p: &[f64], data: &Dataset, rows: Rows<'_>, chunk: usize, par: Par) -> f64 {
+pub(crate) fn sse(
+    s: Shape,
+    p: &[f64],
+    data: &Dataset,
+    rows: Rows<'_>,
+    chunk: usize,
+    par: Par,
+) -> f64 {
     let n_rows = rows.len(data);
     if n_rows == 0 {
         return 0.0;
@@ -236,7 +287,15 @@ pub(crate) fn mse(s: Shape, p: &[f64], data: &Dataset, chunk: usize, par: Par) -
 }
 
 /// Sum of squared errors and `grad = Jᵀe` (the gradient of ½·SSE) over the selected rows.
-pub(crate) fn sse_grad(s: Shape, p: &[f64], data: &Dataset, rows: Rows<'_>, chunk: usize, par: Par, grad: &mut [f64]) -> f64 {
+pub(crate) fn sse_grad(
+    s: Shape,
+    p: &[f64],
+    data: &Dataset,
+    rows: Rows<'_>,
+    chunk: usize,
+    par: Par,
+    grad: &mut [f64],
+) -> f64 {
     let n_rows = rows.len(data);
     grad.fill(0.0);
     if n_rows == 0 {
@@ -297,6 +356,8 @@ pub struct JtjWorkspace {
     gh: Vec<f64>,
     go: Vec<f64>,
     ef: Vec<f64>,
+    z32: Vec<f32>,
+    acc32: Vec<f32>,
 }
 
 impl JtjWorkspace {
@@ -308,8 +369,15 @@ impl JtjWorkspace {
         let ph = shape.n_hidden_params();
         let n1 = shape.n_hidden + 1;
         let (z, ef) = match form {
-            JtjForm::Structured => (vec![0.0; chunk * ph], Vec::new()),
-            JtjForm::Textbook => (vec![0.0; chunk * shape.n_out * p], vec![0.0; chunk * shape.n_out]),
+            JtjForm::Structured | JtjForm::StructuredMixed => (vec![0.0; chunk * ph], Vec::new()),
+            JtjForm::Textbook => (
+                vec![0.0; chunk * shape.n_out * p],
+                vec![0.0; chunk * shape.n_out],
+            ),
+        };
+        let (z32, acc32) = match form {
+            JtjForm::StructuredMixed => (vec![0.0f32; chunk * ph], vec![0.0f32; ph * ph]),
+            _ => (Vec::new(), Vec::new()),
         };
         Self {
             shape,
@@ -323,6 +391,8 @@ impl JtjWorkspace {
             gh: vec![0.0; ph],
             go: vec![0.0; shape.n_out * n1],
             ef,
+            z32,
+            acc32,
         }
     }
 
@@ -351,16 +421,16 @@ impl JtjWorkspace {
             total += self.buf.forward(s, p, data, Rows::All, k0, c, true, par);
             self.buf.backward(s, p, c, par);
             match form {
-                JtjForm::Structured => {
+                JtjForm::Structured | JtjForm::StructuredMixed => {
                     self.buf.add_grad(s, c, &mut self.gh, &mut self.go, par);
-                    flops += self.structured_chunk(c, par);
+                    flops += self.structured_chunk(c, form == JtjForm::StructuredMixed, par);
                 }
                 JtjForm::Textbook => flops += self.textbook_chunk(p, c, par),
             }
             k0 += c;
         }
         match form {
-            JtjForm::Structured => {
+            JtjForm::Structured | JtjForm::StructuredMixed => {
                 self.structured_finish(p);
                 scatter_grad(s, &self.gh, &self.go, &mut self.grad);
             }
@@ -374,38 +444,91 @@ impl JtjWorkspace {
     }
 
     /// Z = rows `d_s ⊗ x̃_s`; accumulates ZᵀZ (SYRK), ZᵀH̃ and H̃ᵀH̃.
-    fn structured_chunk(&mut self, c: usize, par: Par) -> f64 {
+    fn structured_chunk(&mut self, c: usize, mixed: bool, par: Par) -> f64 {
         let s = self.shape;
         let (n_in, n) = (s.n_in, s.n_hidden);
         let ph = s.n_hidden_params();
         let p = s.n_params();
         let buf = &self.buf;
-        self.z[..c * ph].par_chunks_mut(c * (n_in + 1)).enumerate().for_each(|(j, zj)| {
-            let dj = &buf.d[j * c..(j + 1) * c];
-            for i in 0..=n_in {
-                let xi = &buf.xt[i * c..(i + 1) * c];
-                for ((z, &d), &x) in zj[i * c..(i + 1) * c].iter_mut().zip(dj).zip(xi) {
-                    *z = d * x;
+        self.z[..c * ph]
+            .par_chunks_mut(c * (n_in + 1))
+            .enumerate()
+            .for_each(|(j, zj)| {
+                let dj = &buf.d[j * c..(j + 1) * c];
+                for i in 0..=n_in {
+                    let xi = &buf.xt[i * c..(i + 1) * c];
+                    for ((z, &d), &x) in zj[i * c..(i + 1) * c].iter_mut().zip(dj).zip(xi) {
+                        *z = d * x;
+                    }
                 }
-            }
-        });
+            });
         let z = cm(&self.z, c, ph);
-        let jtj = cm_mut(&mut self.jtj, p, p);
-        let hh_block = jtj.submatrix_mut(0, 0, ph, ph);
-        triangular::matmul(
-            hh_block,
-            BlockStructure::TriangularLower,
+        if mixed {
+            self.z32[..c * ph]
+                .par_chunks_mut(1 << 14)
+                .zip(self.z[..c * ph].par_chunks(1 << 14))
+                .for_each(|(a, b)| {
+                    for (x, y) in a.iter_mut().zip(b) {
+                        *x = *y as f32;
+                    }
+                });
+            let z32 = MatRef::from_column_major_slice(&self.z32[..c * ph], c, ph);
+            triangular::matmul(
+                MatMut::from_column_major_slice_mut(&mut self.acc32[..], ph, ph),
+                BlockStructure::TriangularLower,
+                Accum::Replace,
+                z32.transpose(),
+                BlockStructure::Rectangular,
+                z32,
+                BlockStructure::Rectangular,
+                1.0f32,
+                par,
+            );
+            let acc = &self.acc32;
+            self.jtj
+                .par_chunks_mut(p)
+                .take(ph)
+                .enumerate()
+                .for_each(|(col, cdata)| {
+                    for (v, a) in cdata[col..ph]
+                        .iter_mut()
+                        .zip(&acc[col * ph + col..(col + 1) * ph])
+                    {
+                        *v += *a as f64;
+                    }
+                });
+        } else {
+            let jtj = cm_mut(&mut self.jtj, p, p);
+            let hh_block = jtj.submatrix_mut(0, 0, ph, ph);
+            triangular::matmul(
+                hh_block,
+                BlockStructure::TriangularLower,
+                Accum::Add,
+                z.transpose(),
+                BlockStructure::Rectangular,
+                z,
+                BlockStructure::Rectangular,
+                1.0,
+                par,
+            );
+        }
+        let ht = cm(&buf.ht, c, n + 1);
+        matmul(
+            cm_mut(&mut self.cross, ph, n + 1),
             Accum::Add,
             z.transpose(),
-            BlockStructure::Rectangular,
-            z,
-            BlockStructure::Rectangular,
+            ht,
             1.0,
             par,
         );
-        let ht = cm(&buf.ht, c, n + 1);
-        matmul(cm_mut(&mut self.cross, ph, n + 1), Accum::Add, z.transpose(), ht, 1.0, par);
-        matmul(cm_mut(&mut self.hh, n + 1, n + 1), Accum::Add, ht.transpose(), ht, 1.0, par);
+        matmul(
+            cm_mut(&mut self.hh, n + 1, n + 1),
+            Accum::Add,
+            ht.transpose(),
+            ht,
+            1.0,
+            par,
+        );
         let (c, ph, n1) = (c as f64, ph as f64, (n + 1) as f64);
         c * ph * (ph + 1.0) + 2.0 * c * ph * n1 + 2.0 * c * n1 * n1
     }
@@ -426,27 +549,30 @@ impl JtjWorkspace {
         }
         let cross = &self.cross;
         let hh = &self.hh;
-        self.jtj.par_chunks_mut(p).enumerate().for_each(|(col, cdata)| {
-            if col < ph {
-                let jc = col / (n_in + 1);
-                for (r, v) in cdata.iter_mut().enumerate().take(ph).skip(col) {
-                    *v *= a[(r / (n_in + 1)) * n + jc];
-                }
-                for o in 0..k {
-                    let f = w2(o, jc);
-                    for jj in 0..=n {
-                        cdata[ph + o * (n + 1) + jj] = f * cross[jj * ph + col];
+        self.jtj
+            .par_chunks_mut(p)
+            .enumerate()
+            .for_each(|(col, cdata)| {
+                if col < ph {
+                    let jc = col / (n_in + 1);
+                    for (r, v) in cdata.iter_mut().enumerate().take(ph).skip(col) {
+                        *v *= a[(r / (n_in + 1)) * n + jc];
+                    }
+                    for o in 0..k {
+                        let f = w2(o, jc);
+                        for jj in 0..=n {
+                            cdata[ph + o * (n + 1) + jj] = f * cross[jj * ph + col];
+                        }
+                    }
+                } else {
+                    let q = col - ph;
+                    let (o, b) = (q / (n + 1), q % (n + 1));
+                    let base = ph + o * (n + 1);
+                    for a_ in b..=n {
+                        cdata[base + a_] = hh[b * (n + 1) + a_];
                     }
                 }
-            } else {
-                let q = col - ph;
-                let (o, b) = (q / (n + 1), q % (n + 1));
-                let base = ph + o * (n + 1);
-                for a_ in b..=n {
-                    cdata[base + a_] = hh[b * (n + 1) + a_];
-                }
-            }
-        });
+            });
     }
 
     /// Builds this chunk's Jacobian rows (sample-major, output-minor) and accumulates JᵀJ, Jᵀe.
@@ -457,27 +583,30 @@ impl JtjWorkspace {
         let p = s.n_params();
         let m = c * k;
         let buf = &self.buf;
-        self.z[..m * p].par_chunks_mut(m).enumerate().for_each(|(col, jc)| {
-            if col < ph {
-                let (j, i) = (col / (n_in + 1), col % (n_in + 1));
-                let dj = &buf.d[j * c..(j + 1) * c];
-                let xi = &buf.xt[i * c..(i + 1) * c];
-                for r in 0..c {
-                    let dx = dj[r] * xi[r];
-                    for o in 0..k {
-                        jc[r * k + o] = params[ph + o * (n + 1) + j] * dx;
+        self.z[..m * p]
+            .par_chunks_mut(m)
+            .enumerate()
+            .for_each(|(col, jc)| {
+                if col < ph {
+                    let (j, i) = (col / (n_in + 1), col % (n_in + 1));
+                    let dj = &buf.d[j * c..(j + 1) * c];
+                    let xi = &buf.xt[i * c..(i + 1) * c];
+                    for r in 0..c {
+                        let dx = dj[r] * xi[r];
+                        for o in 0..k {
+                            jc[r * k + o] = params[ph + o * (n + 1) + j] * dx;
+                        }
+                    }
+                } else {
+                    let q = col - ph;
+                    let (oc, jj) = (q / (n + 1), q % (n + 1));
+                    let hj = &buf.ht[jj * c..(jj + 1) * c];
+                    jc.fill(0.0);
+                    for r in 0..c {
+                        jc[r * k + oc] = hj[r];
                     }
                 }
-            } else {
-                let q = col - ph;
-                let (oc, jj) = (q / (n + 1), q % (n + 1));
-                let hj = &buf.ht[jj * c..(jj + 1) * c];
-                jc.fill(0.0);
-                for r in 0..c {
-                    jc[r * k + oc] = hj[r];
-                }
-            }
-        });
+            });
         for r in 0..c {
             for o in 0..k {
                 self.ef[r * k + o] = buf.y[o * c + r];
@@ -495,8 +624,14 @@ impl JtjWorkspace {
             1.0,
             par,
         );
-        matmul(cm_mut(&mut self.grad, p, 1), Accum::Add, jm.transpose(), cm(&self.ef, m, 1), 1.0, par);
+        matmul(
+            cm_mut(&mut self.grad, p, 1),
+            Accum::Add,
+            jm.transpose(),
+            cm(&self.ef, m, 1),
+            1.0,
+            par,
+        );
         (m as f64) * (p as f64) * (p as f64 + 1.0) + 2.0 * m as f64 * p as f64
     }
-
 }

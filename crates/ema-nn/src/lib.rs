@@ -1,14 +1,37 @@
-pub fn add(left: u64, right: u64) -> u64 {
-    left + right
-}
+//! `ema-nn`: the shallow network of the EMA prognostics paper and its trainers.
+//!
+//! - [`Network`]: `f(x) = b2 + W2·tanh(b1 + W1·x)` in f64, on `mapminmax`-scaled data
+//!   ([`MinMaxScaler`]), Nguyen–Widrow initialised.
+//! - [`train()`]: `fitnet`-style training (seeded 95/5 split, scaling, initialisation) driven by
+//!   one shared loop ([`train::run_loop`]) for Levenberg–Marquardt ([`train::Lm`], faithful to
+//!   MATLAB `trainlm`, with the structured JᵀJ), Adam and L-BFGS; per-epoch JSON-lines logs,
+//!   atomic checkpoints and resume.
+//! - [`Model`]: weights in safetensors + `model.json` sidecar, verified on load; [`predict`].
+//! - [`bench::lm_epoch_bench`]: one LM epoch timed with the structured and the textbook JᵀJ.
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+pub mod bench;
+pub mod data;
+pub mod error;
+pub mod kernels;
+pub mod model;
+pub mod network;
+pub mod scaler;
+pub mod train;
 
-    #[test]
-    fn it_works() {
-        let result = add(2, 2);
-        assert_eq!(result, 4);
-    }
-}
+pub use data::{Dataset, Split, split};
+pub use error::{NnError, Result};
+pub use kernels::{JtjForm, JtjStats, JtjWorkspace};
+pub use model::{Model, ModelMeta, PredictScratch, TrainingInfo, predict};
+pub use network::{Network, Shape};
+pub use scaler::MinMaxScaler;
+pub use train::{
+    AdamParams, EpochRecord, HistorySummary, LbfgsParams, LmParams, LrSchedule, Method, RunOptions,
+    StopReason, TrainConfig, TrainOutput, train,
+};
+
+/// ChaCha8 stream of the weight initialisation.
+pub(crate) const STREAM_INIT: u64 = 0;
+/// ChaCha8 stream of the train/validation split.
+pub(crate) const STREAM_SPLIT: u64 = 1;
+/// First ChaCha8 stream of per-epoch sampling (stream = base + epoch).
+pub(crate) const STREAM_EPOCH_BASE: u64 = 1 << 32;

@@ -123,7 +123,12 @@ impl Model {
     }
 
     /// Predicts k (original units) for one raw signal; allocation-free.
-    pub fn predict_into(&self, signal: &[f64], scratch: &mut PredictScratch, out: &mut [f64]) -> Result<()> {
+    pub fn predict_into(
+        &self,
+        signal: &[f64],
+        scratch: &mut PredictScratch,
+        out: &mut [f64],
+    ) -> Result<()> {
         let s = self.network.shape();
         for (what, got, expected) in [
             ("signal", signal.len(), s.n_in),
@@ -141,7 +146,13 @@ impl Model {
             }
         }
         self.input_scaler.transform_into(signal, &mut scratch.x);
-        forward_unchecked(s, self.network.params(), &scratch.x, &mut scratch.h, &mut scratch.y);
+        forward_unchecked(
+            s,
+            self.network.params(),
+            &scratch.x,
+            &mut scratch.h,
+            &mut scratch.y,
+        );
         self.target_scaler.inverse_into(&scratch.y, out);
         Ok(())
     }
@@ -181,9 +192,11 @@ impl Model {
         ];
         let mut views = Vec::new();
         for (name, bytes, shape) in &tensors {
-            let v = TensorView::new(Dtype::F64, shape.clone(), bytes).map_err(|e| NnError::CorruptModel {
-                path: WEIGHTS_FILE.into(),
-                reason: e.to_string(),
+            let v = TensorView::new(Dtype::F64, shape.clone(), bytes).map_err(|e| {
+                NnError::CorruptModel {
+                    path: WEIGHTS_FILE.into(),
+                    reason: e.to_string(),
+                }
             })?;
             views.push((name.to_string(), v));
         }
@@ -231,15 +244,22 @@ impl Model {
     pub fn load(dir: &Path) -> Result<Self> {
         let json_path = dir.join(SIDECAR_FILE);
         let json = std::fs::read(&json_path).map_err(io_err(&json_path))?;
-        let value: serde_json::Value = serde_json::from_slice(&json).map_err(json_err(&json_path))?;
+        let value: serde_json::Value =
+            serde_json::from_slice(&json).map_err(json_err(&json_path))?;
         let corrupt = |path: &Path, reason: String| NnError::CorruptModel {
             path: path.to_path_buf(),
             reason,
         };
         if value.get("format").and_then(|f| f.as_str()) != Some(MODEL_FORMAT) {
-            return Err(corrupt(&json_path, format!("`format` is not \"{MODEL_FORMAT}\"")));
+            return Err(corrupt(
+                &json_path,
+                format!("`format` is not \"{MODEL_FORMAT}\""),
+            ));
         }
-        let version = value.get("format_version").and_then(|v| v.as_u64()).unwrap_or(0);
+        let version = value
+            .get("format_version")
+            .and_then(|v| v.as_u64())
+            .unwrap_or(0);
         if version != MODEL_FORMAT_VERSION as u64 {
             return Err(NnError::UnsupportedFormat {
                 path: json_path,
@@ -249,10 +269,19 @@ impl Model {
         }
         let sc: Sidecar = serde_json::from_value(value).map_err(json_err(&json_path))?;
         if sc.hidden_activation != "tanh" || sc.output_activation != "linear" {
-            return Err(corrupt(&json_path, "activations must be tanh / linear".into()));
+            return Err(corrupt(
+                &json_path,
+                "activations must be tanh / linear".into(),
+            ));
         }
         if sc.weights_file.contains(['/', '\\']) || sc.weights_file.starts_with('.') {
-            return Err(corrupt(&json_path, format!("`weights_file` {:?} is not a plain file name", sc.weights_file)));
+            return Err(corrupt(
+                &json_path,
+                format!(
+                    "`weights_file` {:?} is not a plain file name",
+                    sc.weights_file
+                ),
+            ));
         }
         let wpath = dir.join(&sc.weights_file);
         let bytes = std::fs::read(&wpath).map_err(io_err(&wpath))?;
@@ -267,12 +296,23 @@ impl Model {
         let st = SafeTensors::deserialize(&bytes).map_err(|e| corrupt(&wpath, e.to_string()))?;
         let shape = Shape::new(sc.n_inputs, sc.n_hidden, sc.n_outputs)?;
         let read = |name: &str, dims: Vec<usize>| -> Result<Vec<f64>> {
-            let t = st.tensor(name).map_err(|e| corrupt(&wpath, e.to_string()))?;
+            let t = st
+                .tensor(name)
+                .map_err(|e| corrupt(&wpath, e.to_string()))?;
             if t.dtype() != Dtype::F64 {
-                return Err(corrupt(&wpath, format!("tensor `{name}` has dtype {:?}, expected F64", t.dtype())));
+                return Err(corrupt(
+                    &wpath,
+                    format!("tensor `{name}` has dtype {:?}, expected F64", t.dtype()),
+                ));
             }
             if t.shape() != dims.as_slice() {
-                return Err(corrupt(&wpath, format!("tensor `{name}` has shape {:?}, expected {dims:?}", t.shape())));
+                return Err(corrupt(
+                    &wpath,
+                    format!(
+                        "tensor `{name}` has shape {:?}, expected {dims:?}",
+                        t.shape()
+                    ),
+                ));
             }
             Ok(t.data()
                 .chunks_exact(8)
@@ -280,7 +320,10 @@ impl Model {
                 .collect())
         };
         if st.len() != 4 {
-            return Err(corrupt(&wpath, format!("{} tensors, expected 4 (w1, b1, w2, b2)", st.len())));
+            return Err(corrupt(
+                &wpath,
+                format!("{} tensors, expected 4 (w1, b1, w2, b2)", st.len()),
+            ));
         }
         let w1 = read("w1", vec![shape.n_hidden, shape.n_in])?;
         let b1 = read("b1", vec![shape.n_hidden])?;
@@ -295,7 +338,9 @@ impl Model {
             data_identity: sc.data_identity,
             training: sc.training,
         };
-        model.validate().map_err(|e| corrupt(&json_path, e.to_string()))?;
+        model
+            .validate()
+            .map_err(|e| corrupt(&json_path, e.to_string()))?;
         Ok(model)
     }
 }

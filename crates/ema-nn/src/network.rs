@@ -87,7 +87,7 @@ impl Network {
         let mag = 2.0 * 0.7 * (n as f64).powf(1.0 / n_in as f64);
         for j in 0..n {
             let row = &mut params[j * (n_in + 1)..(j + 1) * (n_in + 1)];
-            let mut norm2 = 0.0;
+            let mut norm2: f64 = 0.0;
             for w in row[..n_in].iter_mut() {
                 *w = rng.random_range(-1.0..=1.0);
                 norm2 += *w * *w;
@@ -173,7 +173,13 @@ impl Network {
     }
 
     /// Assembles a network from separate row-major `W1 (N × n_in)`, `b1`, `W2 (K × N)`, `b2`.
-    pub fn from_layers(shape: Shape, w1: &[f64], b1: &[f64], w2: &[f64], b2: &[f64]) -> Result<Self> {
+    pub fn from_layers(
+        shape: Shape,
+        w1: &[f64],
+        b1: &[f64],
+        w2: &[f64],
+        b2: &[f64],
+    ) -> Result<Self> {
         let s = Shape::new(shape.n_in, shape.n_hidden, shape.n_out)?;
         for (what, got, expected) in [
             ("w1", w1.len(), s.n_hidden * s.n_in),
@@ -235,7 +241,13 @@ impl Network {
         }
         let n = inputs.len() / s.n_in;
         let mut out = vec![0.0; n * s.n_out];
-        crate::kernels::forward_batch(s, &self.params, inputs, &mut out, crate::kernels::par(threads));
+        crate::kernels::forward_batch(
+            s,
+            &self.params,
+            inputs,
+            &mut out,
+            crate::kernels::par(threads),
+        );
         Ok(out)
     }
 }
@@ -263,7 +275,13 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 /// Single-sample forward on the flat layout; buffers must have the right lengths.
 #[inline]
-pub(crate) fn forward_unchecked(s: Shape, params: &[f64], x: &[f64], hidden: &mut [f64], out: &mut [f64]) {
+pub(crate) fn forward_unchecked(
+    s: Shape,
+    params: &[f64],
+    x: &[f64],
+    hidden: &mut [f64],
+    out: &mut [f64],
+) {
     let stride = s.n_in + 1;
     for (j, h) in hidden.iter_mut().enumerate() {
         let row = &params[j * stride..(j + 1) * stride];

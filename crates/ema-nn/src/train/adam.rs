@@ -32,7 +32,10 @@ pub struct Adam {
 impl Adam {
     /// A trainer with these (already validated) hyperparameters.
     pub fn new(params: AdamParams) -> Self {
-        Self { params, grad: Vec::new() }
+        Self {
+            params,
+            grad: Vec::new(),
+        }
     }
 }
 
@@ -51,7 +54,12 @@ impl Trainer for Adam {
         })
     }
 
-    fn next_epoch(&mut self, ctx: &EpochContext<'_>, params: &mut [f64], st: &mut AdamState) -> Result<EpochOutcome> {
+    fn next_epoch(
+        &mut self,
+        ctx: &EpochContext<'_>,
+        params: &mut [f64],
+        st: &mut AdamState,
+    ) -> Result<EpochOutcome> {
         let hp = &self.params;
         let n = ctx.train.n_samples();
         let k = ctx.shape.n_out as f64;
@@ -62,19 +70,40 @@ impl Trainer for Adam {
         order.shuffle(&mut rng);
         let lr = hp.schedule.rate(hp.lr, ctx.epoch, ctx.max_epochs);
         for batch in order.chunks(hp.batch_size) {
-            sse_grad(ctx.shape, params, ctx.train, Rows::Index(batch), ctx.chunk, ctx.par, &mut self.grad);
+            sse_grad(
+                ctx.shape,
+                params,
+                ctx.train,
+                Rows::Index(batch),
+                ctx.chunk,
+                ctx.par,
+                &mut self.grad,
+            );
             let scale = 2.0 / (batch.len() as f64 * k);
             st.t += 1;
             let b1t = 1.0 - hp.beta1.powi(st.t.min(i32::MAX as u64) as i32);
             let b2t = 1.0 - hp.beta2.powi(st.t.min(i32::MAX as u64) as i32);
-            for (((x, g), m), v) in params.iter_mut().zip(&self.grad).zip(st.m.iter_mut()).zip(st.v.iter_mut()) {
+            for (((x, g), m), v) in params
+                .iter_mut()
+                .zip(&self.grad)
+                .zip(st.m.iter_mut())
+                .zip(st.v.iter_mut())
+            {
                 let g = g * scale;
                 *m = hp.beta1 * *m + (1.0 - hp.beta1) * g;
                 *v = hp.beta2 * *v + (1.0 - hp.beta2) * g * g;
                 *x -= lr * (*m / b1t) / ((*v / b2t).sqrt() + hp.eps);
             }
         }
-        let sse = sse_grad(ctx.shape, params, ctx.train, Rows::All, ctx.chunk, ctx.par, &mut self.grad);
+        let sse = sse_grad(
+            ctx.shape,
+            params,
+            ctx.train,
+            Rows::All,
+            ctx.chunk,
+            ctx.par,
+            &mut self.grad,
+        );
         let m = n as f64 * k;
         let gnorm = 2.0 * self.grad.iter().map(|g| g * g).sum::<f64>().sqrt() / m;
         Ok(EpochOutcome {

@@ -131,7 +131,8 @@ impl LrSchedule {
                 } else {
                     1.0
                 };
-                final_lr + 0.5 * (base - final_lr) * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+                final_lr
+                    + 0.5 * (base - final_lr) * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
             }
         }
     }
@@ -222,7 +223,11 @@ impl TrainConfig {
             return Err(invalid("hidden", self.hidden, "at least 1"));
         }
         if !(0.0..=0.5).contains(&self.val_fraction) {
-            return Err(invalid("val_fraction", self.val_fraction, "a fraction in [0, 0.5]"));
+            return Err(invalid(
+                "val_fraction",
+                self.val_fraction,
+                "a fraction in [0, 0.5]",
+            ));
         }
         if self.max_epochs == 0 {
             return Err(invalid("max_epochs", self.max_epochs, "at least 1"));
@@ -276,7 +281,11 @@ impl TrainConfig {
                     }
                     LrSchedule::Cosine { final_lr } => {
                         if !(final_lr >= 0.0 && final_lr <= p.lr) {
-                            return Err(invalid("schedule.final_lr", final_lr, "a rate in [0, lr]"));
+                            return Err(invalid(
+                                "schedule.final_lr",
+                                final_lr,
+                                "a rate in [0, lr]",
+                            ));
                         }
                     }
                 }

@@ -68,7 +68,12 @@ impl Trainer for Lbfgs {
         })
     }
 
-    fn next_epoch(&mut self, ctx: &EpochContext<'_>, params: &mut [f64], st: &mut LbfgsState) -> Result<EpochOutcome> {
+    fn next_epoch(
+        &mut self,
+        ctx: &EpochContext<'_>,
+        params: &mut [f64],
+        st: &mut LbfgsState,
+    ) -> Result<EpochOutcome> {
         let hp = &self.params;
         let gnorm = dotp(&st.g, &st.g).sqrt();
         let mut out = EpochOutcome {
@@ -114,7 +119,7 @@ impl Trainer for Lbfgs {
             }
             let d: Vec<f64> = q.iter().map(|v| -v).collect();
             let slope = dotp(&st.g, &d);
-            if !(slope < 0.0) {
+            if slope >= 0.0 || slope.is_nan() {
                 // Not a descent direction: drop the history and fall back to steepest descent.
                 st.s.clear();
                 st.y.clear();
@@ -130,7 +135,11 @@ impl Trainer for Lbfgs {
                 }
                 let f2 = eval(ctx, &trial, &mut g2);
                 if f2.is_finite() && f2 <= st.f + hp.c1 * step * slope {
-                    let s: Vec<f64> = trial.iter().zip(params.iter()).map(|(a, b)| a - b).collect();
+                    let s: Vec<f64> = trial
+                        .iter()
+                        .zip(params.iter())
+                        .map(|(a, b)| a - b)
+                        .collect();
                     let y: Vec<f64> = g2.iter().zip(&st.g).map(|(a, b)| a - b).collect();
                     let sy = dotp(&s, &y);
                     if sy > 1e-12 * dotp(&s, &s).sqrt() * dotp(&y, &y).sqrt() {

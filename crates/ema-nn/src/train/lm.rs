@@ -22,7 +22,6 @@ pub struct LmState {
 /// solves `(JᵀJ + mu·I)·δ = −Jᵀe` by Cholesky, accepting the first δ that lowers the training
 /// MSE (mu ·= mu_dec) and otherwise raising mu ·= mu_inc and re-solving from the same JᵀJ; a
 /// failed factorisation counts as a failed step.
-#[derive(Debug)]
 pub struct Lm {
     params: LmParams,
     ws: Option<JtjWorkspace>,
@@ -33,6 +32,16 @@ pub struct Lm {
     pub last_jtj: Option<JtjStats>,
     /// Number of mu trials (Cholesky solves) in the last epoch.
     pub last_trials: usize,
+}
+
+impl std::fmt::Debug for Lm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Lm")
+            .field("params", &self.params)
+            .field("last_jtj", &self.last_jtj)
+            .field("last_trials", &self.last_trials)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Lm {
@@ -61,22 +70,33 @@ impl Trainer for Lm {
         Ok(LmState { mu: self.params.mu })
     }
 
-    fn next_epoch(&mut self, ctx: &EpochContext<'_>, params: &mut [f64], state: &mut LmState) -> Result<EpochOutcome> {
+    fn next_epoch(
+        &mut self,
+        ctx: &EpochContext<'_>,
+        params: &mut [f64],
+        state: &mut LmState,
+    ) -> Result<EpochOutcome> {
         let s = ctx.shape;
         let p = s.n_params();
         let form = self.params.jtj;
         let chunk = match form {
-            crate::kernels::JtjForm::Structured => ctx.chunk,
             crate::kernels::JtjForm::Textbook => (ctx.chunk / s.n_out).max(1),
+            _ => ctx.chunk,
         };
-        let ws = self.ws.get_or_insert_with(|| JtjWorkspace::new(s, form, chunk));
+        let ws = self
+            .ws
+            .get_or_insert_with(|| JtjWorkspace::new(s, form, chunk));
         if self.work.len() != p * p {
             self.work = vec![0.0; p * p];
             self.trial = vec![0.0; p];
         }
-        let stack = self
-            .stack
-            .get_or_insert_with(|| MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(p, ctx.par, Default::default())));
+        let stack = self.stack.get_or_insert_with(|| {
+            MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
+                p,
+                ctx.par,
+                Default::default(),
+            ))
+        });
         let stats = ws.build(form, params, ctx.train, ctx.par);
         self.last_jtj = Some(stats);
         let m = (ctx.train.n_samples() * s.n_out) as f64;
@@ -100,10 +120,14 @@ impl Trainer for Lm {
             self.last_trials += 1;
             let mu = state.mu;
             // Lower triangle of JᵀJ + mu·I into the factorisation buffer.
-            self.work.par_chunks_mut(p).zip(ws.jtj.par_chunks(p)).enumerate().for_each(|(c, (w, j))| {
-                w[c..].copy_from_slice(&j[c..]);
-                w[c] += mu;
-            });
+            self.work
+                .par_chunks_mut(p)
+                .zip(ws.jtj.par_chunks(p))
+                .enumerate()
+                .for_each(|(c, (w, j))| {
+                    w[c..].copy_from_slice(&j[c..]);
+                    w[c] += mu;
+                });
             let mut a = MatMut::from_column_major_slice_mut(&mut self.work, p, p);
             let factored = llt::factor::cholesky_in_place(
                 a.as_mut(),

@@ -100,7 +100,12 @@ pub trait Trainer {
     /// The state before the first epoch, at parameters `params`.
     fn init(&mut self, ctx: &EpochContext<'_>, params: &[f64]) -> Result<Self::State>;
     /// Runs one epoch, updating `params` and `state`.
-    fn next_epoch(&mut self, ctx: &EpochContext<'_>, params: &mut [f64], state: &mut Self::State) -> Result<EpochOutcome>;
+    fn next_epoch(
+        &mut self,
+        ctx: &EpochContext<'_>,
+        params: &mut [f64],
+        state: &mut Self::State,
+    ) -> Result<EpochOutcome>;
 }
 
 /// One line of the training log (JSON lines), also passed to the observer.
@@ -208,8 +213,14 @@ struct Checkpoint<S> {
 
 /// Writes `bytes` to `path` atomically: temp file in the same folder → fsync → rename.
 pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     {
         let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
@@ -300,14 +311,21 @@ pub fn run_loop<T: Trainer>(
                 reason,
             };
             if c.method != trainer.name() {
-                return Err(mismatch(format!("method `{}`, this run uses `{}`", c.method, trainer.name())));
+                return Err(mismatch(format!(
+                    "method `{}`, this run uses `{}`",
+                    c.method,
+                    trainer.name()
+                )));
             }
             if c.fingerprint != fingerprint {
                 return Err(mismatch("configuration or training data differ".into()));
             }
             let p = shape.n_params();
             if c.params.len() != p || c.best_params.len() != p {
-                return Err(mismatch(format!("parameter count {}, expected {p}", c.params.len())));
+                return Err(mismatch(format!(
+                    "parameter count {}, expected {p}",
+                    c.params.len()
+                )));
             }
             Some(c)
         }
@@ -335,7 +353,12 @@ pub fn run_loop<T: Trainer>(
                     text.push('\n');
                 }
                 atomic_write(path, text.as_bytes())?;
-                Some(OpenOptions::new().append(true).open(path).map_err(io_err(path))?)
+                Some(
+                    OpenOptions::new()
+                        .append(true)
+                        .open(path)
+                        .map_err(io_err(path))?,
+                )
             } else {
                 Some(File::create(path).map_err(io_err(path))?)
             }
@@ -343,8 +366,26 @@ pub fn run_loop<T: Trainer>(
         None => None,
     };
 
-    let (mut params, mut state, mut best_params, mut best_val, mut best_epoch, mut val_fail, start, elapsed0) = match ckpt {
-        Some(c) => (c.params, c.trainer, c.best_params, c.best_val, c.best_epoch, c.val_fail, c.epoch, c.elapsed_s),
+    let (
+        mut params,
+        mut state,
+        mut best_params,
+        mut best_val,
+        mut best_epoch,
+        mut val_fail,
+        start,
+        elapsed0,
+    ) = match ckpt {
+        Some(c) => (
+            c.params,
+            c.trainer,
+            c.best_params,
+            c.best_val,
+            c.best_epoch,
+            c.val_fail,
+            c.epoch,
+            c.elapsed_s,
+        ),
         None => {
             let params = setup.init_params.to_vec();
             if params.len() != shape.n_params() {
@@ -364,6 +405,11 @@ pub fn run_loop<T: Trainer>(
     let mut epochs_done = start;
     let mut stop = StopReason::MaxEpochs;
     for epoch in start..cfg.max_epochs {
+        if val_fail >= cfg.max_fail {
+            // Resumed from a run that had already stopped on validation.
+            stop = StopReason::ValidationFail;
+            break;
+        }
         if let Some(limit) = cfg.time_limit_s {
             if elapsed0 + t_start.elapsed().as_secs_f64() >= limit {
                 stop = StopReason::TimeLimit;
@@ -495,10 +541,19 @@ pub fn train(
         if d.n_samples() == 0 {
             return Ok(d.clone());
         }
-        Dataset::new(in_scaler.transform(d.inputs()), out_scaler.transform(d.targets()), d.n_inputs(), d.n_outputs())
+        Dataset::new(
+            in_scaler.transform(d.inputs()),
+            out_scaler.transform(d.targets()),
+            d.n_inputs(),
+            d.n_outputs(),
+        )
     };
     let train_set = scale(&train_raw)?;
-    let val_set = if val_raw.n_samples() > 0 { Some(scale(&val_raw)?) } else { None };
+    let val_set = if val_raw.n_samples() > 0 {
+        Some(scale(&val_raw)?)
+    } else {
+        None
+    };
     let init = Network::nguyen_widrow(shape, config.seed)?;
     let fp = data.fingerprint();
     let setup = LoopSetup {

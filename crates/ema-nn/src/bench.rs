@@ -1,0 +1,209 @@
+//! Benchmark of one Levenberg–Marquardt epoch, structured vs textbook JᵀJ.
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::data::Dataset;
+use crate::error::{Result, invalid};
+use crate::kernels::{JtjForm, par};
+use crate::network::{Network, Shape};
+use crate::train::{EpochContext, Lm, LmParams, Trainer};
+
+/// Sizes of the benchmark (defaults: the paper's simple case at N = 80).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BenchConfig {
+    /// Training samples (6,125).
+    pub n_samples: usize,
+    /// Inputs per sample (100).
+    pub n_inputs: usize,
+    /// Outputs (5).
+    pub n_outputs: usize,
+    /// Hidden neurons (80).
+    pub hidden: usize,
+    /// Threads (0 = all).
+    pub threads: usize,
+    /// Samples per chunk (1024; the textbook form uses `chunk_size / n_outputs` samples, i.e. the
+    /// same number of Jacobian rows).
+    pub chunk_size: usize,
+    /// Seed of the synthetic data and the initial weights.
+    pub seed: u64,
+    /// Also time the textbook JᵀJ (slow: about K× the structured cost).
+    pub textbook: bool,
+}
+
+impl Default for BenchConfig {
+    fn default() -> Self {
+        Self {
+            n_samples: 6125,
+            n_inputs: 100,
+            n_outputs: 5,
+            hidden: 80,
+            threads: 0,
+            chunk_size: 1024,
+            seed: 0,
+            textbook: true,
+        }
+    }
+}
+
+/// Timings of one LM epoch (JᵀJ + Jᵀe build, Cholesky solve(s), trial evaluation(s)).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BenchReport {
+    /// The configuration measured.
+    pub config: BenchConfig,
+    /// Number of network parameters P.
+    pub n_params: usize,
+    /// Threads actually used by rayon.
+    pub threads: usize,
+    /// Seconds of one structured LM epoch.
+    pub structured_epoch_s: f64,
+    /// Seconds of the structured JᵀJ build within it.
+    pub structured_jtj_s: f64,
+    /// Achieved GFLOP/s of the structured JᵀJ kernel.
+    pub structured_gflops: f64,
+    /// Cholesky solves (mu trials) in the structured epoch.
+    pub structured_trials: usize,
+    /// Seconds of one structured LM epoch with the f32-SYRK variant ([`JtjForm::StructuredMixed`]).
+    pub mixed_epoch_s: f64,
+    /// Achieved GFLOP/s of the mixed-precision structured JᵀJ kernel.
+    pub mixed_gflops: f64,
+    /// Seconds of one textbook LM epoch (`None` if not run).
+    pub textbook_epoch_s: Option<f64>,
+    /// Seconds of the textbook JᵀJ build within it.
+    pub textbook_jtj_s: Option<f64>,
+    /// Achieved GFLOP/s of the textbook JᵀJ kernel.
+    pub textbook_gflops: Option<f64>,
+    /// Cholesky solves in the textbook epoch.
+    pub textbook_trials: Option<usize>,
+    /// `textbook_epoch_s / structured_epoch_s`.
+    pub epoch_speedup: Option<f64>,
+    /// Largest |difference| between the parameters after the structured and the textbook epoch.
+    pub max_param_diff: Option<f64>,
+}
+
+/// Synthetic regression data with `n_inputs` inputs in [-1, 1] and smooth targets
+/// (sines of random projections), seeded.
+pub fn synthetic_dataset(
+    n_samples: usize,
+    n_inputs: usize,
+    n_outputs: usize,
+    seed: u64,
+) -> Result<Dataset> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let proj: Vec<f64> = (0..n_outputs * n_inputs)
+        .map(|_| rng.random_range(-1.0..1.0) / (n_inputs as f64).sqrt())
+        .collect();
+    let mut x = Vec::with_capacity(n_samples * n_inputs);
+    let mut t = Vec::with_capacity(n_samples * n_outputs);
+    for _ in 0..n_samples {
+        let row: Vec<f64> = (0..n_inputs).map(|_| rng.random_range(-1.0..1.0)).collect();
+        for o in 0..n_outputs {
+            let a: f64 = row
+                .iter()
+                .zip(&proj[o * n_inputs..(o + 1) * n_inputs])
+                .map(|(a, b)| a * b)
+                .sum();
+            t.push((2.0 * a).sin());
+        }
+        x.extend(row);
+    }
+    Dataset::new(x, t, n_inputs, n_outputs)
+}
+
+/// Times one LM epoch on synthetic data with the structured and (optionally) the textbook JᵀJ,
+/// from the same initial weights.
+pub fn lm_epoch_bench(config: &BenchConfig) -> Result<BenchReport> {
+    if config.n_samples == 0 {
+        return Err(invalid("n_samples", config.n_samples, "at least 1"));
+    }
+    if config.chunk_size == 0 {
+        return Err(invalid("chunk_size", config.chunk_size, "at least 1"));
+    }
+    let shape = Shape::new(config.n_inputs, config.hidden, config.n_outputs)?;
+    let data = synthetic_dataset(
+        config.n_samples,
+        config.n_inputs,
+        config.n_outputs,
+        config.seed,
+    )?;
+    let init = Network::nguyen_widrow(shape, config.seed)?;
+    let par = par(config.threads);
+    let ctx = EpochContext {
+        shape,
+        train: &data,
+        epoch: 0,
+        max_epochs: 1,
+        seed: config.seed,
+        par,
+        chunk: config.chunk_size,
+    };
+    let run = |form: JtjForm| -> Result<(f64, f64, f64, usize, Vec<f64>)> {
+        let mut lm = Lm::new(LmParams {
+            jtj: form,
+            ..LmParams::default()
+        });
+        let mut state = lm.init(&ctx, init.params())?;
+        let mut params = init.params().to_vec();
+        let t0 = Instant::now();
+        lm.next_epoch(&ctx, &mut params, &mut state)?;
+        let epoch_s = t0.elapsed().as_secs_f64();
+        let stats = lm.last_jtj.unwrap_or(crate::kernels::JtjStats {
+            sse: 0.0,
+            flops: 0.0,
+            seconds: 0.0,
+        });
+        Ok((
+            epoch_s,
+            stats.seconds,
+            stats.gflops(),
+            lm.last_trials,
+            params,
+        ))
+    };
+    let (s_epoch, s_jtj, s_gf, s_trials, s_params) = run(JtjForm::Structured)?;
+    let (m_epoch, _, m_gf, _, _) = run(JtjForm::StructuredMixed)?;
+    let mut report = BenchReport {
+        config: config.clone(),
+        n_params: shape.n_params(),
+        threads: match par {
+            faer::Par::Seq => 1,
+            _ => rayon::current_num_threads().min(if config.threads == 0 {
+                usize::MAX
+            } else {
+                config.threads
+            }),
+        },
+        structured_epoch_s: s_epoch,
+        structured_jtj_s: s_jtj,
+        structured_gflops: s_gf,
+        structured_trials: s_trials,
+        mixed_epoch_s: m_epoch,
+        mixed_gflops: m_gf,
+        textbook_epoch_s: None,
+        textbook_jtj_s: None,
+        textbook_gflops: None,
+        textbook_trials: None,
+        epoch_speedup: None,
+        max_param_diff: None,
+    };
+    if config.textbook {
+        let (t_epoch, t_jtj, t_gf, t_trials, t_params) = run(JtjForm::Textbook)?;
+        report.textbook_epoch_s = Some(t_epoch);
+        report.textbook_jtj_s = Some(t_jtj);
+        report.textbook_gflops = Some(t_gf);
+        report.textbook_trials = Some(t_trials);
+        report.epoch_speedup = Some(t_epoch / s_epoch);
+        report.max_param_diff = Some(
+            s_params
+                .iter()
+                .zip(&t_params)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max),
+        );
+    }
+    Ok(report)
+}

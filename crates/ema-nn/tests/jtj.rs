@@ -1,0 +1,142 @@
+//! JᵀJ (structured vs textbook), the gradient, and the LM linear solve.
+
+mod common;
+
+use ema_nn::kernels::par;
+use ema_nn::{JtjForm, JtjWorkspace, Network, Shape};
+
+fn sse(net: &Network, data: &ema_nn::Dataset) -> f64 {
+    let y = net.forward_batch(data.inputs(), 1).unwrap();
+    y.iter()
+        .zip(data.targets())
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum()
+}
+
+#[test]
+fn structured_matches_textbook() {
+    for (n_in, hidden, n_out, n, chunk) in [(7, 5, 3, 53, 16), (4, 3, 1, 20, 7), (12, 6, 5, 40, 64)]
+    {
+        let data = common::random_dataset(n, n_in, n_out, 3);
+        let shape = Shape::new(n_in, hidden, n_out).unwrap();
+        let net = Network::nguyen_widrow(shape, 11).unwrap();
+        let p = shape.n_params();
+        let mut a = JtjWorkspace::new(shape, JtjForm::Structured, chunk);
+        let mut b = JtjWorkspace::new(shape, JtjForm::Textbook, chunk);
+        let sa = a.build(JtjForm::Structured, net.params(), &data, par(2));
+        let sb = b.build(JtjForm::Textbook, net.params(), &data, par(2));
+        assert!((sa.sse - sb.sse).abs() <= 1e-12 * sb.sse);
+        let mut max_diff = 0.0f64;
+        let mut max_val = 0.0f64;
+        for c in 0..p {
+            for r in c..p {
+                max_diff = max_diff.max((a.jtj[c * p + r] - b.jtj[c * p + r]).abs());
+                max_val = max_val.max(b.jtj[c * p + r].abs());
+            }
+        }
+        assert!(
+            max_diff <= 1e-10 * max_val,
+            "JᵀJ rel diff {}",
+            max_diff / max_val
+        );
+        let gmax = b.grad.iter().fold(0.0f64, |m, g| m.max(g.abs()));
+        for (x, y) in a.grad.iter().zip(&b.grad) {
+            assert!((x - y).abs() <= 1e-10 * gmax);
+        }
+        // Textbook SSE flops are K× the structured SYRK, roughly.
+        assert!(sb.flops > sa.flops);
+    }
+}
+
+#[test]
+fn structured_is_independent_of_chunking_and_threads() {
+    let data = common::random_dataset(45, 6, 2, 5);
+    let shape = Shape::new(6, 4, 2).unwrap();
+    let net = Network::nguyen_widrow(shape, 2).unwrap();
+    let mut a = JtjWorkspace::new(shape, JtjForm::Structured, 45);
+    let mut b = JtjWorkspace::new(shape, JtjForm::Structured, 4);
+    a.build(JtjForm::Structured, net.params(), &data, par(1));
+    b.build(JtjForm::Structured, net.params(), &data, par(2));
+    let m = a.jtj.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    for (x, y) in a.jtj.iter().zip(&b.jtj) {
+        assert!((x - y).abs() <= 1e-12 * m);
+    }
+}
+
+#[test]
+fn gradient_matches_finite_differences() {
+    let data = common::random_dataset(30, 5, 3, 8);
+    let shape = Shape::new(5, 4, 3).unwrap();
+    let net = Network::nguyen_widrow(shape, 4).unwrap();
+    let mut ws = JtjWorkspace::new(shape, JtjForm::Structured, 8);
+    let stats = ws.build(JtjForm::Structured, net.params(), &data, par(1));
+    assert!((stats.sse - sse(&net, &data)).abs() < 1e-12 * stats.sse);
+    let h = 1e-6;
+    for i in 0..shape.n_params() {
+        let mut p = net.params().to_vec();
+        p[i] += h;
+        let plus = sse(&Network::from_params(shape, p.clone()).unwrap(), &data);
+        p[i] -= 2.0 * h;
+        let minus = sse(&Network::from_params(shape, p).unwrap(), &data);
+        // grad = Jᵀe is the gradient of ½·SSE.
+        let fd = 0.25 * (plus - minus) / h;
+        assert!(
+            (fd - ws.grad[i]).abs() <= 1e-6 * (1.0 + fd.abs()),
+            "param {i}: fd {fd} vs {}",
+            ws.grad[i]
+        );
+    }
+}
+
+#[test]
+fn jacobian_products_match_finite_differences() {
+    // Diagonal of JᵀJ = Σ (∂y/∂θ_i)², checked against finite differences of the outputs.
+    let data = common::random_dataset(10, 3, 2, 1);
+    let shape = Shape::new(3, 3, 2).unwrap();
+    let net = Network::nguyen_widrow(shape, 9).unwrap();
+    let p = shape.n_params();
+    let mut ws = JtjWorkspace::new(shape, JtjForm::Structured, 3);
+    ws.build(JtjForm::Structured, net.params(), &data, par(1));
+    let h = 1e-6;
+    for i in 0..p {
+        let mut q = net.params().to_vec();
+        q[i] += h;
+        let yp = Network::from_params(shape, q.clone())
+            .unwrap()
+            .forward_batch(data.inputs(), 1)
+            .unwrap();
+        q[i] -= 2.0 * h;
+        let ym = Network::from_params(shape, q)
+            .unwrap()
+            .forward_batch(data.inputs(), 1)
+            .unwrap();
+        let d: f64 = yp
+            .iter()
+            .zip(&ym)
+            .map(|(a, b)| ((a - b) / (2.0 * h)).powi(2))
+            .sum();
+        assert!(
+            (d - ws.jtj[i * p + i]).abs() <= 1e-6 * (1.0 + d),
+            "diag {i}"
+        );
+    }
+}
+
+#[test]
+fn mixed_precision_structured_is_close() {
+    let data = common::random_dataset(60, 9, 3, 4);
+    let shape = Shape::new(9, 6, 3).unwrap();
+    let net = Network::nguyen_widrow(shape, 5).unwrap();
+    let p = shape.n_params();
+    let mut a = JtjWorkspace::new(shape, JtjForm::StructuredMixed, 16);
+    let mut b = JtjWorkspace::new(shape, JtjForm::Textbook, 16);
+    a.build(JtjForm::StructuredMixed, net.params(), &data, par(2));
+    b.build(JtjForm::Textbook, net.params(), &data, par(2));
+    let m = b.jtj.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    for c in 0..p {
+        for r in c..p {
+            assert!((a.jtj[c * p + r] - b.jtj[c * p + r]).abs() <= 1e-5 * m);
+        }
+    }
+    assert_eq!(a.grad.len(), b.grad.len());
+}

@@ -1,0 +1,148 @@
+//! Checkpoints, logs and resume.
+
+mod common;
+
+use std::ops::ControlFlow;
+
+use ema_nn::{
+    AdamParams, EpochRecord, LbfgsParams, LmParams, Method, ModelMeta, RunOptions, StopReason,
+    TrainConfig, train,
+};
+
+#[test]
+fn resumed_run_matches_uninterrupted_run() {
+    let data = common::latent_dataset(250, 12, 3);
+    for method in [
+        Method::Lm(LmParams::default()),
+        Method::Adam(AdamParams::default()),
+        Method::Lbfgs(LbfgsParams::default()),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let config = TrainConfig {
+            hidden: 5,
+            max_epochs: 8,
+            max_fail: 100,
+            threads: 2,
+            chunk_size: 50,
+            method,
+            ..TrainConfig::default()
+        };
+        let straight = train(
+            &config,
+            &data,
+            ModelMeta::default(),
+            &RunOptions::default(),
+            &mut |_| ControlFlow::Continue(()),
+        )
+        .unwrap();
+        let opts = RunOptions {
+            log_path: Some(dir.path().join("log.jsonl")),
+            checkpoint_path: Some(dir.path().join("ckpt.json")),
+            resume: true,
+        };
+        // First session: interrupted after epoch 3.
+        let first = train(
+            &config,
+            &data,
+            ModelMeta::default(),
+            &opts,
+            &mut |r: &EpochRecord| {
+                if r.epoch == 3 {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            },
+        )
+        .unwrap();
+        assert_eq!(first.summary.stop_reason, StopReason::Interrupted);
+        assert!(!first.resumed);
+        let second = train(&config, &data, ModelMeta::default(), &opts, &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        assert!(second.resumed);
+        assert_eq!(second.summary.epochs, straight.summary.epochs);
+        let bits = |o: &ema_nn::TrainOutput| {
+            o.model
+                .network
+                .params()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&second), bits(&straight), "{}", config.method.name());
+        assert_eq!(second.summary.train_mse, straight.summary.train_mse);
+        // The log holds every epoch exactly once.
+        let log = std::fs::read_to_string(dir.path().join("log.jsonl")).unwrap();
+        let epochs: Vec<usize> = log
+            .lines()
+            .map(|l| serde_json::from_str::<EpochRecord>(l).unwrap().epoch)
+            .collect();
+        assert_eq!(epochs, (1..=straight.summary.epochs).collect::<Vec<_>>());
+        assert_eq!(second.history.len(), straight.history.len());
+        for (a, b) in second.history.iter().zip(&straight.history) {
+            assert_eq!(a.train_mse, b.train_mse);
+            assert_eq!(a.val_mse, b.val_mse);
+        }
+    }
+}
+
+#[test]
+fn checkpoint_of_another_run_is_rejected() {
+    let data = common::latent_dataset(100, 6, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        log_path: None,
+        checkpoint_path: Some(dir.path().join("ckpt.json")),
+        resume: true,
+    };
+    let config = TrainConfig {
+        hidden: 3,
+        max_epochs: 2,
+        threads: 1,
+        ..TrainConfig::default()
+    };
+    train(&config, &data, ModelMeta::default(), &opts, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let other = TrainConfig {
+        seed: 5,
+        ..config.clone()
+    };
+    let err = train(&other, &data, ModelMeta::default(), &opts, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap_err();
+    assert!(
+        matches!(err, ema_nn::NnError::CheckpointMismatch { .. }),
+        "{err}"
+    );
+    // Garbage checkpoint: a clear JSON error, not a panic.
+    std::fs::write(dir.path().join("ckpt.json"), b"{ not json").unwrap();
+    let err = train(&config, &data, ModelMeta::default(), &opts, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap_err();
+    assert!(matches!(err, ema_nn::NnError::Json { .. }), "{err}");
+    // More epochs on resume is allowed.
+    let opts2 = RunOptions {
+        resume: false,
+        ..opts.clone()
+    };
+    train(&config, &data, ModelMeta::default(), &opts2, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let longer = TrainConfig {
+        max_epochs: 4,
+        ..config
+    };
+    let out = train(&longer, &data, ModelMeta::default(), &opts, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert!(out.resumed);
+    assert!(out.summary.epochs >= 2);
+}

@@ -1,0 +1,319 @@
+//! Behaviour of the training loop and the trainers.
+
+mod common;
+
+use std::ops::ControlFlow;
+
+use ema_nn::kernels::par;
+use ema_nn::train::{Lm, LoopSetup, run_loop};
+use ema_nn::{
+    AdamParams, Dataset, LbfgsParams, LmParams, Method, ModelMeta, Network, RunOptions, Shape,
+    StopReason, TrainConfig, train,
+};
+
+fn lm_config(hidden: usize, epochs: usize) -> TrainConfig {
+    TrainConfig {
+        hidden,
+        max_epochs: epochs,
+        threads: 2,
+        chunk_size: 64,
+        ..TrainConfig::default()
+    }
+}
+
+fn go(config: &TrainConfig, data: &Dataset) -> ema_nn::TrainOutput {
+    train(
+        config,
+        data,
+        ModelMeta::default(),
+        &RunOptions::default(),
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap()
+}
+
+#[test]
+fn lm_decreases_training_error_on_every_accepted_step() {
+    let data = common::latent_dataset(300, 20, 1);
+    let out = go(&lm_config(6, 25), &data);
+    assert!(!out.history.is_empty());
+    for w in out.history.windows(2) {
+        assert!(
+            w[1].train_mse < w[0].train_mse,
+            "{} !< {}",
+            w[1].train_mse,
+            w[0].train_mse
+        );
+    }
+    for r in &out.history {
+        assert!(r.mu.is_some() && r.jtj_gflops.is_some() && r.grad_norm.is_finite());
+    }
+}
+
+#[test]
+fn stops_at_max_epochs() {
+    let data = common::latent_dataset(200, 10, 2);
+    let mut c = lm_config(4, 3);
+    c.val_fraction = 0.0;
+    let out = go(&c, &data);
+    assert_eq!(out.summary.stop_reason, StopReason::MaxEpochs);
+    assert_eq!(out.summary.epochs, 3);
+    assert_eq!(out.history.len(), 3);
+}
+
+#[test]
+fn stops_on_min_grad() {
+    let data = common::latent_dataset(200, 10, 3);
+    let mut c = lm_config(4, 100);
+    c.method = Method::Lm(LmParams {
+        min_grad: 1e3,
+        ..LmParams::default()
+    });
+    let out = go(&c, &data);
+    assert_eq!(out.summary.stop_reason, StopReason::MinGrad);
+    assert_eq!(out.summary.epochs, 0);
+}
+
+#[test]
+fn stops_on_mu_max() {
+    // A network that can interpolate 6 samples exactly: LM drives the error to round-off, then
+    // every step fails and mu climbs past mu_max.
+    let data = common::latent_dataset(6, 3, 4);
+    let mut c = lm_config(6, 1000);
+    c.val_fraction = 0.0;
+    c.method = Method::Lm(LmParams {
+        min_grad: 0.0,
+        mu_max: 1e3,
+        ..LmParams::default()
+    });
+    let out = go(&c, &data);
+    assert_eq!(out.summary.stop_reason, StopReason::MuMax);
+    assert!(out.summary.epochs < 1000);
+}
+
+/// Validation targets that disagree with training: early stopping must fire, and the returned
+/// weights must be the best-validation ones.
+#[test]
+fn early_stopping_returns_best_validation_weights() {
+    let train_set = common::latent_dataset(200, 10, 5);
+    let val_targets: Vec<f64> = train_set.targets().iter().map(|t| 0.5 - 0.8 * t).collect();
+    let val_set = Dataset::new(train_set.inputs().to_vec(), val_targets, 10, 5).unwrap();
+    let shape = Shape::new(10, 5, 5).unwrap();
+    let init = Network::nguyen_widrow(shape, 1).unwrap();
+    let mut config = lm_config(5, 200);
+    config.max_fail = 4;
+    let fp = "test";
+    let setup = LoopSetup {
+        shape,
+        train: &train_set,
+        validation: Some(&val_set),
+        init_params: init.params(),
+        config: &config,
+        data_fingerprint: fp,
+    };
+    let mut lm = Lm::new(LmParams::default());
+    let out = run_loop(&mut lm, setup, &RunOptions::default(), &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert_eq!(out.summary.stop_reason, StopReason::ValidationFail);
+    let last = out.history.last().unwrap();
+    assert_eq!(last.val_fail, 4);
+    let best = Network::from_params(shape, out.best_params.clone()).unwrap();
+    let y = best.forward_batch(val_set.inputs(), 1).unwrap();
+    let best_val = y
+        .iter()
+        .zip(val_set.targets())
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f64>()
+        / y.len() as f64;
+    assert_eq!(Some(best_val), out.summary.val_mse);
+    let min_logged = out
+        .history
+        .iter()
+        .filter_map(|r| r.val_mse)
+        .fold(f64::INFINITY, f64::min);
+    assert!(best_val <= min_logged);
+    assert_ne!(out.best_params, out.last_params);
+    if out.summary.best_epoch > 0 {
+        assert_eq!(
+            out.history[out.summary.best_epoch - 1].val_mse,
+            Some(best_val)
+        );
+    }
+}
+
+#[test]
+fn same_seed_same_threads_same_weights() {
+    let data = common::latent_dataset(300, 12, 6);
+    for method in [
+        Method::Lm(LmParams::default()),
+        Method::Adam(AdamParams::default()),
+        Method::Lbfgs(LbfgsParams::default()),
+    ] {
+        let mut c = lm_config(5, 6);
+        c.method = method;
+        let a = go(&c, &data);
+        let b = go(&c, &data);
+        let bits = |o: &ema_nn::TrainOutput| {
+            o.model
+                .network
+                .params()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&a), bits(&b));
+        c.seed = 99;
+        let d = go(&c, &data);
+        assert_ne!(bits(&a), bits(&d));
+    }
+}
+
+/// Best linear least-squares fit `t ≈ A·[x; 1]` (normal equations, tiny ridge), its MSE on `val`.
+fn linear_fit_mse(train: &Dataset, val: &Dataset) -> f64 {
+    let (n_in, k) = (train.n_inputs(), train.n_outputs());
+    let q = n_in + 1;
+    let mut ata = vec![0.0; q * q];
+    let mut atb = vec![0.0; q * k];
+    for s in 0..train.n_samples() {
+        let mut xt = train.input(s).to_vec();
+        xt.push(1.0);
+        for a in 0..q {
+            for b in 0..q {
+                ata[a * q + b] += xt[a] * xt[b];
+            }
+            for o in 0..k {
+                atb[a * k + o] += xt[a] * train.target(s)[o];
+            }
+        }
+    }
+    let tr: f64 = (0..q).map(|a| ata[a * q + a]).sum::<f64>() / q as f64;
+    for a in 0..q {
+        ata[a * q + a] += 1e-10 * tr;
+    }
+    // Cholesky solve, column by column.
+    let mut l = vec![0.0; q * q];
+    for i in 0..q {
+        for j in 0..=i {
+            let mut s = ata[i * q + j];
+            for m in 0..j {
+                s -= l[i * q + m] * l[j * q + m];
+            }
+            l[i * q + j] = if i == j { s.sqrt() } else { s / l[j * q + j] };
+        }
+    }
+    let mut coef = vec![0.0; q * k];
+    for o in 0..k {
+        let mut z = vec![0.0; q];
+        for i in 0..q {
+            let mut s = atb[i * k + o];
+            for m in 0..i {
+                s -= l[i * q + m] * z[m];
+            }
+            z[i] = s / l[i * q + i];
+        }
+        for i in (0..q).rev() {
+            let mut s = z[i];
+            for m in i + 1..q {
+                s -= l[m * q + i] * coef[m * k + o];
+            }
+            coef[i * k + o] = s / l[i * q + i];
+        }
+    }
+    let mut sse = 0.0;
+    for s in 0..val.n_samples() {
+        for o in 0..k {
+            let mut y = coef[n_in * k + o];
+            for (i, x) in val.input(s).iter().enumerate() {
+                y += coef[i * k + o] * x;
+            }
+            sse += (y - val.target(s)[o]).powi(2);
+        }
+    }
+    sse / (val.n_samples() * k) as f64
+}
+
+#[test]
+fn lm_beats_linear_least_squares_by_100x() {
+    let data = common::latent_dataset(800, 100, 7);
+    let held_out = common::latent_dataset(200, 100, 8);
+    let mut c = lm_config(12, 60);
+    c.chunk_size = 256;
+    let out = go(&c, &data);
+    let pred = out.model.predict_batch(held_out.inputs(), 2).unwrap();
+    let nn_mse = pred
+        .iter()
+        .zip(held_out.targets())
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f64>()
+        / pred.len() as f64;
+    let lin = linear_fit_mse(&data, &held_out);
+    eprintln!(
+        "nn {nn_mse:e}, linear {lin:e}, epochs {}, stop {:?}",
+        out.summary.epochs, out.summary.stop_reason
+    );
+    assert!(nn_mse * 100.0 <= lin, "nn {nn_mse:e} vs linear {lin:e}");
+}
+
+#[test]
+fn first_order_trainers_learn() {
+    let data = common::latent_dataset(400, 20, 9);
+    for method in [
+        Method::Adam(AdamParams {
+            lr: 3e-3,
+            batch_size: 32,
+            ..AdamParams::default()
+        }),
+        Method::Lbfgs(LbfgsParams::default()),
+    ] {
+        let mut c = lm_config(8, 60);
+        c.method = method;
+        c.max_fail = 60;
+        let out = go(&c, &data);
+        let first = out.history.first().unwrap().train_mse;
+        assert!(
+            out.summary.train_mse < 0.2 * first,
+            "{} vs {first}",
+            out.summary.train_mse
+        );
+    }
+}
+
+#[test]
+fn invalid_hyperparameters_are_rejected_with_names() {
+    let data = common::latent_dataset(20, 4, 1);
+    let mut c = lm_config(3, 5);
+    c.method = Method::Lm(LmParams {
+        mu_inc: 0.5,
+        ..LmParams::default()
+    });
+    let err = train(
+        &c,
+        &data,
+        ModelMeta::default(),
+        &RunOptions::default(),
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("mu_inc"), "{err}");
+    let mut c = lm_config(0, 5);
+    c.val_fraction = 0.05;
+    assert!(go_err(&c, &data).contains("hidden"));
+    let mut c = lm_config(3, 5);
+    c.val_fraction = 0.9;
+    assert!(go_err(&c, &data).contains("val_fraction"));
+    let _ = par(1);
+}
+
+fn go_err(c: &TrainConfig, data: &Dataset) -> String {
+    train(
+        c,
+        data,
+        ModelMeta::default(),
+        &RunOptions::default(),
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap_err()
+    .to_string()
+}
