@@ -19,6 +19,14 @@ enum Command {
     /// Training databases: generate, merge, inspect and verify.
     #[command(subcommand)]
     Dataset(cli::dataset::Dataset),
+    /// Train a network on a database.
+    Train(cli::train::Args),
+    /// The paper's study end to end: database, training, evaluation, report.
+    Reproduce(cli::reproduce::Args),
+    /// Test a trained network the paper's way (tables, re-simulation, robustness, cost).
+    Evaluate(cli::evaluate::Args),
+    /// Estimate k and the health zones from a measured current signal.
+    Identify(cli::identify::Args),
     /// Benchmark programs (JSON output with --json).
     #[command(subcommand)]
     Bench(cli::bench::Bench),
@@ -29,6 +37,10 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Simulate(args) => cli::simulate::run(args),
         Command::Dataset(dataset) => cli::dataset::run(dataset),
+        Command::Train(args) => cli::train::run(args),
+        Command::Reproduce(args) => cli::reproduce::run(args),
+        Command::Evaluate(args) => cli::evaluate::run(args),
+        Command::Identify(args) => cli::identify::run(args),
         Command::Bench(bench) => cli::bench::run(bench),
     };
     match result {

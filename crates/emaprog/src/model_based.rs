@@ -408,7 +408,8 @@ fn solve_spd(a: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
         for j in 0..=i {
             let s: f64 = a[i * n + j] - (0..j).map(|m| l[i * n + m] * l[j * n + m]).sum::<f64>();
             if i == j {
-                if !(s > 0.0) {
+                // NaN fails this test too: not positive definite.
+                if s.is_nan() || s <= 0.0 {
                     return None;
                 }
                 l[i * n + i] = s.sqrt();
@@ -571,4 +572,63 @@ mod tests {
         assert!((4.0 * x[0] + 2.0 * x[1] - 2.0).abs() < 1e-12 && (2.0 * x[0] + 3.0 * x[1] - 1.0).abs() < 1e-12);
         assert!(solve_spd(&[1.0, 2.0, 2.0, 1.0], &[1.0, 1.0], 2).is_none());
     }
+}
+
+/// One method's accuracy and cost on some test cases.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MethodResult {
+    /// Method name.
+    pub method: String,
+    /// Test cases identified.
+    pub cases: usize,
+    /// Error statistics per k.
+    pub per_k: crate::evaluate::PerK,
+    /// Mean simulations per identification.
+    pub simulations_per_case: f64,
+    /// Mean wall time per identification, s.
+    pub seconds_per_case: f64,
+}
+
+/// A model-based method next to the network on the same test cases.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Comparison {
+    /// The network alone.
+    pub baseline: MethodResult,
+    /// The model-based method.
+    pub method: MethodResult,
+}
+
+/// Identifies the first `cases` signals of `tests` with `estimator` and with `net`.
+pub fn compare(estimator: &ModelBasedEstimator, net: &dyn Estimator, tests: &crate::evaluate::TestSet, cases: usize) -> Comparison {
+    let cases = cases.min(tests.len());
+    let outputs = estimator.indices.len();
+    let truth = &tests.truth[..cases * outputs];
+    let names: Vec<String> = estimator.indices.iter().map(|&i| ema_sim::K_NAMES[i].to_string()).collect();
+    let summarise = |method: String, estimates: &[f64], simulations: usize, seconds: f64| {
+        let stats = crate::stats::per_output_stats(truth, estimates, outputs);
+        let per_k = names.iter().cloned().zip(stats).filter_map(|(n, s)| Some((n, s?))).collect();
+        MethodResult {
+            method,
+            cases,
+            per_k,
+            simulations_per_case: simulations as f64 / cases.max(1) as f64,
+            seconds_per_case: seconds / cases.max(1) as f64,
+        }
+    };
+    let (mut estimates, mut simulations, mut seconds) = (Vec::new(), 0, 0.0);
+    for case in 0..cases {
+        match estimator.identify(tests.signal(case)) {
+            Ok(found) => {
+                simulations += found.simulations;
+                seconds += found.seconds;
+                estimates.extend(found.k);
+            }
+            Err(_) => estimates.extend(std::iter::repeat_n(f64::NAN, outputs)),
+        }
+    }
+    let method = summarise(estimator.name(), &estimates, simulations, seconds);
+    let clock = Instant::now();
+    let net_estimates: Vec<f64> = (0..cases).flat_map(|case| net.estimate(tests.signal(case))).collect();
+    let baseline = summarise(net.name(), &net_estimates, 0, clock.elapsed().as_secs_f64());
+    Comparison { baseline, method }
 }

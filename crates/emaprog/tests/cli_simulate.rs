@@ -3,13 +3,20 @@
 use std::process::Command;
 
 fn emaprog(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_emaprog")).args(args).output().expect("emaprog runs")
+    Command::new(env!("CARGO_BIN_EXE_emaprog"))
+        .args(args)
+        .output()
+        .expect("emaprog runs")
 }
 
 #[test]
 fn json_output_has_the_documented_fields() {
     let out = emaprog(&["simulate", "--k", "0,0,0,0,0,0,0.5,0.5", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["model"], "mm-1");
     assert_eq!(v["k"].as_array().unwrap().len(), 8);
@@ -37,7 +44,11 @@ fn plot_and_fine_trace_are_written() {
         "--fine",
         csv.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
     let fine = std::fs::read_to_string(&csv).unwrap();
     let mut lines = fine.lines();
@@ -52,7 +63,10 @@ fn missing_or_malformed_k_is_a_clear_error() {
         (vec!["simulate", "--k", "0,0,0"], "8 components"),
         (vec!["simulate", "--k", "0,0,0,0,0,0,0.5,abc"], "k8"),
         (vec!["simulate", "--k", "0,0,1.5,0,0,0,0.5,0.5"], "k3 = 1.5"),
-        (vec!["simulate", "--k", "0,0,0,0,0,0,0.5,0.5", "--plot", "x.jpg"], ".svg or .png"),
+        (
+            vec!["simulate", "--k", "0,0,0,0,0,0,0.5,0.5", "--plot", "x.jpg"],
+            ".svg or .png",
+        ),
     ] {
         let out = emaprog(&args);
         assert!(!out.status.success(), "{args:?} should fail");

@@ -2,4 +2,8 @@
 
 pub mod bench;
 pub mod dataset;
+pub mod evaluate;
+pub mod identify;
+pub mod reproduce;
 pub mod simulate;
+pub mod train;

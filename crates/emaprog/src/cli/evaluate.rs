@@ -1,0 +1,164 @@
+//! `emaprog evaluate`: the paper's test of a trained network (and of model-based methods).
+
+use anyhow::{Context, Result, bail};
+use emaprog::document::Document;
+use emaprog::evaluate::{EvalConfig, Estimator, draw_sets, evaluate};
+use emaprog::model_based::{Budget, DeParams, ModelBasedEstimator, PsoParams, RefineParams, Search, compare};
+use emaprog::network::Network;
+use emaprog::report::{num, table1, write_atomic, write_evaluation};
+use std::path::PathBuf;
+
+/// Methods that `--method` accepts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum MethodArg {
+    /// The network.
+    Net,
+    /// Differential evolution over the simulator.
+    De,
+    /// Particle swarm over the simulator.
+    Pso,
+    /// The network refined by bounded LM on k.
+    #[value(name = "net+refine")]
+    NetRefine,
+}
+
+/// Arguments of `emaprog evaluate`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The trained network.
+    #[arg(long, value_name = "DIR")]
+    model: PathBuf,
+    /// Test signals for the table.
+    #[arg(long, default_value_t = 100)]
+    tests: usize,
+    /// Held-out signals for RMSE and max |error|.
+    #[arg(long, default_value_t = 10_000)]
+    heldout: usize,
+    /// Seed of the test sets (the same seed gives the same signals for every network).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Noise levels of the robustness study, % of the signal RMS, comma-separated.
+    #[arg(long, default_value = "0,0.5,1,2", value_delimiter = ',')]
+    noise: Vec<f64>,
+    /// Methods to compare, comma-separated (net always runs the full evaluation).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "net")]
+    method: Vec<MethodArg>,
+    /// Test signals used for de/pso (each identification costs thousands of simulations).
+    #[arg(long, default_value_t = 20)]
+    search_tests: usize,
+    /// Simulations allowed per de/pso identification.
+    #[arg(long, default_value_t = 4000)]
+    budget: usize,
+    /// Simulations allowed per net+refine identification.
+    #[arg(long, default_value_t = 300)]
+    refine_budget: usize,
+    /// Folder for tables, figures and report.md (default: MODEL/evaluation).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print the evaluation as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `emaprog evaluate`.
+pub fn run(args: Args) -> Result<()> {
+    if args.tests == 0 {
+        bail!("--tests must be at least 1");
+    }
+    if let Some(bad) = args.noise.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+        bail!("--noise {bad}: levels are % of the signal RMS, finite and >= 0");
+    }
+    let network = Network::load(&args.model).with_context(|| format!("loading the model {}", args.model.display()))?;
+    let sim = network.simulator()?;
+    let (lo, hi) = network.training_box();
+    let config = EvalConfig {
+        tests: args.tests,
+        heldout: args.heldout,
+        seed: args.seed,
+        lo,
+        hi,
+        noise_percent: args.noise.clone(),
+        ..EvalConfig::default()
+    };
+    let out = args.out.clone().unwrap_or_else(|| args.model.join("evaluation"));
+    if !args.json {
+        eprintln!("simulating {} test and {} held-out signals ...", config.tests, config.heldout);
+    }
+    let (tests, heldout) = draw_sets(&sim, network.fault_indices(), &config);
+    let (evaluation, traces) = evaluate(&network, &sim, &config, &tests, &heldout);
+
+    let mut doc = Document::default();
+    doc.heading(1, format!("Evaluation of {}", args.model.display()));
+    write_evaluation(&mut doc, "net", &evaluation, &traces, &out, &out)?;
+
+    let others: Vec<MethodArg> = args.method.iter().copied().filter(|m| *m != MethodArg::Net).collect();
+    let mut comparisons = Vec::new();
+    if !others.is_empty() {
+        let estimators: Vec<ModelBasedEstimator> = others
+            .iter()
+            .map(|m| {
+                let (search, budget) = match m {
+                    MethodArg::De => (Some(Search::De(DeParams::default())), args.budget),
+                    MethodArg::Pso => (Some(Search::Pso(PsoParams::default())), args.budget),
+                    _ => (None, args.refine_budget),
+                };
+                ModelBasedEstimator {
+                    sim: &sim,
+                    indices: network.fault_indices().to_vec(),
+                    lo,
+                    hi,
+                    budget: Budget { max_simulations: budget, ..Budget::default() },
+                    seed: args.seed,
+                    search,
+                    start: Some(&network as &dyn Estimator),
+                    refine: RefineParams::default(),
+                }
+            })
+            .collect();
+        for (m, estimator) in others.iter().zip(&estimators) {
+            let cases = if *m == MethodArg::NetRefine { tests.len() } else { args.search_tests.min(tests.len()) };
+            if !args.json {
+                eprintln!("identifying {cases} test signals with {} ...", estimator.name());
+            }
+            comparisons.push(compare(estimator, &network, &tests, cases));
+        }
+        doc.heading(2, "Comparison of methods on the same test signals");
+        let mut header = vec!["method".to_string(), "cases".into()];
+        header.extend(evaluation.k_names.iter().flat_map(|k| [format!("{k} max |err|"), format!("{k} RMSE")]));
+        header.extend(["simulations / id".to_string(), "s / id".into(), "time vs net".into()]);
+        let rows = comparisons
+            .iter()
+            .flat_map(|c| [&c.baseline, &c.method])
+            .map(|r| {
+                let mut row = vec![r.method.clone(), r.cases.to_string()];
+                row.extend(r.per_k.values().flat_map(|s| [num(s.max_abs), num(s.rmse)]));
+                row.extend([format!("{:.0}", r.simulations_per_case), format!("{:.3e}", r.seconds_per_case)]);
+                let net_seconds = evaluation.latency_us.median * 1e-6;
+                row.push(format!("{:.0}×", r.seconds_per_case / net_seconds.max(1e-12)));
+                row
+            })
+            .collect();
+        doc.table(header, rows);
+        let json = serde_json::to_vec_pretty(&comparisons)?;
+        write_atomic(&out.join("tables/comparison.json"), &json)?;
+    }
+    write_atomic(&out.join("report.md"), doc.to_markdown().as_bytes())?;
+    write_atomic(&out.join("report.html"), doc.to_html("emaprog evaluation").as_bytes())?;
+
+    if args.json {
+        let mut value = serde_json::to_value(&evaluation)?;
+        if !comparisons.is_empty() {
+            value["comparison"] = serde_json::to_value(&comparisons)?;
+        }
+        println!("{value}");
+    } else {
+        println!("{} test signals, error = estimated − true:", config.tests);
+        let (header, rows) = table1(&evaluation.per_k);
+        println!("{}", header.join("\t"));
+        for row in rows {
+            println!("{}", row.join("\t"));
+        }
+        println!("tables, figures and report.md in {}", out.display());
+    }
+    Ok(())
+}

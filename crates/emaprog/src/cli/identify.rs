@@ -1,0 +1,189 @@
+//! `emaprog identify`: the real-time use — a measured current signal in, k and health zones out.
+
+use anyhow::{Context, Result, bail};
+use ema_sim::{K_NAMES, K_NOMINAL, MODEL_VERSION, Params, Simulator, fault_index};
+use emaprog::evaluate::Estimator;
+use emaprog::health::Zone;
+use emaprog::model_based::{Budget, DeParams, ModelBasedEstimator, PsoParams, RefineParams, Search};
+use emaprog::network::Network;
+use emaprog::signal::{SignalSpec, read_signal};
+use serde_json::{Map, Value, json};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Identification methods.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum MethodArg {
+    /// The trained network (microseconds).
+    Net,
+    /// Differential evolution over the simulator.
+    De,
+    /// Particle swarm over the simulator.
+    Pso,
+    /// The network's answer refined by bounded Levenberg–Marquardt on k.
+    #[value(name = "net+refine")]
+    NetRefine,
+}
+
+/// Arguments of `emaprog identify`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The trained network (folder written by `emaprog train` or `reproduce`).
+    #[arg(long, value_name = "DIR")]
+    model: Option<PathBuf>,
+    /// The measured signal: CSV with a `current` column (A) and optionally `t` (s), or Parquet.
+    #[arg(long, value_name = "FILE")]
+    signal: PathBuf,
+    /// How to identify.
+    #[arg(long, value_enum, default_value = "net")]
+    method: MethodArg,
+    /// Faults searched by de/pso (default: the model's, else k1..k8), comma-separated.
+    #[arg(long, value_name = "k1,k2,...")]
+    faults: Option<String>,
+    /// Search box of de/pso/refine.
+    #[arg(long, value_name = "LO,HI", default_value = "0.25,0.75")]
+    r#box: String,
+    /// Simulations allowed per identification (de/pso/refine).
+    #[arg(long, default_value_t = 4000)]
+    budget: usize,
+    /// Seed of de/pso.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_box(text: &str) -> Result<(f64, f64)> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [lo, hi] = parts.as_slice() else { bail!("--box {text:?}: give two numbers LO,HI") };
+    let lo: f64 = lo.parse().with_context(|| format!("--box: {lo:?} is not a number"))?;
+    let hi: f64 = hi.parse().with_context(|| format!("--box: {hi:?} is not a number"))?;
+    if !(0.0 <= lo && lo < hi && hi <= 1.0) {
+        bail!("--box {lo},{hi}: need 0 <= LO < HI <= 1");
+    }
+    Ok((lo, hi))
+}
+
+/// The declarations a signal file may make, under the names CSV comments and Parquet metadata use.
+fn expected_declarations(sim: &Simulator) -> BTreeMap<String, String> {
+    let mut identity = BTreeMap::new();
+    for (keys, value) in [
+        (["model", "emaprog.model_version"], MODEL_VERSION.to_string()),
+        (["command", "emaprog.command"], sim.command().label()),
+        (["sampling", "emaprog.sampling"], sim.sampling().as_str().to_string()),
+    ] {
+        for key in keys {
+            identity.insert(key.to_string(), value.clone());
+        }
+    }
+    identity
+}
+
+/// Median latency of `repeats` calls of the estimate on this thread, µs.
+fn median_latency_us(estimator: &dyn Estimator, signal: &[f64], repeats: usize) -> f64 {
+    let mut times: Vec<f64> = (0..repeats)
+        .map(|_| {
+            let start = Instant::now();
+            std::hint::black_box(estimator.estimate(std::hint::black_box(signal)));
+            start.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+/// Runs `emaprog identify`.
+pub fn run(args: Args) -> Result<()> {
+    let network = match &args.model {
+        Some(dir) => Some(Network::load(dir).with_context(|| format!("loading the model {}", dir.display()))?),
+        None => None,
+    };
+    let sim = match &network {
+        Some(net) => net.simulator()?,
+        None => Simulator::nominal(),
+    };
+    let (lo, hi) = parse_box(&args.r#box)?;
+    let indices: Vec<usize> = match (&args.faults, &network) {
+        (Some(list), _) => list.split(',').map(fault_index).collect::<Result<_, _>>()?,
+        (None, Some(net)) => net.fault_indices().to_vec(),
+        (None, None) => (0..K_NAMES.len()).collect(),
+    };
+    if matches!(args.method, MethodArg::Net | MethodArg::NetRefine) && network.is_none() {
+        bail!("--method {:?} needs --model DIR", args.method);
+    }
+    let spec = SignalSpec {
+        samples: sim.n_samples(),
+        period: Params::default().dt_sample,
+        sampling: sim.sampling(),
+        identity: expected_declarations(&sim),
+    };
+    let raw = read_signal(&args.signal)?;
+    let signal = raw.resample(&spec, &args.signal)?;
+
+    let start = Instant::now();
+    let (k, simulations, latency_us): (Vec<f64>, Option<usize>, f64) = match (args.method, &network) {
+        (MethodArg::Net, Some(net)) => {
+            let k = net.estimate(&signal);
+            let latency = median_latency_us(net, &signal, 1000);
+            (k, None, latency)
+        }
+        (method, _) => {
+            let search = match method {
+                MethodArg::De => Some(Search::De(DeParams::default())),
+                MethodArg::Pso => Some(Search::Pso(PsoParams::default())),
+                _ => None,
+            };
+            let estimator = ModelBasedEstimator {
+                sim: &sim,
+                indices: indices.clone(),
+                lo,
+                hi,
+                budget: Budget { max_simulations: args.budget, ..Budget::default() },
+                seed: args.seed,
+                search,
+                start: network.as_ref().map(|n| n as &dyn Estimator),
+                refine: RefineParams::default(),
+            };
+            let found = estimator.identify(&signal)?;
+            let seconds = found.seconds;
+            (found.k, Some(found.simulations), seconds * 1e6)
+        }
+    };
+    let seconds = start.elapsed().as_secs_f64();
+    let names: Vec<&str> = match (args.method, &network) {
+        (MethodArg::Net, Some(net)) => net.fault_names(),
+        _ => indices.iter().map(|&i| K_NAMES[i]).collect(),
+    };
+    let mut k_map = Map::new();
+    let mut zones = Map::new();
+    for (name, value) in names.iter().zip(&k) {
+        k_map.insert(name.to_string(), json!(value));
+        zones.insert(name.to_string(), json!(Zone::of(*value).as_str()));
+    }
+    if args.json {
+        let mut out = json!({
+            "method": format!("{:?}", args.method).to_lowercase().replace("netrefine", "net+refine"),
+            "k": Value::Object(k_map),
+            "zone": Value::Object(zones),
+            "latency_us": latency_us,
+            "seconds": seconds,
+            "nominal_others": names.len() < K_NOMINAL.len(),
+        });
+        if let Some(s) = simulations {
+            out["simulations"] = json!(s);
+        }
+        println!("{out}");
+    } else {
+        println!("{:<4} {:>9}  zone", "k", "estimate");
+        for (name, value) in names.iter().zip(&k) {
+            println!("{name:<4} {value:>9.5}  {}", Zone::of(*value).as_str());
+        }
+        match simulations {
+            None => println!("latency {latency_us:.2} µs per estimate (median of 1000 calls, one thread)"),
+            Some(s) => println!("{s} simulations in {seconds:.3} s"),
+        }
+    }
+    Ok(())
+}

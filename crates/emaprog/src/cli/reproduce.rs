@@ -1,0 +1,107 @@
+//! `emaprog reproduce`: the paper's study in one command.
+
+use crate::cli::dataset::show_progress;
+use crate::cli::train::EpochDisplay;
+use anyhow::{Context, Result};
+use ema_nn::EpochRecord;
+use emaprog::dataset::Progress;
+use emaprog::reproduce::{Case, ReproduceConfig, Reporter, reproduce};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Arguments of `emaprog reproduce`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The study: the embedded default is the paper's simple case; `complete` switches the design
+    /// to k1..k8 (790,625 simulations) and the hidden sizes to 50, 70, 90.
+    #[arg(long, value_enum)]
+    case: Option<CaseArg>,
+    /// A configuration file (the embedded default is printed by --print-config).
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+    /// Results folder; re-running into the same folder reuses its databases and models.
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    out: PathBuf,
+    /// Print the embedded default configuration and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+/// `--case` choices.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum CaseArg {
+    /// k1..k5, 6,125 simulations, N = 40, 60, 80.
+    Simple,
+    /// k1..k8, 790,625 simulations, N = 50, 70, 90.
+    Complete,
+}
+
+struct Terminal {
+    display: Option<(String, EpochDisplay)>,
+}
+
+impl Reporter for Terminal {
+    fn stage(&mut self, message: &str) {
+        if let Some((_, display)) = self.display.take() {
+            display.finish();
+        }
+        eprintln!("==> {message}");
+    }
+
+    fn generating(&mut self, progress: Arc<Progress>) -> Box<dyn FnOnce()> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let ticker = {
+            let stop = stop.clone();
+            std::thread::spawn(move || show_progress(&progress, &stop, false))
+        };
+        Box::new(move || {
+            stop.store(true, Ordering::Relaxed);
+            let _ = ticker.join();
+        })
+    }
+
+    fn epoch(&mut self, label: &str, record: &EpochRecord, max_epochs: usize) {
+        if self.display.as_ref().is_none_or(|(l, _)| l != label) {
+            self.display = Some((label.to_string(), EpochDisplay::new(max_epochs)));
+        }
+        if let Some((_, display)) = self.display.as_mut() {
+            let _ = display.update(record);
+        }
+    }
+}
+
+/// Runs `emaprog reproduce`.
+pub fn run(args: Args) -> Result<()> {
+    if args.print_config {
+        print!("{}", emaprog::reproduce::DEFAULT_CONFIG);
+        return Ok(());
+    }
+    let mut config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            ReproduceConfig::from_toml(&text, &path.display().to_string())?
+        }
+        None => ReproduceConfig::embedded(),
+    };
+    if let Some(CaseArg::Complete) = args.case {
+        config.case = Case::Complete;
+        config.training.hidden = vec![50, 70, 90];
+        config.window.hidden = vec![90];
+    } else if let Some(CaseArg::Simple) = args.case {
+        config.case = Case::Simple;
+    }
+    let mut terminal = Terminal { display: None };
+    let results = reproduce(&config, &args.out, &mut terminal)?;
+    terminal.stage(&format!("done in {:.1} s", results.seconds));
+    println!("report: {}", args.out.join("report.md").display());
+    println!("        {}", args.out.join("report.html").display());
+    println!("results: {}", args.out.join("results.json").display());
+    for (label, net) in &results.networks {
+        let worst = net.evaluation.per_k.iter().max_by(|a, b| a.1.max_abs.total_cmp(&b.1.max_abs));
+        if let Some((k, s)) = worst {
+            println!("N = {label}: worst max |error| {:.4} on {k} ({} epochs, {:.0} s training)", s.max_abs, net.training.epochs, net.training.seconds);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,155 @@
+//! `emaprog train`: a network on a database file.
+
+use anyhow::{Context, Result, bail};
+use ema_nn::{AdamParams, EpochRecord, LbfgsParams, LmParams, Method, TrainConfig};
+use emaprog::training::train_on_file;
+use std::io::IsTerminal;
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Optimisers.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum MethodArg {
+    /// Levenberg–Marquardt as MATLAB's trainlm (structured JᵀJ).
+    Lm,
+    /// Adam on mini-batches.
+    Adam,
+    /// Full-batch L-BFGS.
+    Lbfgs,
+}
+
+impl MethodArg {
+    /// The method with its default hyperparameters.
+    pub fn method(self) -> Method {
+        match self {
+            MethodArg::Lm => Method::Lm(LmParams::default()),
+            MethodArg::Adam => Method::Adam(AdamParams::default()),
+            MethodArg::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
+        }
+    }
+}
+
+/// Arguments of `emaprog train`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The training database (written by `emaprog dataset generate`).
+    #[arg(long, value_name = "PATH.parquet")]
+    data: PathBuf,
+    /// Hidden neurons N.
+    #[arg(long)]
+    hidden: usize,
+    /// Optimiser.
+    #[arg(long, value_enum, default_value = "lm")]
+    method: MethodArg,
+    /// Output folder: model.safetensors, model.json, train.log.jsonl, checkpoint.json.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Seed of the initialisation and the 95/5 split.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Maximum epochs (trainlm: 1000).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Wall-clock limit, s (the run stops resumably when it is exceeded).
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Validation fraction.
+    #[arg(long, default_value_t = 0.05)]
+    val_fraction: f64,
+    /// Continue an interrupted run from its checkpoint.
+    #[arg(long)]
+    resume: bool,
+}
+
+/// Runs `emaprog train`.
+pub fn run(args: Args) -> Result<()> {
+    if args.hidden == 0 {
+        bail!("--hidden must be at least 1");
+    }
+    let defaults = TrainConfig::default();
+    let config = TrainConfig {
+        hidden: args.hidden,
+        seed: args.seed,
+        val_fraction: args.val_fraction,
+        max_epochs: args.epochs.unwrap_or(defaults.max_epochs),
+        time_limit_s: args.time_limit,
+        method: args.method.method(),
+        ..defaults
+    };
+    eprintln!(
+        "train N = {} with {} on {} (up to {} epochs) -> {}",
+        config.hidden,
+        config.method.name(),
+        args.data.display(),
+        config.max_epochs,
+        args.out.display()
+    );
+    let mut show = EpochDisplay::new(config.max_epochs);
+    let output = train_on_file(&args.data, &config, &args.out, args.resume, &mut |r| show.update(r))
+        .with_context(|| format!("training on {}", args.data.display()))?;
+    show.finish();
+    let s = &output.summary;
+    println!(
+        "{}: {} epochs ({} best), train MSE {:.3e}, validation MSE {}, stopped: {:?}, {:.1} s{} -> {}",
+        s.method,
+        s.epochs,
+        s.best_epoch,
+        s.train_mse,
+        s.val_mse.map_or("-".to_string(), |v| format!("{v:.3e}")),
+        s.stop_reason,
+        s.seconds,
+        if output.resumed { " (resumed)" } else { "" },
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// A progress bar over epochs on a terminal, a plain line every 10 s otherwise.
+pub struct EpochDisplay {
+    bar: Option<indicatif::ProgressBar>,
+    last_line: Instant,
+}
+
+impl EpochDisplay {
+    /// A display for up to `max_epochs` epochs.
+    pub fn new(max_epochs: usize) -> Self {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = indicatif::ProgressBar::new(max_epochs as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{elapsed_precise} epoch {pos}/{len} {msg}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar
+        });
+        Self { bar, last_line: Instant::now() }
+    }
+
+    /// Shows one epoch; never stops the run.
+    pub fn update(&mut self, r: &EpochRecord) -> ControlFlow<()> {
+        let message = format!(
+            "train {:.3e} val {} mu {} |g| {:.2e} {:.2} s/epoch{}",
+            r.train_mse,
+            r.val_mse.map_or("-".into(), |v| format!("{v:.3e}")),
+            r.mu.map_or("-".into(), |m| format!("{m:.0e}")),
+            r.grad_norm,
+            r.seconds,
+            r.jtj_gflops.map_or(String::new(), |g| format!(" JtJ {g:.0} GFLOP/s"))
+        );
+        if let Some(bar) = &self.bar {
+            bar.set_position(r.epoch as u64);
+            bar.set_message(message);
+        } else if self.last_line.elapsed().as_secs_f64() >= 10.0 {
+            self.last_line = Instant::now();
+            eprintln!("epoch {}: {message}", r.epoch);
+        }
+        ControlFlow::Continue(())
+    }
+
+    /// Removes the bar.
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}

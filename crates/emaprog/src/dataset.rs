@@ -1,1 +1,0 @@
-//! Training databases: generation, Parquet I/O, verification (being written).

@@ -1,1 +1,0 @@
-//! Designs of experiments (being written).

@@ -1,0 +1,244 @@
+//! Tables, figures and files of an evaluation: the pieces shared by `emaprog evaluate` and the
+//! report of `emaprog reproduce`.
+
+use crate::document::Document;
+use crate::evaluate::{Evaluation, PerK, ResimulationTraces};
+use crate::plot::{Chart, Mark, PlotError, Series};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Errors while writing evaluation files.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// A file could not be written.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A chart could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+}
+
+/// Writes `contents` to `path` atomically (temporary file, fsync, rename).
+pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<(), ReportError> {
+    use std::io::Write;
+    let io = |source| ReportError::Io { path: path.display().to_string(), source };
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).map_err(io)?;
+    }
+    let mut tmp_name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    tmp_name.push(".tmp");
+    let tmp = path.with_file_name(tmp_name);
+    let mut file = std::fs::File::create(&tmp).map_err(io)?;
+    file.write_all(contents).map_err(io)?;
+    file.sync_all().map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// A number for a table: 4 significant digits, scientific where small.
+pub fn num(v: f64) -> String {
+    if !v.is_finite() {
+        return "–".into();
+    }
+    if v != 0.0 && v.abs() < 1e-3 { format!("{v:.2e}") } else { format!("{v:.5}") }
+}
+
+/// The paper's Table 1 layout for one network: k, mean, std, min, max, plus max |error| and RMSE.
+pub fn table1(per_k: &PerK) -> (Vec<String>, Vec<Vec<String>>) {
+    let header = ["k", "mean", "std", "min", "max", "max |error|", "RMSE"].map(String::from).to_vec();
+    let rows = per_k
+        .iter()
+        .map(|(k, s)| vec![k.clone(), num(s.mean), num(s.std), num(s.min), num(s.max), num(s.max_abs), num(s.rmse)])
+        .collect();
+    (header, rows)
+}
+
+/// Per-k statistics as CSV (one row per k).
+pub fn per_k_csv(per_k: &PerK) -> String {
+    let mut out = String::from("k,count,mean,std,min,max,max_abs,rmse\n");
+    for (k, s) in per_k {
+        let _ = writeln!(out, "{k},{},{},{},{},{},{},{}", s.count, s.mean, s.std, s.min, s.max, s.max_abs, s.rmse);
+    }
+    out
+}
+
+/// Robustness as CSV: one row per (noise level, k).
+pub fn robustness_csv(evaluation: &Evaluation) -> String {
+    let mut out = String::from("noise_percent_of_rms,k,mean,std,max_abs,rmse\n");
+    for level in &evaluation.robustness {
+        for (k, s) in &level.per_k {
+            let _ = writeln!(out, "{},{k},{},{},{},{}", level.percent_of_rms, s.mean, s.std, s.max_abs, s.rmse);
+        }
+    }
+    out
+}
+
+/// The re-simulation chart: true and estimated currents, fine and sampled (the paper's Figs. 3–8).
+pub fn resimulation_chart(evaluation: &Evaluation, traces: &ResimulationTraces) -> Chart {
+    let r = &evaluation.resimulation;
+    Chart {
+        title: format!("Re-simulation of test case {} (worst {}, error {:+.4})", r.case, r.worst_k, r.error),
+        x_label: "t [s]".into(),
+        y_label: "current [A]".into(),
+        series: vec![
+            Series::new("TestMM fine (true k)", &traces.fine.0.t, &traces.fine.0.current, Mark::Line),
+            Series::new("TestANN fine (estimated k)", &traces.fine.1.t, &traces.fine.1.current, Mark::Line),
+            Series::new("TestMM sampled", &traces.t, &traces.coarse.0, Mark::Dots),
+            Series::new("TestANN sampled", &traces.t, &traces.coarse.1, Mark::Dots),
+        ],
+    }
+}
+
+/// The difference of the two re-simulated currents.
+pub fn difference_chart(evaluation: &Evaluation, traces: &ResimulationTraces) -> Chart {
+    let fine: Vec<f64> = traces.fine.0.current.iter().zip(&traces.fine.1.current).map(|(a, b)| a - b).collect();
+    let coarse: Vec<f64> = traces.coarse.0.iter().zip(&traces.coarse.1).map(|(a, b)| a - b).collect();
+    Chart {
+        title: format!(
+            "TestMM − TestANN, case {} (RMS {:.4} A sampled, {:.4} A fine)",
+            evaluation.resimulation.case,
+            evaluation.resimulation.rms_difference_coarse,
+            evaluation.resimulation.rms_difference_fine
+        ),
+        x_label: "t [s]".into(),
+        y_label: "current difference [A]".into(),
+        series: vec![
+            Series::new("fine", &traces.fine.0.t, &fine, Mark::Line),
+            Series::new("sampled", &traces.t, &coarse, Mark::LineWithDots),
+        ],
+    }
+}
+
+/// Max |error| per k against the noise level.
+pub fn robustness_chart(evaluation: &Evaluation) -> Chart {
+    let levels: Vec<f64> = evaluation.robustness.iter().map(|l| l.percent_of_rms).collect();
+    let series = evaluation
+        .k_names
+        .iter()
+        .map(|k| {
+            let max_abs: Vec<f64> =
+                evaluation.robustness.iter().map(|l| l.per_k.get(k).map_or(f64::NAN, |s| s.max_abs)).collect();
+            Series::new(k.clone(), &levels, &max_abs, Mark::LineWithDots)
+        })
+        .collect();
+    Chart {
+        title: "Robustness: max |error| over the test set vs measurement noise".into(),
+        x_label: "noise standard deviation [% of signal RMS]".into(),
+        y_label: "max |error|".into(),
+        series,
+    }
+}
+
+/// Writes an evaluation's tables (CSV, JSON, Markdown) and figures (SVG) under `dir`, named
+/// with `label`, and appends its section to `doc` (figure paths relative to `doc_root`).
+pub fn write_evaluation(
+    doc: &mut Document,
+    label: &str,
+    evaluation: &Evaluation,
+    traces: &ResimulationTraces,
+    dir: &Path,
+    doc_root: &Path,
+) -> Result<(), ReportError> {
+    let stem = label.replace([' ', '=', '/'], "_");
+    let tables = dir.join("tables");
+    let figures = dir.join("figures");
+    write_atomic(&tables.join(format!("{stem}_test.csv")), per_k_csv(&evaluation.per_k).as_bytes())?;
+    write_atomic(&tables.join(format!("{stem}_heldout.csv")), per_k_csv(&evaluation.heldout).as_bytes())?;
+    write_atomic(&tables.join(format!("{stem}_robustness.csv")), robustness_csv(evaluation).as_bytes())?;
+    let json = serde_json::to_vec_pretty(evaluation).expect("an evaluation always serialises");
+    write_atomic(&tables.join(format!("{stem}_evaluation.json")), &json)?;
+
+    let c = &evaluation.config;
+    doc.heading(3, format!("{label}: {} test signals (k uniform in [{}, {}], seed {})", c.tests, c.lo, c.hi, c.seed));
+    let (header, rows) = table1(&evaluation.per_k);
+    doc.table(header, rows);
+    if !evaluation.heldout.is_empty() {
+        doc.paragraph(format!("Held-out set of {} signals (same box, another seed stream):", c.heldout));
+        let (header, rows) = table1(&evaluation.heldout);
+        doc.table(header, rows);
+    }
+    let r = &evaluation.resimulation;
+    doc.paragraph(format!(
+        "Re-simulation of the worst case (test {}, {} error {:+.5}): RMS difference of the signals {:.4} A sampled \
+         ({:.2} % of the signal's RMS), {:.4} A on the fine trace.",
+        r.case,
+        r.worst_k,
+        r.error,
+        r.rms_difference_coarse,
+        100.0 * r.rms_difference_coarse / r.rms_true_coarse.max(1e-12),
+        r.rms_difference_fine
+    ));
+    for (name, chart, caption) in [
+        ("resimulation", resimulation_chart(evaluation, traces), "TestMM (true k) and TestANN (estimated k) currents"),
+        ("difference", difference_chart(evaluation, traces), "Difference of the re-simulated currents"),
+        ("robustness", robustness_chart(evaluation), "Max |error| per k vs measurement noise"),
+    ] {
+        let path = figures.join(format!("{stem}_{name}.svg"));
+        let svg = chart.to_svg_string()?;
+        write_atomic(&path, svg.as_bytes())?;
+        let relative = path.strip_prefix(doc_root).unwrap_or(&path).display().to_string();
+        doc.figure(relative, svg, format!("{label}: {caption}"));
+    }
+    let mut header = vec!["noise [% RMS]".to_string()];
+    header.extend(evaluation.k_names.iter().map(|k| format!("{k} max |err|")));
+    let rows = evaluation
+        .robustness
+        .iter()
+        .map(|l| {
+            let mut row = vec![format!("{}", l.percent_of_rms)];
+            row.extend(evaluation.k_names.iter().map(|k| l.per_k.get(k).map_or("–".into(), |s| num(s.max_abs))));
+            row
+        })
+        .collect();
+    doc.table(header, rows);
+    let lat = &evaluation.latency_us;
+    doc.paragraph(format!(
+        "Latency of one estimate on one thread: median {:.2} µs, max {:.2} µs ({} calls).",
+        lat.median,
+        lat.max,
+        c.tests * c.latency_repeats.max(1)
+    ));
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stats::ErrorStats;
+
+    #[test]
+    fn tables_and_csv_hold_every_k() {
+        let s = ErrorStats::of(&[-0.01, 0.02]).unwrap();
+        let per_k: PerK = [("k1".to_string(), s), ("k2".to_string(), s)].into_iter().collect();
+        let (header, rows) = table1(&per_k);
+        assert_eq!(header[0], "k");
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[1][0], "k2");
+        assert_eq!(rows[0][5], "0.02000");
+        let csv = per_k_csv(&per_k);
+        assert_eq!(csv.lines().count(), 3);
+        assert!(csv.lines().nth(1).unwrap().starts_with("k1,2,0.005,"));
+    }
+
+    #[test]
+    fn numbers_are_readable() {
+        assert_eq!(num(0.012345), "0.01235");
+        assert_eq!(num(0.00012), "1.20e-4");
+        assert_eq!(num(f64::NAN), "–");
+        assert_eq!(num(0.0), "0.00000");
+    }
+
+    #[test]
+    fn atomic_write_replaces_whole_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a/b.txt");
+        write_atomic(&path, b"one").unwrap();
+        write_atomic(&path, b"two").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"two");
+        assert!(!dir.path().join("a/b.txt.tmp").exists());
+    }
+}

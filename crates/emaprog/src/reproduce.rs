@@ -1,0 +1,572 @@
+//! `emaprog reproduce`: database → training of every hidden size → evaluation → report, as one
+//! repeatable study. Everything it makes is named by a hash of what it depends on, so a second run
+//! with the same configuration reuses the databases and models instead of recomputing them.
+
+use crate::dataset::{self, DatasetError, DatasetSpec, GenerateOptions, GenerateOutcome, Preset, Progress};
+use crate::document::Document;
+use crate::doe::{Design, DesignError, DesignFile};
+use crate::evaluate::{Estimator, EvalConfig, Evaluation, TestSet, draw_sets, evaluate};
+use crate::network::{NetError, Network};
+use crate::provenance::{CODE_VERSION, cpu_model};
+use crate::report::{ReportError, num, write_atomic, write_evaluation};
+use crate::training::{TrainError, train_on_dataset};
+use ema_nn::{EpochRecord, HistorySummary, LbfgsParams, LmParams, Method, TrainConfig};
+use ema_sim::{MODEL_VERSION, Params, Sampling};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The embedded default configuration (the paper's simple case).
+pub const DEFAULT_CONFIG: &str = include_str!("../configs/reproduce-simple.toml");
+
+/// Which study.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Case {
+    /// k1..k5, 6,125 simulations.
+    Simple,
+    /// k1..k8, 790,625 simulations.
+    Complete,
+    /// The design given in `[design]`.
+    Custom,
+}
+
+/// Optimisers a study may train with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MethodName {
+    /// Levenberg–Marquardt (trainlm).
+    Lm,
+    /// Full-batch L-BFGS.
+    Lbfgs,
+    /// Adam.
+    Adam,
+}
+
+/// `[training]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingSection {
+    /// The optimiser.
+    pub method: MethodName,
+    /// Hidden sizes trained on the main sampling.
+    pub hidden: Vec<usize>,
+    /// Seed of the initialisation and split.
+    pub seed: u64,
+    /// Validation fraction.
+    pub val_fraction: f64,
+    /// Consecutive validation increases that stop training.
+    pub max_fail: usize,
+    /// Epochs at most.
+    pub max_epochs: usize,
+}
+
+/// `[window]`: networks trained on window-mean signals too.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct WindowSection {
+    /// Hidden sizes (empty: none).
+    pub hidden: Vec<usize>,
+}
+
+/// `[evaluation]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationSection {
+    /// Test signals of the table.
+    pub tests: usize,
+    /// Held-out signals.
+    pub heldout: usize,
+    /// Seed of the test sets.
+    pub seed: u64,
+    /// Noise levels, % of the signal RMS.
+    pub noise_percent: Vec<f64>,
+    /// Latency repetitions per test signal.
+    pub latency_repeats: usize,
+}
+
+/// A whole study.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReproduceConfig {
+    /// Which study.
+    pub case: Case,
+    /// The design, for `case = "custom"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub design: Option<DesignFile>,
+    /// Seed of the design.
+    pub seed: u64,
+    /// Sampling of the main networks.
+    pub sampling: Sampling,
+    /// Training.
+    pub training: TrainingSection,
+    /// Extra window-mean networks.
+    #[serde(default)]
+    pub window: WindowSection,
+    /// Evaluation.
+    pub evaluation: EvaluationSection,
+}
+
+/// Why a study could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ReproduceError {
+    /// The configuration is malformed.
+    #[error("configuration {origin}: {message}")]
+    Config {
+        /// Where it came from.
+        origin: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The design is malformed.
+    #[error(transparent)]
+    Design(#[from] DesignError),
+    /// Database generation or reading failed.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// Training failed.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// A model could not be used.
+    #[error(transparent)]
+    Net(#[from] NetError),
+    /// The report could not be written.
+    #[error(transparent)]
+    Report(#[from] ReportError),
+    /// The run was interrupted before a database was complete.
+    #[error("database generation was interrupted; run the same command again to continue")]
+    Interrupted,
+}
+
+impl ReproduceConfig {
+    /// Parses and checks a configuration.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ReproduceError> {
+        let config: Self =
+            toml::from_str(text).map_err(|e| ReproduceError::Config { origin: origin.into(), message: e.to_string() })?;
+        config.validate(origin)?;
+        Ok(config)
+    }
+
+    /// The embedded default.
+    pub fn embedded() -> Self {
+        Self::from_toml(DEFAULT_CONFIG, "embedded default").expect("the embedded configuration is valid")
+    }
+
+    fn validate(&self, origin: &str) -> Result<(), ReproduceError> {
+        let bad = |message: String| Err(ReproduceError::Config { origin: origin.into(), message });
+        if self.case == Case::Custom && self.design.is_none() {
+            return bad("case = \"custom\" needs a [design] table (the design-file schema)".into());
+        }
+        if self.case != Case::Custom && self.design.is_some() {
+            return bad(format!("[design] is only allowed with case = \"custom\" (case is {:?})", self.case));
+        }
+        if self.training.hidden.is_empty() && self.window.hidden.is_empty() {
+            return bad("training.hidden (or window.hidden) must name at least one hidden size".into());
+        }
+        if let Some(h) = self.training.hidden.iter().chain(&self.window.hidden).find(|&&h| h == 0) {
+            return bad(format!("hidden size {h} is not allowed: at least 1"));
+        }
+        if self.training.max_epochs == 0 {
+            return bad("training.max_epochs must be at least 1".into());
+        }
+        if self.evaluation.tests == 0 {
+            return bad("evaluation.tests must be at least 1".into());
+        }
+        if let Some(v) = self.evaluation.noise_percent.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+            return bad(format!("evaluation.noise_percent {v}: levels must be finite and >= 0"));
+        }
+        Ok(())
+    }
+
+    /// The design of the study.
+    pub fn design(&self) -> Result<Design, ReproduceError> {
+        Ok(match (&self.case, &self.design) {
+            (Case::Simple, _) => DatasetSpec::preset(Preset::Simple).design,
+            (Case::Complete, _) => DatasetSpec::preset(Preset::Complete).design,
+            (Case::Custom, Some(file)) => file.design()?,
+            (Case::Custom, None) => unreachable!("validated: custom has a design"),
+        })
+    }
+
+    fn train_config(&self, hidden: usize) -> TrainConfig {
+        let t = &self.training;
+        TrainConfig {
+            hidden,
+            seed: t.seed,
+            val_fraction: t.val_fraction,
+            max_epochs: t.max_epochs,
+            max_fail: t.max_fail,
+            method: match t.method {
+                MethodName::Lm => Method::Lm(LmParams::default()),
+                MethodName::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
+                MethodName::Adam => Method::Adam(ema_nn::AdamParams::default()),
+            },
+            ..TrainConfig::default()
+        }
+    }
+
+    /// The networks of the study: (label, hidden, sampling).
+    pub fn networks(&self) -> Vec<(String, usize, Sampling)> {
+        let main = self.training.hidden.iter().map(|&h| (h.to_string(), h, self.sampling));
+        let window = self.window.hidden.iter().map(|&h| (format!("{h}-window"), h, Sampling::Window));
+        let mut all: Vec<_> = main.collect();
+        all.extend(window.filter(|(_, _, s)| *s != self.sampling || self.sampling == Sampling::Window));
+        all
+    }
+}
+
+/// Hooks for progress on the terminal (the library prints nothing itself).
+pub trait Reporter {
+    /// A new stage begins.
+    fn stage(&mut self, message: &str);
+    /// A database is being generated; the returned guard stops the display when dropped.
+    fn generating(&mut self, progress: Arc<Progress>) -> Box<dyn FnOnce()>;
+    /// One training epoch finished.
+    fn epoch(&mut self, label: &str, record: &EpochRecord, max_epochs: usize);
+}
+
+/// A reporter that shows nothing (tests, `--quiet`).
+pub struct Silent;
+
+impl Reporter for Silent {
+    fn stage(&mut self, _: &str) {}
+    fn generating(&mut self, _: Arc<Progress>) -> Box<dyn FnOnce()> {
+        Box::new(|| {})
+    }
+    fn epoch(&mut self, _: &str, _: &EpochRecord, _: usize) {}
+}
+
+/// A database of the study.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DatabaseRecord {
+    /// The file.
+    pub path: String,
+    /// Rows.
+    pub rows: u64,
+    /// SHA-256.
+    pub sha256: String,
+    /// Seconds it took to generate (when it was generated; kept across reuse).
+    pub generation_seconds: f64,
+    /// Whether this run reused it.
+    pub reused: bool,
+}
+
+/// A network of the study: its training and its evaluation.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct NetworkRecord {
+    /// Hidden neurons.
+    pub hidden: usize,
+    /// Sampling of its signals.
+    pub sampling: Sampling,
+    /// The model folder.
+    pub model_dir: String,
+    /// How training went.
+    pub training: HistorySummary,
+    /// Whether this run reused the model.
+    pub reused: bool,
+    /// The evaluation (the object `emaprog evaluate --json` prints).
+    #[serde(flatten)]
+    pub evaluation: Evaluation,
+}
+
+/// What a study produced.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StudyResults {
+    /// The configuration used.
+    pub config: ReproduceConfig,
+    /// Program and model versions, machine.
+    pub provenance: BTreeMap<String, String>,
+    /// Databases by sampling.
+    pub databases: BTreeMap<String, DatabaseRecord>,
+    /// Networks by label (`"40"`, `"80-window"`, ...).
+    pub networks: BTreeMap<String, NetworkRecord>,
+    /// Wall time of this run, s.
+    pub seconds: f64,
+}
+
+fn short_hash(parts: &[&str]) -> String {
+    let mut hasher = Sha256::new();
+    for part in parts {
+        hasher.update(part.as_bytes());
+        hasher.update([0u8]);
+    }
+    hasher.finalize()[..6].iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The database for `sampling`, generated unless an identical one is already complete.
+fn database(
+    config: &ReproduceConfig,
+    design: &Design,
+    sampling: Sampling,
+    out: &Path,
+    reporter: &mut dyn Reporter,
+) -> Result<DatabaseRecord, ReproduceError> {
+    let spec = DatasetSpec { seed: config.seed, sampling, ..DatasetSpec::new(design.clone()) };
+    let identity = short_hash(&[
+        MODEL_VERSION,
+        &spec.params.hash(),
+        &spec.command.label(),
+        sampling.as_str(),
+        &design.to_json(),
+        &spec.seed.to_string(),
+    ]);
+    let path = out.join("data").join(format!("{}-{sampling}-{identity}.parquet", design.name()));
+    let timing_path = path.with_extension("timing.json");
+    reporter.stage(&format!("database {} ({} simulations, {sampling} sampling)", path.display(), design.len()));
+    let progress = Arc::new(Progress::new());
+    let options = GenerateOptions { progress: Some(progress.clone()), ..GenerateOptions::default() };
+    let clock = Instant::now();
+    let stop_display = reporter.generating(progress);
+    let outcome = dataset::generate(&spec, &path, &options);
+    stop_display();
+    let report = match outcome? {
+        GenerateOutcome::Complete(report) => report,
+        GenerateOutcome::Interrupted { .. } => return Err(ReproduceError::Interrupted),
+    };
+    let generation_seconds = if report.up_to_date {
+        std::fs::read_to_string(&timing_path).ok().and_then(|t| t.trim().parse().ok()).unwrap_or(f64::NAN)
+    } else {
+        let seconds = clock.elapsed().as_secs_f64();
+        write_atomic(&timing_path, format!("{seconds}\n").as_bytes())?;
+        seconds
+    };
+    Ok(DatabaseRecord {
+        path: path.display().to_string(),
+        rows: report.rows,
+        sha256: report.sha256,
+        generation_seconds,
+        reused: report.up_to_date,
+    })
+}
+
+/// The trained network, loaded from its folder when an identical training already finished.
+fn network(
+    config: &ReproduceConfig,
+    label: &str,
+    hidden: usize,
+    database: &DatabaseRecord,
+    out: &Path,
+    reporter: &mut dyn Reporter,
+) -> Result<(Network, HistorySummary, bool, PathBuf), ReproduceError> {
+    let train_config = config.train_config(hidden);
+    let config_json = serde_json::to_string(&train_config).expect("a training configuration always serialises");
+    let identity = short_hash(&[&database.sha256, &config_json, CODE_VERSION]);
+    let dir = out.join("models").join(format!("N{label}-{identity}"));
+    if let Ok(net) = Network::load(&dir)
+        && let Some(info) = &net.model.training
+        && info.config == train_config
+        && net.identity.dataset_sha256 == database.sha256
+    {
+        reporter.stage(&format!("network N = {label}: reusing {}", dir.display()));
+        let summary = info.summary.clone();
+        return Ok((net, summary, true, dir));
+    }
+    reporter.stage(&format!("network N = {label}: training {} ({} epochs at most)", train_config.method.name(), train_config.max_epochs));
+    let dataset = dataset::Dataset::open(Path::new(&database.path))?;
+    let mut observer = |record: &EpochRecord| {
+        reporter.epoch(label, record, train_config.max_epochs);
+        ControlFlow::Continue(())
+    };
+    // An interrupted training resumes from its checkpoint in the same folder.
+    let output = train_on_dataset(&dataset, &database.sha256, &train_config, &dir, true, &mut observer)?;
+    let net = Network::load(&dir)?;
+    Ok((net, output.summary, false, dir))
+}
+
+/// Runs the study into `out` and writes `report.md`, `report.html`, `results.json`, `run.json`,
+/// the tables, figures, models, logs and `config.toml`.
+pub fn reproduce(config: &ReproduceConfig, out: &Path, reporter: &mut dyn Reporter) -> Result<StudyResults, ReproduceError> {
+    let clock = Instant::now();
+    let config_text = toml::to_string_pretty(config).map_err(|e| ReproduceError::Config { origin: "config".into(), message: e.to_string() })?;
+    write_atomic(&out.join("config.toml"), config_text.as_bytes())?;
+    let design = config.design()?;
+    let networks = config.networks();
+
+    let mut samplings: Vec<Sampling> = networks.iter().map(|n| n.2).collect();
+    samplings.dedup();
+    samplings.sort_by_key(|s| s.as_str());
+    samplings.dedup();
+    let mut databases = BTreeMap::new();
+    for &sampling in &samplings {
+        databases.insert(sampling.as_str().to_string(), database(config, &design, sampling, out, reporter)?);
+    }
+
+    let mut trained = Vec::new();
+    for (label, hidden, sampling) in &networks {
+        let db = &databases[sampling.as_str()];
+        trained.push((label.clone(), *hidden, *sampling, network(config, label, *hidden, db, out, reporter)?));
+    }
+
+    let (lo, hi) = (
+        design.lo().iter().copied().fold(f64::INFINITY, f64::min),
+        design.hi().iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    );
+    let e = &config.evaluation;
+    let eval_config = EvalConfig {
+        tests: e.tests,
+        heldout: e.heldout,
+        seed: e.seed,
+        lo,
+        hi,
+        noise_percent: e.noise_percent.clone(),
+        latency_repeats: e.latency_repeats,
+    };
+    let mut sets: BTreeMap<&str, (TestSet, TestSet)> = BTreeMap::new();
+    let mut records = BTreeMap::new();
+    let mut doc = Document::default();
+    let mut sections = Document::default();
+    for (label, hidden, sampling, (net, summary, reused, dir)) in &trained {
+        let sim = net.simulator()?;
+        if !sets.contains_key(sampling.as_str()) {
+            reporter.stage(&format!("simulating {} test and {} held-out signals ({sampling})", e.tests, e.heldout));
+            sets.insert(sampling.as_str(), draw_sets(&sim, net.fault_indices(), &eval_config));
+        }
+        let (tests, heldout) = &sets[sampling.as_str()];
+        reporter.stage(&format!("evaluating N = {label}"));
+        let (evaluation, traces) = evaluate(net, &sim, &eval_config, tests, heldout);
+        write_evaluation(&mut sections, &format!("N={label}"), &evaluation, &traces, out, out)?;
+        records.insert(
+            label.clone(),
+            NetworkRecord {
+                hidden: *hidden,
+                sampling: *sampling,
+                model_dir: dir.display().to_string(),
+                training: summary.clone(),
+                reused: *reused,
+                evaluation,
+            },
+        );
+    }
+
+    let provenance: BTreeMap<String, String> = [
+        ("code_version", CODE_VERSION.to_string()),
+        ("model_version", MODEL_VERSION.to_string()),
+        ("params_hash", Params::default().hash()),
+        ("cpu", cpu_model()),
+        ("threads", rayon::current_num_threads().to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    let results = StudyResults { config: config.clone(), provenance, databases, networks: records, seconds: clock.elapsed().as_secs_f64() };
+
+    summary_section(&mut doc, &results);
+    doc.blocks.extend(sections.blocks);
+    provenance_section(&mut doc, &results, &config_text);
+    write_atomic(&out.join("report.md"), doc.to_markdown().as_bytes())?;
+    write_atomic(&out.join("report.html"), doc.to_html("emaprog reproduce").as_bytes())?;
+    let by_hidden: BTreeMap<&String, &NetworkRecord> = results.networks.iter().collect();
+    write_atomic(&out.join("results.json"), &serde_json::to_vec_pretty(&by_hidden).expect("results serialise"))?;
+    write_atomic(&out.join("run.json"), &serde_json::to_vec_pretty(&results).expect("results serialise"))?;
+    Ok(results)
+}
+
+/// The paper's Table 1 (simple case), max |error| per k over its 100 tests.
+const PAPER_TABLE1: [(usize, [f64; 5]); 3] = [
+    (40, [0.0027, 0.0332, 0.0032, 0.0044, 0.0036]),
+    (60, [0.0042, 0.0226, 0.0026, 0.0037, 0.0041]),
+    (80, [0.0039, 0.0116, 0.0019, 0.0037, 0.0063]),
+];
+
+fn summary_section(doc: &mut Document, results: &StudyResults) {
+    let c = &results.config;
+    doc.heading(1, format!("emaprog reproduce: the {:?} case", c.case).to_lowercase().replace("emaprog reproduce: the", "emaprog reproduce — the"));
+    doc.paragraph(format!(
+        "Monitoring model `{}` (parameter hash `{}`), {} sampling for the main networks, {} trained with {:?}; \
+         {} test signals with k uniform in the design box, the same for every network. Error = estimated − true.",
+        MODEL_VERSION,
+        Params::default().hash(),
+        c.sampling,
+        c.training.hidden.iter().chain(&c.window.hidden).map(|h| format!("N = {h}")).collect::<Vec<_>>().join(", "),
+        c.training.method,
+        c.evaluation.tests
+    ));
+    doc.heading(2, "Max |error| per k over the test signals, next to the paper");
+    let names: Vec<String> = results.networks.values().next().map(|n| n.evaluation.k_names.clone()).unwrap_or_default();
+    let mut header = vec!["network".to_string()];
+    header.extend(names.iter().cloned());
+    let mut rows = Vec::new();
+    for (label, net) in &results.networks {
+        let mut row = vec![format!("ours N = {label}")];
+        row.extend(names.iter().map(|k| net.evaluation.per_k.get(k).map_or("–".into(), |s| num(s.max_abs))));
+        rows.push(row);
+        if c.case == Case::Simple && net.sampling == c.sampling
+            && let Some((_, paper)) = PAPER_TABLE1.iter().find(|(h, _)| *h == net.hidden)
+        {
+            let mut row = vec![format!("paper N = {}", net.hidden)];
+            row.extend(paper.iter().map(|v| num(*v)));
+            rows.push(row);
+        }
+    }
+    doc.table(header, rows);
+    doc.heading(2, "Computational cost");
+    let mut rows: Vec<Vec<String>> = results
+        .databases
+        .iter()
+        .map(|(sampling, db)| {
+            vec![
+                format!("database ({sampling}, {} rows)", db.rows),
+                format!("{:.1} s", db.generation_seconds),
+                if db.reused { "reused".into() } else { "generated".into() },
+            ]
+        })
+        .collect();
+    for (label, net) in &results.networks {
+        rows.push(vec![
+            format!("training N = {label} ({} epochs, best {}, stop: {:?})", net.training.epochs, net.training.best_epoch, net.training.stop_reason),
+            format!("{:.1} s", net.training.seconds),
+            if net.reused { "reused".into() } else { "trained".into() },
+        ]);
+        rows.push(vec![
+            format!("inference N = {label}, one signal, one thread"),
+            format!("median {:.2} µs, max {:.2} µs", net.evaluation.latency_us.median, net.evaluation.latency_us.max),
+            "measured".into(),
+        ]);
+    }
+    rows.push(vec!["this run, wall time".into(), format!("{:.1} s", results.seconds), String::new()]);
+    doc.table(vec!["step".into(), "time".into(), "this run".into()], rows);
+    doc.heading(2, "Networks");
+}
+
+fn provenance_section(doc: &mut Document, results: &StudyResults, config_text: &str) {
+    doc.heading(2, "Provenance");
+    let mut rows: Vec<Vec<String>> = results.provenance.iter().map(|(k, v)| vec![k.clone(), v.clone()]).collect();
+    for (sampling, db) in &results.databases {
+        rows.push(vec![format!("database ({sampling})"), format!("{} (sha256 {})", db.path, db.sha256)]);
+    }
+    doc.table(vec!["what".into(), "value".into()], rows);
+    doc.paragraph("The exact configuration (also in `config.toml`):");
+    doc.code(config_text);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_embedded_configuration_is_the_papers_simple_case() {
+        let c = ReproduceConfig::embedded();
+        assert_eq!(c.case, Case::Simple);
+        assert_eq!(c.training.hidden, [40, 60, 80]);
+        assert_eq!(c.training.method, MethodName::Lm);
+        assert_eq!(c.sampling, Sampling::Point);
+        assert_eq!(c.window.hidden, [80]);
+        assert_eq!(c.design().unwrap().len(), 6_125);
+        let labels: Vec<String> = c.networks().into_iter().map(|n| n.0).collect();
+        assert_eq!(labels, ["40", "60", "80", "80-window"]);
+    }
+
+    #[test]
+    fn bad_configurations_name_the_problem() {
+        let bad = DEFAULT_CONFIG.replace("hidden = [40, 60, 80]", "hidden = [0]");
+        assert!(ReproduceConfig::from_toml(&bad, "t").unwrap_err().to_string().contains("hidden size 0"));
+        let bad = DEFAULT_CONFIG.replace("case = \"simple\"", "case = \"custom\"");
+        assert!(ReproduceConfig::from_toml(&bad, "t").unwrap_err().to_string().contains("[design]"));
+        let bad = DEFAULT_CONFIG.replace("tests = 100", "tests = 100\ntypo = 1");
+        assert!(ReproduceConfig::from_toml(&bad, "t").unwrap_err().to_string().contains("typo"));
+    }
+}

@@ -1,0 +1,149 @@
+//! Error statistics of the paper's Tables 1 and 2, in one place for every method and report.
+
+use serde::{Deserialize, Serialize};
+
+/// Statistics of the errors (predicted − true) of one fault parameter over a test set.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ErrorStats {
+    /// Number of errors.
+    pub count: usize,
+    /// Mean error.
+    pub mean: f64,
+    /// Sample standard deviation (divisor n − 1, as MATLAB's `std`); 0 for one error.
+    pub std: f64,
+    /// Most negative error.
+    pub min: f64,
+    /// Most positive error.
+    pub max: f64,
+    /// Largest absolute error.
+    pub max_abs: f64,
+    /// Root mean square error.
+    pub rmse: f64,
+}
+
+impl ErrorStats {
+    /// The statistics of `errors`; `None` when it is empty or holds a non-finite value.
+    pub fn of(errors: &[f64]) -> Option<Self> {
+        if errors.is_empty() || errors.iter().any(|e| !e.is_finite()) {
+            return None;
+        }
+        let n = errors.len() as f64;
+        let mean = errors.iter().sum::<f64>() / n;
+        let squares_about_mean: f64 = errors.iter().map(|e| (e - mean).powi(2)).sum();
+        let std = if errors.len() > 1 {
+            (squares_about_mean / (n - 1.0)).sqrt()
+        } else {
+            0.0
+        };
+        let min = errors.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = errors.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let rmse = (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+        Some(Self {
+            count: errors.len(),
+            mean,
+            std,
+            min,
+            max,
+            max_abs: min.abs().max(max.abs()),
+            rmse,
+        })
+    }
+}
+
+/// Per-output statistics of predicted − true over a set of cases.
+/// `truth` and `predicted` are row-major (cases × outputs).
+pub fn per_output_stats(
+    truth: &[f64],
+    predicted: &[f64],
+    outputs: usize,
+) -> Vec<Option<ErrorStats>> {
+    assert_eq!(
+        truth.len(),
+        predicted.len(),
+        "truth and predictions must have the same shape"
+    );
+    (0..outputs)
+        .map(|o| {
+            let errors: Vec<f64> = truth
+                .chunks(outputs)
+                .zip(predicted.chunks(outputs))
+                .map(|(t, p)| p[o] - t[o])
+                .collect();
+            ErrorStats::of(&errors)
+        })
+        .collect()
+}
+
+/// Median and maximum of a set of durations or latencies.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    /// Median (the lower middle value for an even count).
+    pub median: f64,
+    /// Maximum.
+    pub max: f64,
+    /// Minimum.
+    pub min: f64,
+}
+
+impl Spread {
+    /// The spread of `values` (`None` if empty).
+    pub fn of(values: &[f64]) -> Option<Self> {
+        if values.is_empty() {
+            return None;
+        }
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        Some(Self {
+            median: sorted[(sorted.len() - 1) / 2],
+            max: sorted[sorted.len() - 1],
+            min: sorted[0],
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn statistics_match_hand_computed_values() {
+        // errors: -0.02, 0.01, 0.04 → mean 0.01, deviations -0.03, 0, 0.03,
+        // sample variance (0.0009 + 0 + 0.0009) / 2 = 0.0009 → std 0.03,
+        // rmse sqrt((0.0004 + 0.0001 + 0.0016) / 3) = sqrt(0.0007).
+        let s = ErrorStats::of(&[-0.02, 0.01, 0.04]).unwrap();
+        assert_eq!(s.count, 3);
+        assert!((s.mean - 0.01).abs() < 1e-15);
+        assert!((s.std - 0.03).abs() < 1e-15);
+        assert_eq!((s.min, s.max), (-0.02, 0.04));
+        assert_eq!(s.max_abs, 0.04);
+        assert!((s.rmse - 0.0007f64.sqrt()).abs() < 1e-15);
+        let neg = ErrorStats::of(&[-0.5, 0.1]).unwrap();
+        assert_eq!(neg.max_abs, 0.5);
+    }
+
+    #[test]
+    fn degenerate_inputs() {
+        assert!(ErrorStats::of(&[]).is_none());
+        assert!(ErrorStats::of(&[0.1, f64::NAN]).is_none());
+        assert_eq!(ErrorStats::of(&[0.25]).unwrap().std, 0.0);
+    }
+
+    #[test]
+    fn per_output_uses_columns() {
+        let truth = [0.3, 0.5, 0.4, 0.6];
+        let predicted = [0.31, 0.5, 0.38, 0.7];
+        let stats = per_output_stats(&truth, &predicted, 2);
+        let k1 = stats[0].unwrap();
+        assert!((k1.mean - (-0.005)).abs() < 1e-12);
+        assert!((k1.max_abs - 0.02).abs() < 1e-12);
+        let k2 = stats[1].unwrap();
+        assert!((k2.max - 0.1).abs() < 1e-12 && k2.min.abs() < 1e-12);
+    }
+
+    #[test]
+    fn spread_takes_median_and_max() {
+        let s = Spread::of(&[5.0, 1.0, 3.0, 2.0]).unwrap();
+        assert_eq!((s.median, s.max, s.min), (2.0, 5.0, 1.0));
+        assert!(Spread::of(&[]).is_none());
+    }
+}
