@@ -9,6 +9,7 @@
 //! assert_eq!(signal.current.len(), 100);
 //! ```
 
+mod batch;
 mod command;
 mod fault;
 mod model;

@@ -1,5 +1,6 @@
 //! The monitoring model's fixed-step integrator (ema-model.md, section 2) and its batch driver.
 
+use crate::batch;
 use crate::command::{Command, CommandError, Sampling};
 use crate::fault::FaultVector;
 use crate::params::{ParamError, Params};
@@ -92,27 +93,27 @@ impl Observer for FineTrace {
 /// Electrical constants of one commutation sector for a given fault vector.
 /// K_pair(θ_m) = k0 + kc·cos(θ_m − φ) + ks·sin(θ_m − φ).
 #[derive(Clone, Copy, Default)]
-struct Sector {
-    r: f64,
-    inv_l: f64,
-    k0: f64,
-    kc: f64,
-    ks: f64,
+pub(crate) struct Sector {
+    pub(crate) r: f64,
+    pub(crate) inv_l: f64,
+    pub(crate) k0: f64,
+    pub(crate) kc: f64,
+    pub(crate) ks: f64,
 }
 
 /// Everything the inner loop needs that depends on k, computed once per run (section 3).
-struct Plant {
-    t_s: f64,
-    t_d: f64,
-    half_gap: f64,
-    kp: f64,
-    phi: f64,
-    eccentric: bool,
-    sectors: [Sector; 6],
+pub(crate) struct Plant {
+    pub(crate) t_s: f64,
+    pub(crate) t_d: f64,
+    pub(crate) half_gap: f64,
+    pub(crate) kp: f64,
+    pub(crate) phi: f64,
+    pub(crate) eccentric: bool,
+    pub(crate) sectors: [Sector; 6],
 }
 
 impl Plant {
-    fn new(p: &Params, k: &FaultVector) -> Self {
+    pub(crate) fn new(p: &Params, k: &FaultVector) -> Self {
         let k = k.values();
         let friction = 1.0 + p.friction_gain * k[0];
         let sigma = [p.short_max * k[2], p.short_max * k[3], p.short_max * k[4]];
@@ -144,7 +145,7 @@ impl Plant {
 
 /// Where the demand comes from: a constant (step) or a table precomputed at every step.
 #[derive(Debug, Clone)]
-enum Demand {
+pub(crate) enum Demand {
     Constant(f64),
     Table(Vec<f64>),
 }
@@ -196,6 +197,11 @@ impl Simulator {
     /// The command.
     pub fn command(&self) -> &Command {
         &self.command
+    }
+
+    /// The tabulated demand, shared with the lane-batched integrator.
+    pub(crate) fn demand(&self) -> &Demand {
+        &self.demand
     }
 
     /// The resampling mode.
@@ -258,8 +264,26 @@ impl Simulator {
 
     /// Simulates many fault vectors on all cores of the current rayon pool. The result is in
     /// input order and identical whatever the thread count (each run is independent).
+    ///
+    /// The runs go a few at a time (`batch::LANES`) through the lane-interleaved integrator,
+    /// whose results are bit-identical to [`Self::run`] for every fault vector.
     pub fn run_batch(&self, ks: &[FaultVector]) -> Vec<Signal> {
-        ks.par_iter().map(|k| self.run(k)).collect()
+        let n = self.n_samples();
+        let chunks: Vec<Vec<Signal>> = ks
+            .par_chunks(batch::LANES)
+            .map(|chunk| {
+                let mut rows = vec![0.0; chunk.len() * n];
+                let theta_u = batch::run_chunk(self, chunk, &mut rows);
+                rows.chunks(n)
+                    .zip(theta_u)
+                    .map(|(row, theta_u_final)| Signal {
+                        current: row.to_vec(),
+                        theta_u_final,
+                    })
+                    .collect()
+            })
+            .collect();
+        chunks.into_iter().flatten().collect()
     }
 
     /// Like [`Self::run_batch`], writing row-major into `out` (ks.len() × n_samples).
@@ -269,10 +293,13 @@ impl Simulator {
     pub fn run_batch_into(&self, ks: &[FaultVector], out: &mut [f64]) {
         let n = self.n_samples();
         assert_eq!(out.len(), ks.len() * n, "output buffer size");
-        out.par_chunks_mut(n)
-            .zip(ks.par_iter())
-            .for_each(|(row, k)| {
-                self.run_into(k, row);
+        if n == 0 {
+            return;
+        }
+        out.par_chunks_mut(n * batch::LANES)
+            .zip(ks.par_chunks(batch::LANES))
+            .for_each(|(rows, chunk)| {
+                batch::run_chunk(self, chunk, rows);
             });
     }
 
@@ -402,7 +429,7 @@ impl Simulator {
 /// ⌊x⌋ as an integer without a libm call (baseline x86-64 has no rounding instruction).
 /// Exact for |x| < 2^52, far beyond any commutation angle reached in a run.
 #[inline(always)]
-fn floor_to_int(x: f64) -> i64 {
+pub(crate) fn floor_to_int(x: f64) -> i64 {
     let truncated = x as i64;
     if (truncated as f64) > x {
         truncated - 1
@@ -414,13 +441,13 @@ fn floor_to_int(x: f64) -> i64 {
 /// sin and cos of θ_m − φ, advanced by a small rotation each step instead of evaluated anew:
 /// the eccentricity then costs a few multiplications per step instead of a sin/cos pair.
 #[derive(Clone, Copy)]
-struct RotorAngle {
-    sin: f64,
-    cos: f64,
+pub(crate) struct RotorAngle {
+    pub(crate) sin: f64,
+    pub(crate) cos: f64,
 }
 
 impl RotorAngle {
-    fn at(angle: f64) -> Self {
+    pub(crate) fn at(angle: f64) -> Self {
         let (sin, cos) = angle.sin_cos();
         Self { sin, cos }
     }
@@ -428,7 +455,7 @@ impl RotorAngle {
     /// Rotates by `delta` rad. Taylor terms to the 7th order: for |delta| ≤ 0.05 rad (a motor
     /// speed of 5,000 rad/s at dt = 1e-5 s) the truncation error stays below 1e-15.
     #[inline(always)]
-    fn advance(&mut self, delta: f64) {
+    pub(crate) fn advance(&mut self, delta: f64) {
         let d2 = delta * delta;
         let cos_d = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)));
         let sin_d = delta * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0))));

@@ -11,7 +11,8 @@ use std::time::Instant;
 /// Which benchmark to run.
 #[derive(clap::Subcommand, Debug)]
 pub enum Bench {
-    /// Simulator speed: ns per integration step on one thread, simulations per second on all cores.
+    /// Simulator speed: ns per integration step on one thread (scalar and lane-batched),
+    /// simulations per second on all cores (batched).
     Sim {
         /// Print one JSON object.
         #[arg(long)]
@@ -34,6 +35,11 @@ struct SimBench {
     ns_per_step: f64,
     /// Median single-thread pass, for the spread.
     ns_per_step_median: f64,
+    /// Best of five passes of the lane-batched path (`run_batch_into`) over 64 random fault
+    /// vectors in [0.25, 0.75]^8 on a one-thread pool: ns per simulated step, throughput.
+    batched_ns_per_step: f64,
+    /// Median batched pass, for the spread.
+    batched_ns_per_step_median: f64,
     sims_per_s: f64,
     ms_per_simulation_one_thread: f64,
 }
@@ -71,6 +77,20 @@ fn sim(json: bool, batch: usize) -> Result<()> {
         .collect();
     passes.sort_by(f64::total_cmp);
 
+    // The batched path on one thread: a multiple of every plausible lane count, so no lane idles.
+    let lane_faults = random_faults(64, 3);
+    let mut lane_rows = vec![0.0; lane_faults.len() * sim.n_samples()];
+    let one_thread = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let mut batched: Vec<f64> = (0..5)
+        .map(|_| {
+            let start = Instant::now();
+            one_thread.install(|| sim.run_batch_into(&lane_faults, &mut lane_rows));
+            std::hint::black_box(&lane_rows);
+            start.elapsed().as_secs_f64() * 1e9 / (lane_faults.len() * steps) as f64
+        })
+        .collect();
+    batched.sort_by(f64::total_cmp);
+
     let many = random_faults(batch.max(1), 2);
     let mut rows = vec![0.0; many.len() * sim.n_samples()];
     let start = Instant::now();
@@ -85,6 +105,8 @@ fn sim(json: bool, batch: usize) -> Result<()> {
         steps_per_simulation: steps,
         ns_per_step: passes[0],
         ns_per_step_median: passes[passes.len() / 2],
+        batched_ns_per_step: batched[0],
+        batched_ns_per_step_median: batched[batched.len() / 2],
         sims_per_s,
         ms_per_simulation_one_thread: passes[0] * steps as f64 * 1e-6,
     };
@@ -95,6 +117,10 @@ fn sim(json: bool, batch: usize) -> Result<()> {
         println!(
             "  one thread : {:.2} ns/step (median {:.2}), {:.3} ms per 0.5 s simulation",
             result.ns_per_step, result.ns_per_step_median, result.ms_per_simulation_one_thread
+        );
+        println!(
+            "  one thread, batched lanes: {:.2} ns/step (median {:.2})",
+            result.batched_ns_per_step, result.batched_ns_per_step_median
         );
         println!("  all threads: {:.0} simulations/s", result.sims_per_s);
     }

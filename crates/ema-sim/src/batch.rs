@@ -1,0 +1,373 @@
+//! Lane-batched integration: [`LANES`] independent fault vectors advanced together, step by step.
+//!
+//! Why: one simulation is a serial dependency chain (θ_m → mesh torque → Borello friction → ω_m →
+//! θ_m, and the current loop), so a single run is latency-bound and leaves the FP units mostly
+//! idle. Running several fault vectors in the same inner loop gives the out-of-order core (and
+//! LLVM's SLP vectoriser) independent chains to overlap.
+//!
+//! Bit-identity contract with `Simulator::integrate_with` (the scalar path): every lane runs the
+//! same f64 operations, with the same operands, in the same order. Each scalar branch becomes a
+//! select: both arms are computed and the arm the scalar code would take is picked by the very
+//! same comparison, so the picked value is the scalar branch's value bit for bit; the discarded
+//! arm has no side effect (f64 arithmetic never traps). Only exact operations are hoisted
+//! (negations of loop constants), and the shared helpers (`Plant::new`, `floor_to_int`,
+//! `RotorAngle`) are the scalar path's own.
+
+use crate::command::Sampling;
+use crate::fault::FaultVector;
+use crate::model::{Demand, Plant, RotorAngle, Sector, Simulator, floor_to_int};
+use crate::params::Params;
+use std::array::from_fn;
+
+/// Fault vectors per inner loop. Measured on the baseline x86-64 target (SSE2, AMD EPYC Zen 4),
+/// one thread: 2 lanes ≈ 16 ns/step, 4 ≈ 11, 6 ≈ 11.6, 8 ≈ 12.7, 16 ≈ 12.2 (scalar ≈ 21). With
+/// 4, LLVM unrolls each stage and packs the lanes pairwise into SSE2 registers; more lanes spill
+/// the state to the stack and leave the loops rolled.
+pub(crate) const LANES: usize = 4;
+
+type Lanes = [f64; LANES];
+
+/// `if c { a } else { b }` on values that are both already computed. LLVM mostly lowers it to a
+/// packed compare-and-mask; where it prefers a branch (the mesh contact) the value is the same.
+#[inline(always)]
+fn select(c: bool, a: f64, b: f64) -> f64 {
+    if c { a } else { b }
+}
+
+/// `f64::clamp` written out as its two selects (the standard library's exact definition), so the
+/// bounds assertion stays out of the hot loop.
+#[inline(always)]
+fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
+    let x = select(x < lo, lo, x);
+    select(x > hi, hi, x)
+}
+
+/// Simulates `ks` (1 ..= LANES fault vectors) into `out`, row-major (`ks.len()` × n_samples), and
+/// returns θ_U at the end for every lane. A short chunk is padded with copies of its last vector,
+/// whose results are dropped: the padding costs lanes, not correctness.
+///
+/// # Panics
+/// If `ks` is empty or longer than [`LANES`], or `out` has the wrong length.
+pub(crate) fn run_chunk(sim: &Simulator, ks: &[FaultVector], out: &mut [f64]) -> Lanes {
+    assert!(
+        (1..=LANES).contains(&ks.len()),
+        "a chunk holds 1..={LANES} fault vectors"
+    );
+    assert_eq!(out.len(), ks.len() * sim.n_samples(), "output buffer size");
+    let lane_k: [FaultVector; LANES] = from_fn(|l| ks[l.min(ks.len() - 1)]);
+    // The options that are the same for every lane become compile-time constants, so that the
+    // hot loop carries no uniform branches.
+    match (sim.demand(), sim.params().d_on_user_speed) {
+        (Demand::Constant(c), false) => integrate::<false, _>(sim, &lane_k, out, |_| *c),
+        (Demand::Constant(c), true) => integrate::<true, _>(sim, &lane_k, out, |_| *c),
+        (Demand::Table(table), false) => integrate::<false, _>(sim, &lane_k, out, |s| table[s]),
+        (Demand::Table(table), true) => integrate::<true, _>(sim, &lane_k, out, |s| table[s]),
+    }
+}
+
+/// The per-lane constants of [`Plant`], laid out lane-major for the inner loop.
+struct LanePlants {
+    t_s: Lanes,
+    t_d: Lanes,
+    half_gap: Lanes,
+    kp: Lanes,
+    phi: Lanes,
+    eccentric: [bool; LANES],
+    sectors: [[Sector; 6]; LANES],
+}
+
+impl LanePlants {
+    fn new(p: &Params, ks: &[FaultVector; LANES]) -> Self {
+        let plants: [Plant; LANES] = from_fn(|l| Plant::new(p, &ks[l]));
+        Self {
+            t_s: from_fn(|l| plants[l].t_s),
+            t_d: from_fn(|l| plants[l].t_d),
+            half_gap: from_fn(|l| plants[l].half_gap),
+            kp: from_fn(|l| plants[l].kp),
+            phi: from_fn(|l| plants[l].phi),
+            eccentric: from_fn(|l| plants[l].eccentric),
+            sectors: from_fn(|l| plants[l].sectors),
+        }
+    }
+}
+
+/// The scalar `integrate_with`, lane by lane; see the module comment for the identity argument.
+#[inline(always)]
+fn integrate<const USER_SPEED: bool, D: Fn(usize) -> f64>(
+    sim: &Simulator,
+    ks: &[FaultVector; LANES],
+    out: &mut [f64],
+    demand: D,
+) -> Lanes {
+    let p = sim.params();
+    let plant = LanePlants::new(p, ks);
+    let n_samples = sim.n_samples();
+    let used = out.len() / n_samples;
+    let dt = p.dt;
+    let inv_n = 1.0 / p.gear_ratio;
+    let inv_jm = 1.0 / p.j_m;
+    let inv_ju = 1.0 / p.j_u;
+    let sector_scale = 3.0 / std::f64::consts::PI;
+    let sector_shift = p.theta_e0 - std::f64::consts::PI / 6.0;
+    let steps_per_sample = p.steps_per_sample();
+    let window = sim.sampling() == Sampling::Window;
+    let inv_window = 1.0 / steps_per_sample as f64;
+    // Negation is exact, so hoisting these is bit-neutral.
+    let neg_half_gap: Lanes = from_fn(|l| -plant.half_gap[l]);
+    let (i_lo, i_hi) = (-p.i_max, p.i_max);
+    let (v_lo, v_hi) = (-p.v_dc, p.v_dc);
+
+    let mut i: Lanes = [0.0; LANES];
+    let mut x_i: Lanes = [0.0; LANES];
+    let mut x_p: Lanes = [0.0; LANES];
+    let mut theta_m: Lanes = [0.0; LANES];
+    let mut omega_m: Lanes = [0.0; LANES];
+    let mut theta_u: Lanes = [0.0; LANES];
+    let mut omega_u: Lanes = [0.0; LANES];
+    // The rotated sin/cos of θ_m − φ, split into two arrays so that lanes sit side by side.
+    // The start is at(−φ) exactly as in the scalar code (0 − φ would turn φ = 0 into +0, not −0).
+    let split = |r: [RotorAngle; LANES]| -> (Lanes, Lanes) {
+        (from_fn(|l| r[l].sin), from_fn(|l| r[l].cos))
+    };
+    let (mut rot_sin, mut rot_cos) = split(from_fn(|l| RotorAngle::at(-plant.phi[l])));
+
+    let mut step = 0usize;
+    for sample in 0..n_samples {
+        let mut window_sum: Lanes = [0.0; LANES];
+        for _ in 0..steps_per_sample {
+            let command = demand(step);
+            // The step runs in stages, each a short loop over all lanes: the independent
+            // chains of the lanes then sit next to each other in the instruction stream, where
+            // the out-of-order window can overlap them (one long per-lane body would not fit).
+            // Stage order does not matter for identity: a lane's values are the same whichever
+            // lane is computed first, and each stage reads only the states of the step's start.
+            let mut v: Lanes = [0.0; LANES];
+            for l in 0..LANES {
+                // 2.2 controller
+                let e = command - theta_u[l];
+                let speed = if USER_SPEED {
+                    omega_u[l]
+                } else {
+                    omega_m[l] * inv_n
+                };
+                let i_ref_u = plant.kp[l] * e + p.ki * x_p[l] - p.kd * speed;
+                let i_ref = clamp(i_ref_u, i_lo, i_hi);
+                // Non-short-circuit `|`: both comparisons are cheap and the result feeds a select.
+                let integrate_p = (i_ref == i_ref_u) | (e * i_ref_u < 0.0);
+                x_p[l] = select(integrate_p, x_p[l] + e * dt, x_p[l]);
+                let e_i = i_ref - i[l];
+                let v_u = p.kp_i * e_i + p.ki_i * x_i[l];
+                v[l] = clamp(v_u, v_lo, v_hi);
+                let integrate_i = (v[l] == v_u) | (e_i * v_u < 0.0);
+                x_i[l] = select(integrate_i, x_i[l] + e_i * dt, x_i[l]);
+            }
+
+            let mut di: Lanes = [0.0; LANES];
+            let mut t_m: Lanes = [0.0; LANES];
+            for l in 0..LANES {
+                // 2.3 commutation. The index is in 0..6 by rem_euclid; the table lookup is a
+                // per-lane gather.
+                let sector_index =
+                    floor_to_int((p.pole_pairs * theta_m[l] + sector_shift) * sector_scale);
+                let s = &plant.sectors[l][sector_index.rem_euclid(6) as usize];
+                // 2.4 the conducting pair. A non-eccentric lane never reads its rotor (the
+                // select picks k0), so the rotor may be advanced unconditionally below.
+                let k_eccentric = s.k0 + s.kc * rot_cos[l] + s.ks * rot_sin[l];
+                let k_pair = select(plant.eccentric[l], k_eccentric, s.k0);
+                di[l] = (v[l] - s.r * i[l] - k_pair * omega_m[l]) * s.inv_l;
+                t_m[l] = k_pair * i[l];
+            }
+
+            let mut t_c: Lanes = [0.0; LANES];
+            for l in 0..LANES {
+                // 2.5 mesh with backlash, one-sided contact: the same comparisons pick the same
+                // engaged offset and the same one-sided limit (`max`/`min`, as in the scalar code).
+                let delta = theta_m[l] * inv_n - theta_u[l];
+                let relative_speed = omega_m[l] * inv_n - omega_u[l];
+                let above = delta > plant.half_gap[l];
+                let below = delta < neg_half_gap[l];
+                // δ + b is computed as δ − (−b), which IEEE 754 defines as the same operation,
+                // so one expression serves both contact sides. (LLVM still compiles this stage
+                // to short per-lane branches; they predict well, contact changes slowly.)
+                let gap = select(above, plant.half_gap[l], neg_half_gap[l]);
+                let t_c_raw = p.k_g * (delta - gap) + p.c_g * relative_speed;
+                t_c[l] = select(
+                    above,
+                    t_c_raw.max(0.0),
+                    select(below, t_c_raw.min(0.0), 0.0),
+                );
+            }
+
+            for l in 0..LANES {
+                let t_act = t_m[l] - p.c_m * omega_m[l] - t_c[l] * inv_n;
+
+                // Borello four-case dry friction. Moving and breakaway share the friction
+                // increment `dw`: the scalar code computes dt·(T_act − T_D·dir)/J_M in both, with
+                // dir the sign of ω_m when moving and of T_act when breaking away (never signum:
+                // a zero picks −1 in both, like the scalar `if x > 0.0 { 1.0 } else { -1.0 }`).
+                let w = omega_m[l];
+                let moving = w != 0.0;
+                let direction = select(select(moving, w, t_act) > 0.0, 1.0, -1.0);
+                let dw = dt * (t_act - plant.t_d[l] * direction) * inv_jm;
+                let next = w + dw;
+                let moved = select(next * w < 0.0, 0.0, next);
+                let stuck = t_act.abs() <= plant.t_s[l];
+                let omega_m_new = select(moving, moved, select(stuck, 0.0, dw));
+                let omega_u_new = omega_u[l] + dt * (t_c[l] - p.c_u * omega_u[l] - p.t_l) * inv_ju;
+
+                omega_m[l] = omega_m_new;
+                let dtheta = omega_m_new * dt;
+                theta_m[l] += dtheta;
+                let mut rotor = RotorAngle {
+                    sin: rot_sin[l],
+                    cos: rot_cos[l],
+                };
+                rotor.advance(dtheta);
+                rot_sin[l] = rotor.sin;
+                rot_cos[l] = rotor.cos;
+                omega_u[l] = omega_u_new;
+                theta_u[l] += omega_u_new * dt;
+                i[l] += di[l] * dt;
+                window_sum[l] += i[l];
+            }
+            step += 1;
+        }
+        for l in 0..used {
+            out[l * n_samples + sample] = if window {
+                window_sum[l] * inv_window
+            } else {
+                i[l]
+            };
+        }
+        // Re-anchor the rotated sin/cos on the exact angle, as the scalar path does every sample.
+        (rot_sin, rot_cos) = split(from_fn(|l| RotorAngle::at(theta_m[l] - plant.phi[l])));
+    }
+    theta_u
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Command, FaultVector, Params, Sampling, Signal};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Random vectors in [0, 1]^8, with exact 0 / 1 corners and k6 = 0 mixed in, so that one
+    /// chunk holds eccentric and non-eccentric lanes, clamped and unclamped, stuck and moving.
+    fn faults(n: usize, seed: u64) -> Vec<FaultVector> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut ks = vec![
+            FaultVector::NOMINAL,
+            FaultVector::new([0.0; 8]).unwrap(),
+            FaultVector::new([1.0; 8]).unwrap(),
+            FaultVector::new([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0]).unwrap(),
+            FaultVector::new([0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]).unwrap(),
+        ];
+        while ks.len() < n {
+            let values: [f64; 8] = from_fn(|j| match rng.random_range(0..8) {
+                0 => 0.0,
+                1 => 1.0,
+                _ if j == 5 && rng.random_bool(0.3) => 0.0,
+                _ => rng.random::<f64>(),
+            });
+            ks.push(FaultVector::new(values).unwrap());
+        }
+        ks.truncate(n);
+        ks
+    }
+
+    fn simulators() -> Vec<Simulator> {
+        let user_speed = Params {
+            d_on_user_speed: true,
+            ..Params::default()
+        };
+        let series = Command::series(vec![0.0, 0.1, 0.3], vec![0.0, 0.08, -0.03]).unwrap();
+        let mut sims = Vec::new();
+        for sampling in [Sampling::Point, Sampling::Window] {
+            for command in [Command::step(), Command::sine()] {
+                for params in [Params::default(), user_speed.clone()] {
+                    sims.push(Simulator::new(params, command.clone(), sampling).unwrap());
+                }
+            }
+        }
+        sims.push(Simulator::new(Params::default(), series, Sampling::Window).unwrap());
+        sims
+    }
+
+    fn bits(values: &[f64]) -> Vec<u64> {
+        values.iter().map(|v| v.to_bits()).collect()
+    }
+
+    /// The lane kernel against the scalar `run_into`, bit for bit, for every chunk length.
+    #[test]
+    fn lanes_are_bit_identical_to_the_scalar_path() {
+        let ks = faults(12 * LANES + 5, 11);
+        for sim in simulators() {
+            let n = sim.n_samples();
+            let scalar: Vec<(Vec<f64>, f64)> = ks
+                .iter()
+                .map(|k| {
+                    let mut row = vec![0.0; n];
+                    let theta = sim.run_into(k, &mut row);
+                    (row, theta)
+                })
+                .collect();
+            // Chunks of every length 1..=LANES, so padding is exercised at each position.
+            let mut start = 0;
+            let mut len = 1;
+            while start < ks.len() {
+                let chunk = &ks[start..(start + len).min(ks.len())];
+                let mut out = vec![0.0; chunk.len() * n];
+                let theta = run_chunk(&sim, chunk, &mut out);
+                for (lane, row) in out.chunks(n).enumerate() {
+                    let (want, want_theta) = &scalar[start + lane];
+                    assert_eq!(
+                        bits(row),
+                        bits(want),
+                        "{} {} user_speed={} k=[{}]",
+                        sim.command(),
+                        sim.sampling(),
+                        sim.params().d_on_user_speed,
+                        chunk[lane]
+                    );
+                    assert_eq!(theta[lane].to_bits(), want_theta.to_bits());
+                }
+                start += chunk.len();
+                len = len % LANES + 1;
+            }
+        }
+    }
+
+    /// The public batch entry points, on 1 and 2 threads, against `run` one by one; the batch
+    /// length is not a multiple of LANES.
+    #[test]
+    fn batch_api_is_bit_identical_whatever_the_thread_count() {
+        let ks = faults(5 * LANES + 3, 12);
+        for sim in simulators() {
+            let n = sim.n_samples();
+            let scalar: Vec<Signal> = ks.iter().map(|k| sim.run(k)).collect();
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let mut rows = vec![0.0; ks.len() * n];
+                pool.install(|| sim.run_batch_into(&ks, &mut rows));
+                let signals = pool.install(|| sim.run_batch(&ks));
+                assert_eq!(signals.len(), ks.len());
+                for ((row, signal), want) in rows.chunks(n).zip(&signals).zip(&scalar) {
+                    assert_eq!(bits(row), bits(&want.current));
+                    assert_eq!(bits(&signal.current), bits(&want.current));
+                    assert_eq!(signal.theta_u_final.to_bits(), want.theta_u_final.to_bits());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn empty_batch_is_empty() {
+        let sim = Simulator::nominal();
+        assert!(sim.run_batch(&[]).is_empty());
+        sim.run_batch_into(&[], &mut []);
+    }
+}
