@@ -1,6 +1,6 @@
 //! Verification of the monitoring model against ema-model.md, section 5.
 
-use ema_sim::{Command, FaultVector, FineTrace, Params, Sampling, Simulator, K_NOMINAL};
+use ema_sim::{Command, FaultVector, FineTrace, K_NOMINAL, Params, Sampling, Simulator};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -28,20 +28,31 @@ fn assert_golden(k: FaultVector, expected: [f64; 9], theta_u: f64) {
     let signal = Simulator::nominal().run(&k);
     for (&n, &want) in GOLDEN_SAMPLES.iter().zip(&expected) {
         let got = signal.current[n - 1];
-        assert!((got - want).abs() <= 1e-4, "k = [{k}], sample n = {n}: {got} A, golden {want} A");
+        assert!(
+            (got - want).abs() <= 1e-4,
+            "k = [{k}], sample n = {n}: {got} A, golden {want} A"
+        );
     }
-    assert!((signal.theta_u_final - theta_u).abs() <= 1e-6, "θ_U(0.5 s) = {}", signal.theta_u_final);
+    assert!(
+        (signal.theta_u_final - theta_u).abs() <= 1e-6,
+        "θ_U(0.5 s) = {}",
+        signal.theta_u_final
+    );
 }
 
 #[test]
 fn golden_values_nominal() {
-    let golden = [8.0183, 5.5789, 4.0213, 2.9224, 1.9745, -0.2441, -0.2860, 0.4715, 0.4747];
+    let golden = [
+        8.0183, 5.5789, 4.0213, 2.9224, 1.9745, -0.2441, -0.2860, 0.4715, 0.4747,
+    ];
     assert_golden(FaultVector::NOMINAL, golden, 0.101273);
 }
 
 #[test]
 fn golden_values_all_ones() {
-    let golden = [12.1276, 10.5836, 13.1620, 10.3645, 8.5915, 4.9340, 1.6445, 4.0648, 4.9573];
+    let golden = [
+        12.1276, 10.5836, 13.1620, 10.3645, 8.5915, 4.9340, 1.6445, 4.0648, 4.9573,
+    ];
     assert_golden(FaultVector::new([1.0; 8]).unwrap(), golden, 0.077074);
 }
 
@@ -55,22 +66,42 @@ fn nominal_step_overshoots_settles_and_is_held_by_friction() {
     let trace = fine(&FaultVector::NOMINAL);
     let overshoot = overshoot_percent(&trace, 0.1);
     assert!((1.0..1.6).contains(&overshoot), "overshoot {overshoot} %");
-    let last_outside = trace.theta_u.iter().rposition(|&th| (th - 0.1).abs() > 0.002).unwrap();
+    let last_outside = trace
+        .theta_u
+        .iter()
+        .rposition(|&th| (th - 0.1).abs() > 0.002)
+        .unwrap();
     let settling = trace.t[last_outside];
-    assert!((0.15..0.19).contains(&settling), "2 % settling time {settling} s");
+    assert!(
+        (0.15..0.19).contains(&settling),
+        "2 % settling time {settling} s"
+    );
     let peak_current = trace.current.iter().copied().fold(f64::MIN, f64::max);
-    assert!((8.0..9.0).contains(&peak_current), "peak current {peak_current} A");
+    assert!(
+        (8.0..9.0).contains(&peak_current),
+        "peak current {peak_current} A"
+    );
     let final_angle = *trace.theta_u.last().unwrap();
-    assert!((final_angle - 0.1013).abs() < 2e-4, "final angle {final_angle}");
+    assert!(
+        (final_angle - 0.1013).abs() < 2e-4,
+        "final angle {final_angle}"
+    );
     // Friction holds the motor: its speed is exactly zero over the last 0.1 s.
     let last_100_ms = trace.omega_m.len() - 10_000;
-    assert!(trace.omega_m[last_100_ms..].iter().all(|&w| w == 0.0), "motor still moving at the end");
+    assert!(
+        trace.omega_m[last_100_ms..].iter().all(|&w| w == 0.0),
+        "motor still moving at the end"
+    );
 }
 
 #[test]
 fn high_friction_leaves_the_load_short() {
     let signal = Simulator::nominal().run(&k_with(&[(1, 1.0)]));
-    assert!((0.085..0.091).contains(&signal.theta_u_final), "θ_U = {}", signal.theta_u_final);
+    assert!(
+        (0.085..0.091).contains(&signal.theta_u_final),
+        "θ_U = {}",
+        signal.theta_u_final
+    );
 }
 
 #[test]
@@ -89,14 +120,23 @@ fn halving_dt_twice_changes_the_trace_by_under_one_percent() {
     ];
     for sampling in [Sampling::Point, Sampling::Window] {
         let run = |dt: f64, k: &FaultVector| {
-            let params = Params { dt, ..Params::default() };
-            Simulator::new(params, Command::step(), sampling).unwrap().run(k).current
+            let params = Params {
+                dt,
+                ..Params::default()
+            };
+            Simulator::new(params, Command::step(), sampling)
+                .unwrap()
+                .run(k)
+                .current
         };
         for k in &cases {
             let (coarse, half, quarter) = (run(1e-5, k), run(5e-6, k), run(2.5e-6, k));
             for (name, trace) in [("1e-5", &coarse), ("5e-6", &half)] {
                 let change = relative_rms(trace, &quarter);
-                assert!(change < 0.01, "k = [{k}], {sampling}: dt {name} vs 2.5e-6 differs by {change}");
+                assert!(
+                    change < 0.01,
+                    "k = [{k}], {sampling}: dt {name} vs 2.5e-6 differs by {change}"
+                );
             }
         }
     }
@@ -111,7 +151,10 @@ fn a_thousand_random_fault_vectors_give_finite_traces() {
     for sampling in [Sampling::Point, Sampling::Window] {
         let sim = Simulator::new(Params::default(), Command::step(), sampling).unwrap();
         for (k, signal) in faults.iter().zip(sim.run_batch(&faults)) {
-            assert!(signal.current.iter().all(|v| v.is_finite()), "k = [{k}] gives a non-finite trace");
+            assert!(
+                signal.current.iter().all(|v| v.is_finite()),
+                "k = [{k}] gives a non-finite trace"
+            );
             assert!(signal.theta_u_final.is_finite());
         }
     }
@@ -120,7 +163,10 @@ fn a_thousand_random_fault_vectors_give_finite_traces() {
     for corner in 0..256u32 {
         let values = std::array::from_fn(|j| f64::from((corner >> j) & 1));
         let signal = sim.run(&FaultVector::new(values).unwrap());
-        assert!(signal.current.iter().all(|v| v.is_finite()), "corner {corner:08b}");
+        assert!(
+            signal.current.iter().all(|v| v.is_finite()),
+            "corner {corner:08b}"
+        );
     }
 }
 
@@ -141,7 +187,10 @@ fn every_fault_alone_changes_the_trace() {
         values[index - 1] = level;
         let changed = sim.run(&FaultVector::new(values).unwrap()).current;
         let change = relative_rms(&changed, base_trace);
-        assert!(change > 1e-3, "k{index} = {level} changes the trace by only {change}");
+        assert!(
+            change > 1e-3,
+            "k{index} = {level} changes the trace by only {change}"
+        );
     }
     // ... and without eccentricity k7 has no effect at all (ema-model.md, section 3).
     assert_eq!(sim.run(&k_with(&[(7, 0.9)])).current, nominal);
@@ -151,11 +200,18 @@ fn every_fault_alone_changes_the_trace() {
 fn shorts_in_each_phase_are_distinguishable() {
     let sim = Simulator::nominal();
     for level in [0.25, 0.5, 0.75] {
-        let traces: Vec<Vec<f64>> = (3..=5).map(|j| sim.run(&k_with(&[(j, level)])).current).collect();
+        let traces: Vec<Vec<f64>> = (3..=5)
+            .map(|j| sim.run(&k_with(&[(j, level)])).current)
+            .collect();
         for a in 0..3 {
             for b in a + 1..3 {
                 let difference = relative_rms(&traces[a], &traces[b]);
-                assert!(difference > 1e-3, "k{} and k{} at {level} differ by only {difference}", a + 3, b + 3);
+                assert!(
+                    difference > 1e-3,
+                    "k{} and k{} at {level} differ by only {difference}",
+                    a + 3,
+                    b + 3
+                );
             }
         }
     }
@@ -167,10 +223,14 @@ fn same_input_gives_bit_identical_output_whatever_the_thread_count() {
     let k = FaultVector::new([0.3, 0.7, 0.4, 0.6, 0.25, 0.6, 0.3, 0.7]).unwrap();
     assert_eq!(sim.run(&k), sim.run(&k));
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    let faults: Vec<FaultVector> =
-        (0..24).map(|_| FaultVector::new(std::array::from_fn(|_| rng.random::<f64>())).unwrap()).collect();
+    let faults: Vec<FaultVector> = (0..24)
+        .map(|_| FaultVector::new(std::array::from_fn(|_| rng.random::<f64>())).unwrap())
+        .collect();
     let batch_in = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         let mut out = vec![0.0; faults.len() * sim.n_samples()];
         pool.install(|| sim.run_batch_into(&faults, &mut out));
         out
@@ -205,20 +265,45 @@ fn invalid_inputs_are_rejected() {
     assert!(FaultVector::new([0.0, 0.0, 1.01, 0.0, 0.0, 0.0, 0.5, 0.5]).is_err());
     assert!(FaultVector::new([f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5]).is_err());
     assert!(FaultVector::from_slice(&[0.5; 5]).is_err());
-    assert!(Simulator::new(Params { dt: -1e-5, ..Params::default() }, Command::step(), Sampling::Point).is_err());
-    assert!(Simulator::new(Params::default(), Command::Step { amplitude: f64::NAN }, Sampling::Point).is_err());
+    assert!(
+        Simulator::new(
+            Params {
+                dt: -1e-5,
+                ..Params::default()
+            },
+            Command::step(),
+            Sampling::Point
+        )
+        .is_err()
+    );
+    assert!(
+        Simulator::new(
+            Params::default(),
+            Command::Step {
+                amplitude: f64::NAN
+            },
+            Sampling::Point
+        )
+        .is_err()
+    );
 }
 
 #[test]
 fn sine_and_series_commands_track_the_demand() {
     let sine = Simulator::new(Params::default(), Command::sine(), Sampling::Point).unwrap();
     let (_, trace) = sine.run_fine(&FaultVector::NOMINAL);
-    let peak = trace.theta_u[25_000..].iter().copied().fold(f64::MIN, f64::max);
+    let peak = trace.theta_u[25_000..]
+        .iter()
+        .copied()
+        .fold(f64::MIN, f64::max);
     // The position loop (settling ≈ 0.17 s) attenuates a 4 Hz demand: the load follows it at
     // roughly half its amplitude, but it does follow it.
     assert!((0.015..0.05).contains(&peak), "sine peak {peak} rad");
     // A series equal to the step gives the step's output exactly.
     let series = Command::series(vec![0.0, 1.0], vec![0.1, 0.1]).unwrap();
     let from_series = Simulator::new(Params::default(), series, Sampling::Point).unwrap();
-    assert_eq!(from_series.run(&FaultVector::NOMINAL), Simulator::nominal().run(&FaultVector::NOMINAL));
+    assert_eq!(
+        from_series.run(&FaultVector::NOMINAL),
+        Simulator::nominal().run(&FaultVector::NOMINAL)
+    );
 }

@@ -61,7 +61,13 @@ pub struct Problem<'a> {
 
 impl<'a> Problem<'a> {
     /// Checks the box, the fault subset and the signal length.
-    pub fn new(sim: &'a Simulator, measured: &'a [f64], indices: &[usize], lo: f64, hi: f64) -> Result<Self, IdentifyError> {
+    pub fn new(
+        sim: &'a Simulator,
+        measured: &'a [f64],
+        indices: &[usize],
+        lo: f64,
+        hi: f64,
+    ) -> Result<Self, IdentifyError> {
         if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo < hi && hi <= 1.0) {
             return Err(IdentifyError::BadBox { lo, hi });
         }
@@ -69,9 +75,19 @@ impl<'a> Problem<'a> {
             return Err(IdentifyError::BadFaults);
         }
         if measured.len() != sim.n_samples() {
-            return Err(IdentifyError::WrongLength { got: measured.len(), expected: sim.n_samples() });
+            return Err(IdentifyError::WrongLength {
+                got: measured.len(),
+                expected: sim.n_samples(),
+            });
         }
-        Ok(Self { sim, measured, indices: indices.to_vec(), lo, hi, simulations: AtomicUsize::new(0) })
+        Ok(Self {
+            sim,
+            measured,
+            indices: indices.to_vec(),
+            lo,
+            hi,
+            simulations: AtomicUsize::new(0),
+        })
     }
 
     /// Number of faults searched.
@@ -102,7 +118,11 @@ impl<'a> Problem<'a> {
 
     /// Sum of squared differences between the simulated and the measured signal, A².
     pub fn cost(&self, levels: &[f64]) -> f64 {
-        self.simulate(levels).iter().zip(self.measured).map(|(s, m)| (s - m).powi(2)).sum()
+        self.simulate(levels)
+            .iter()
+            .zip(self.measured)
+            .map(|(s, m)| (s - m).powi(2))
+            .sum()
     }
 
     fn costs(&self, candidates: &[Vec<f64>]) -> Vec<f64> {
@@ -121,7 +141,10 @@ pub struct Budget {
 
 impl Default for Budget {
     fn default() -> Self {
-        Self { max_simulations: 5_000, tolerance: 1e-10 }
+        Self {
+            max_simulations: 5_000,
+            tolerance: 1e-10,
+        }
     }
 }
 
@@ -153,7 +176,12 @@ pub struct DeParams {
 
 impl Default for DeParams {
     fn default() -> Self {
-        Self { population: 40, weight: 0.7, crossover: 0.9, generations: 200 }
+        Self {
+            population: 40,
+            weight: 0.7,
+            crossover: 0.9,
+            generations: 200,
+        }
     }
 }
 
@@ -174,7 +202,13 @@ pub struct PsoParams {
 
 impl Default for PsoParams {
     fn default() -> Self {
-        Self { particles: 40, inertia: 0.7298, cognitive: 1.49618, social: 1.49618, iterations: 200 }
+        Self {
+            particles: 40,
+            inertia: 0.7298,
+            cognitive: 1.49618,
+            social: 1.49618,
+            iterations: 200,
+        }
     }
 }
 
@@ -193,7 +227,12 @@ pub struct RefineParams {
 
 impl Default for RefineParams {
     fn default() -> Self {
-        Self { iterations: 30, fd_step: 1e-3, damping: 1e-3, min_step: 1e-7 }
+        Self {
+            iterations: 30,
+            fd_step: 1e-3,
+            damping: 1e-3,
+            min_step: 1e-7,
+        }
     }
 }
 
@@ -201,35 +240,62 @@ fn check_positive(name: &'static str, value: f64) -> Result<(), IdentifyError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(IdentifyError::BadSetting { name, value, allowed: "a finite value > 0" })
+        Err(IdentifyError::BadSetting {
+            name,
+            value,
+            allowed: "a finite value > 0",
+        })
     }
 }
 
 fn random_point(rng: &mut ChaCha8Rng, problem: &Problem) -> Vec<f64> {
-    (0..problem.dims()).map(|_| rng.random_range(problem.lo..=problem.hi)).collect()
+    (0..problem.dims())
+        .map(|_| rng.random_range(problem.lo..=problem.hi))
+        .collect()
 }
 
 fn best_of(costs: &[f64]) -> usize {
-    costs.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i)
+    costs
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .map_or(0, |(i, _)| i)
 }
 
 /// Differential evolution over the problem's box.
-pub fn differential_evolution(problem: &Problem, params: &DeParams, budget: &Budget, seed: u64) -> Result<Identification, IdentifyError> {
+pub fn differential_evolution(
+    problem: &Problem,
+    params: &DeParams,
+    budget: &Budget,
+    seed: u64,
+) -> Result<Identification, IdentifyError> {
     if params.population < 4 {
-        return Err(IdentifyError::BadSetting { name: "population", value: params.population as f64, allowed: "at least 4" });
+        return Err(IdentifyError::BadSetting {
+            name: "population",
+            value: params.population as f64,
+            allowed: "at least 4",
+        });
     }
     check_positive("weight", params.weight)?;
     if !(0.0..=1.0).contains(&params.crossover) {
-        return Err(IdentifyError::BadSetting { name: "crossover", value: params.crossover, allowed: "[0, 1]" });
+        return Err(IdentifyError::BadSetting {
+            name: "crossover",
+            value: params.crossover,
+            allowed: "[0, 1]",
+        });
     }
     let start = Instant::now();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut population: Vec<Vec<f64>> = (0..params.population).map(|_| random_point(&mut rng, problem)).collect();
+    let mut population: Vec<Vec<f64>> = (0..params.population)
+        .map(|_| random_point(&mut rng, problem))
+        .collect();
     let mut costs = problem.costs(&population);
     let dims = problem.dims();
     for _ in 0..params.generations {
         let best = best_of(&costs);
-        if costs[best] < budget.tolerance || problem.simulations() + params.population > budget.max_simulations {
+        if costs[best] < budget.tolerance
+            || problem.simulations() + params.population > budget.max_simulations
+        {
             break;
         }
         let trials: Vec<Vec<f64>> = (0..params.population)
@@ -247,7 +313,8 @@ pub fn differential_evolution(problem: &Problem, params: &DeParams, budget: &Bud
                 let mut trial = population[i].clone();
                 for d in 0..dims {
                     if d == forced || rng.random::<f64>() < params.crossover {
-                        trial[d] = population[a][d] + params.weight * (population[b][d] - population[c][d]);
+                        trial[d] = population[a][d]
+                            + params.weight * (population[b][d] - population[c][d]);
                     }
                 }
                 problem.clamp(&mut trial);
@@ -272,9 +339,18 @@ pub fn differential_evolution(problem: &Problem, params: &DeParams, budget: &Bud
 }
 
 /// Particle swarm optimisation over the problem's box.
-pub fn particle_swarm(problem: &Problem, params: &PsoParams, budget: &Budget, seed: u64) -> Result<Identification, IdentifyError> {
+pub fn particle_swarm(
+    problem: &Problem,
+    params: &PsoParams,
+    budget: &Budget,
+    seed: u64,
+) -> Result<Identification, IdentifyError> {
     if params.particles < 2 {
-        return Err(IdentifyError::BadSetting { name: "particles", value: params.particles as f64, allowed: "at least 2" });
+        return Err(IdentifyError::BadSetting {
+            name: "particles",
+            value: params.particles as f64,
+            allowed: "at least 2",
+        });
     }
     check_positive("inertia", params.inertia)?;
     let start = Instant::now();
@@ -282,16 +358,24 @@ pub fn particle_swarm(problem: &Problem, params: &PsoParams, budget: &Budget, se
     let dims = problem.dims();
     let span = problem.hi - problem.lo;
     let max_speed = 0.2 * span;
-    let mut positions: Vec<Vec<f64>> = (0..params.particles).map(|_| random_point(&mut rng, problem)).collect();
+    let mut positions: Vec<Vec<f64>> = (0..params.particles)
+        .map(|_| random_point(&mut rng, problem))
+        .collect();
     let mut velocities: Vec<Vec<f64>> = (0..params.particles)
-        .map(|_| (0..dims).map(|_| rng.random_range(-max_speed..=max_speed)).collect())
+        .map(|_| {
+            (0..dims)
+                .map(|_| rng.random_range(-max_speed..=max_speed))
+                .collect()
+        })
         .collect();
     let costs = problem.costs(&positions);
     let mut own_best = positions.clone();
     let mut own_cost = costs.clone();
     let mut swarm = best_of(&own_cost);
     for _ in 0..params.iterations {
-        if own_cost[swarm] < budget.tolerance || problem.simulations() + params.particles > budget.max_simulations {
+        if own_cost[swarm] < budget.tolerance
+            || problem.simulations() + params.particles > budget.max_simulations
+        {
             break;
         }
         let leader = own_best[swarm].clone();
@@ -324,18 +408,28 @@ pub fn particle_swarm(problem: &Problem, params: &PsoParams, budget: &Budget, se
 
 /// Bounded Levenberg–Marquardt on k from `start`: forward-difference Jacobian (one simulation
 /// per fault, in parallel), damped normal equations, steps projected onto the box.
-pub fn refine(problem: &Problem, start: &[f64], params: &RefineParams, budget: &Budget) -> Result<Identification, IdentifyError> {
+pub fn refine(
+    problem: &Problem,
+    start: &[f64],
+    params: &RefineParams,
+    budget: &Budget,
+) -> Result<Identification, IdentifyError> {
     check_positive("fd_step", params.fd_step)?;
     check_positive("damping", params.damping)?;
     if start.len() != problem.dims() {
-        return Err(IdentifyError::BadSetting { name: "start", value: start.len() as f64, allowed: "one level per fault searched" });
+        return Err(IdentifyError::BadSetting {
+            name: "start",
+            value: start.len() as f64,
+            allowed: "one level per fault searched",
+        });
     }
     let clock = Instant::now();
     let dims = problem.dims();
     let mut k = start.to_vec();
     problem.clamp(&mut k);
     let mut signal = problem.simulate(&k);
-    let residual = |s: &[f64]| -> Vec<f64> { s.iter().zip(problem.measured).map(|(a, b)| a - b).collect() };
+    let residual =
+        |s: &[f64]| -> Vec<f64> { s.iter().zip(problem.measured).map(|(a, b)| a - b).collect() };
     let mut r = residual(&signal);
     let mut cost: f64 = r.iter().map(|v| v * v).sum();
     let mut damping = params.damping;
@@ -344,14 +438,26 @@ pub fn refine(problem: &Problem, start: &[f64], params: &RefineParams, budget: &
             break;
         }
         // Step inwards at the upper bound so every perturbed point stays in the box.
-        let steps: Vec<f64> = k.iter().map(|&v| if v + params.fd_step > problem.hi { -params.fd_step } else { params.fd_step }).collect();
+        let steps: Vec<f64> = k
+            .iter()
+            .map(|&v| {
+                if v + params.fd_step > problem.hi {
+                    -params.fd_step
+                } else {
+                    params.fd_step
+                }
+            })
+            .collect();
         let columns: Vec<Vec<f64>> = (0..dims)
             .into_par_iter()
             .map(|d| {
                 let mut shifted = k.clone();
                 shifted[d] += steps[d];
                 let s = problem.simulate(&shifted);
-                s.iter().zip(&signal).map(|(a, b)| (a - b) / steps[d]).collect()
+                s.iter()
+                    .zip(&signal)
+                    .map(|(a, b)| (a - b) / steps[d])
+                    .collect()
             })
             .collect();
         let mut jtj = vec![0.0; dims * dims];
@@ -376,7 +482,11 @@ pub fn refine(problem: &Problem, start: &[f64], params: &RefineParams, budget: &
             };
             let mut candidate: Vec<f64> = k.iter().zip(&delta).map(|(v, d)| v - d).collect();
             problem.clamp(&mut candidate);
-            let moved = candidate.iter().zip(&k).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let moved = candidate
+                .iter()
+                .zip(&k)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
             if moved < params.min_step {
                 break;
             }
@@ -398,7 +508,12 @@ pub fn refine(problem: &Problem, start: &[f64], params: &RefineParams, budget: &
             break;
         }
     }
-    Ok(Identification { k, residual: cost, simulations: problem.simulations(), seconds: clock.elapsed().as_secs_f64() })
+    Ok(Identification {
+        k,
+        residual: cost,
+        simulations: problem.simulations(),
+        seconds: clock.elapsed().as_secs_f64(),
+    })
 }
 
 /// Solves the small symmetric positive definite system A x = b by Cholesky; `None` if A is not SPD.
@@ -466,7 +581,9 @@ impl ModelBasedEstimator<'_> {
     pub fn identify(&self, signal: &[f64]) -> Result<Identification, IdentifyError> {
         let problem = Problem::new(self.sim, signal, &self.indices, self.lo, self.hi)?;
         match (&self.search, self.start) {
-            (Some(Search::De(p)), _) => differential_evolution(&problem, p, &self.budget, self.seed),
+            (Some(Search::De(p)), _) => {
+                differential_evolution(&problem, p, &self.budget, self.seed)
+            }
             (Some(Search::Pso(p)), _) => particle_swarm(&problem, p, &self.budget, self.seed),
             (None, Some(start)) => {
                 let clock = Instant::now();
@@ -475,7 +592,11 @@ impl ModelBasedEstimator<'_> {
                 found.seconds = clock.elapsed().as_secs_f64();
                 Ok(found)
             }
-            (None, None) => Err(IdentifyError::BadSetting { name: "start", value: 0.0, allowed: "a first-guess estimator or a search" }),
+            (None, None) => Err(IdentifyError::BadSetting {
+                name: "start",
+                value: 0.0,
+                allowed: "a first-guess estimator or a search",
+            }),
         }
     }
 }
@@ -495,12 +616,17 @@ impl Estimator for ModelBasedEstimator<'_> {
     }
 
     fn estimate(&self, signal: &[f64]) -> Vec<f64> {
-        self.identify(signal).map(|found| found.k).unwrap_or_else(|_| vec![f64::NAN; self.indices.len()])
+        self.identify(signal)
+            .map(|found| found.k)
+            .unwrap_or_else(|_| vec![f64::NAN; self.indices.len()])
     }
 
     /// One identification at a time: each already uses every core for its simulations.
     fn estimate_batch(&self, signals: &[f64], samples: usize) -> Vec<f64> {
-        signals.chunks(samples).flat_map(|s| self.estimate(s)).collect()
+        signals
+            .chunks(samples)
+            .flat_map(|s| self.estimate(s))
+            .collect()
     }
 }
 
@@ -509,18 +635,33 @@ mod tests {
     use super::*;
 
     fn target(sim: &Simulator, indices: &[usize], levels: &[f64]) -> Vec<f64> {
-        sim.run(&FaultVector::with_levels(indices, levels).unwrap()).current
+        sim.run(&FaultVector::with_levels(indices, levels).unwrap())
+            .current
     }
 
     #[test]
     fn refine_recovers_a_known_k_from_a_nearby_start() {
-        let sim = Simulator::new(ema_sim::Params::default(), ema_sim::Command::step(), ema_sim::Sampling::Window).unwrap();
+        let sim = Simulator::new(
+            ema_sim::Params::default(),
+            ema_sim::Command::step(),
+            ema_sim::Sampling::Window,
+        )
+        .unwrap();
         let indices = [0, 1, 2, 3, 4];
         let truth = [0.41, 0.62, 0.33, 0.55, 0.47];
         let measured = target(&sim, &indices, &truth);
         let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
         let start = [0.415, 0.615, 0.335, 0.545, 0.475];
-        let found = refine(&problem, &start, &RefineParams::default(), &Budget { max_simulations: 300, tolerance: 1e-14 }).unwrap();
+        let found = refine(
+            &problem,
+            &start,
+            &RefineParams::default(),
+            &Budget {
+                max_simulations: 300,
+                tolerance: 1e-14,
+            },
+        )
+        .unwrap();
         for (f, t) in found.k.iter().zip(&truth) {
             assert!((f - t).abs() < 1e-3, "found {:?}, truth {truth:?}", found.k);
         }
@@ -533,11 +674,34 @@ mod tests {
         let indices = [0, 1];
         let truth = [0.6, 0.35];
         let measured = target(&sim, &indices, &truth);
-        let budget = Budget { max_simulations: 600, tolerance: 1e-12 };
+        let budget = Budget {
+            max_simulations: 600,
+            tolerance: 1e-12,
+        };
         let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
-        let de = differential_evolution(&problem, &DeParams { population: 20, generations: 29, ..DeParams::default() }, &budget, 3).unwrap();
+        let de = differential_evolution(
+            &problem,
+            &DeParams {
+                population: 20,
+                generations: 29,
+                ..DeParams::default()
+            },
+            &budget,
+            3,
+        )
+        .unwrap();
         let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
-        let pso = particle_swarm(&problem, &PsoParams { particles: 20, iterations: 29, ..PsoParams::default() }, &budget, 3).unwrap();
+        let pso = particle_swarm(
+            &problem,
+            &PsoParams {
+                particles: 20,
+                iterations: 29,
+                ..PsoParams::default()
+            },
+            &budget,
+            3,
+        )
+        .unwrap();
         for found in [&de, &pso] {
             for (f, t) in found.k.iter().zip(&truth) {
                 assert!((f - t).abs() < 0.02, "found {:?}, truth {truth:?}", found.k);
@@ -547,7 +711,17 @@ mod tests {
         }
         // Same seed, same answer.
         let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
-        let again = differential_evolution(&problem, &DeParams { population: 20, generations: 29, ..DeParams::default() }, &budget, 3).unwrap();
+        let again = differential_evolution(
+            &problem,
+            &DeParams {
+                population: 20,
+                generations: 29,
+                ..DeParams::default()
+            },
+            &budget,
+            3,
+        )
+        .unwrap();
         assert_eq!(again.k, de.k);
     }
 
@@ -555,13 +729,31 @@ mod tests {
     fn bad_inputs_are_rejected() {
         let sim = Simulator::nominal();
         let signal = vec![0.0; 100];
-        assert!(matches!(Problem::new(&sim, &signal, &[0], 0.8, 0.2), Err(IdentifyError::BadBox { .. })));
-        assert!(matches!(Problem::new(&sim, &signal, &[0], -0.1, 0.5), Err(IdentifyError::BadBox { .. })));
-        assert!(matches!(Problem::new(&sim, &signal, &[], 0.2, 0.5), Err(IdentifyError::BadFaults)));
-        assert!(matches!(Problem::new(&sim, &signal, &[9], 0.2, 0.5), Err(IdentifyError::BadFaults)));
-        assert!(matches!(Problem::new(&sim, &signal[..50], &[0], 0.2, 0.5), Err(IdentifyError::WrongLength { got: 50, .. })));
+        assert!(matches!(
+            Problem::new(&sim, &signal, &[0], 0.8, 0.2),
+            Err(IdentifyError::BadBox { .. })
+        ));
+        assert!(matches!(
+            Problem::new(&sim, &signal, &[0], -0.1, 0.5),
+            Err(IdentifyError::BadBox { .. })
+        ));
+        assert!(matches!(
+            Problem::new(&sim, &signal, &[], 0.2, 0.5),
+            Err(IdentifyError::BadFaults)
+        ));
+        assert!(matches!(
+            Problem::new(&sim, &signal, &[9], 0.2, 0.5),
+            Err(IdentifyError::BadFaults)
+        ));
+        assert!(matches!(
+            Problem::new(&sim, &signal[..50], &[0], 0.2, 0.5),
+            Err(IdentifyError::WrongLength { got: 50, .. })
+        ));
         let problem = Problem::new(&sim, &signal, &[0], 0.25, 0.75).unwrap();
-        let bad = DeParams { population: 2, ..DeParams::default() };
+        let bad = DeParams {
+            population: 2,
+            ..DeParams::default()
+        };
         assert!(differential_evolution(&problem, &bad, &Budget::default(), 0).is_err());
     }
 
@@ -569,7 +761,10 @@ mod tests {
     fn spd_solver_solves_and_refuses_indefinite() {
         let a = [4.0, 2.0, 2.0, 3.0];
         let x = solve_spd(&a, &[2.0, 1.0], 2).unwrap();
-        assert!((4.0 * x[0] + 2.0 * x[1] - 2.0).abs() < 1e-12 && (2.0 * x[0] + 3.0 * x[1] - 1.0).abs() < 1e-12);
+        assert!(
+            (4.0 * x[0] + 2.0 * x[1] - 2.0).abs() < 1e-12
+                && (2.0 * x[0] + 3.0 * x[1] - 1.0).abs() < 1e-12
+        );
         assert!(solve_spd(&[1.0, 2.0, 2.0, 1.0], &[1.0, 1.0], 2).is_none());
     }
 }
@@ -599,14 +794,28 @@ pub struct Comparison {
 }
 
 /// Identifies the first `cases` signals of `tests` with `estimator` and with `net`.
-pub fn compare(estimator: &ModelBasedEstimator, net: &dyn Estimator, tests: &crate::evaluate::TestSet, cases: usize) -> Comparison {
+pub fn compare(
+    estimator: &ModelBasedEstimator,
+    net: &dyn Estimator,
+    tests: &crate::evaluate::TestSet,
+    cases: usize,
+) -> Comparison {
     let cases = cases.min(tests.len());
     let outputs = estimator.indices.len();
     let truth = &tests.truth[..cases * outputs];
-    let names: Vec<String> = estimator.indices.iter().map(|&i| ema_sim::K_NAMES[i].to_string()).collect();
+    let names: Vec<String> = estimator
+        .indices
+        .iter()
+        .map(|&i| ema_sim::K_NAMES[i].to_string())
+        .collect();
     let summarise = |method: String, estimates: &[f64], simulations: usize, seconds: f64| {
         let stats = crate::stats::per_output_stats(truth, estimates, outputs);
-        let per_k = names.iter().cloned().zip(stats).filter_map(|(n, s)| Some((n, s?))).collect();
+        let per_k = names
+            .iter()
+            .cloned()
+            .zip(stats)
+            .filter_map(|(n, s)| Some((n, s?)))
+            .collect();
         MethodResult {
             method,
             cases,
@@ -628,7 +837,9 @@ pub fn compare(estimator: &ModelBasedEstimator, net: &dyn Estimator, tests: &cra
     }
     let method = summarise(estimator.name(), &estimates, simulations, seconds);
     let clock = Instant::now();
-    let net_estimates: Vec<f64> = (0..cases).flat_map(|case| net.estimate(tests.signal(case))).collect();
+    let net_estimates: Vec<f64> = (0..cases)
+        .flat_map(|case| net.estimate(tests.signal(case)))
+        .collect();
     let baseline = summarise(net.name(), &net_estimates, 0, clock.elapsed().as_secs_f64());
     Comparison { baseline, method }
 }

@@ -86,8 +86,13 @@ impl Network {
     pub fn load(dir: &Path) -> Result<Self, NetError> {
         let path = dir.display().to_string();
         let model = Model::load(dir)?;
-        let identity: DataIdentity = serde_json::from_value(model.data_identity.clone())
-            .map_err(|e| NetError::Identity { path: path.clone(), message: e.to_string() })?;
+        let identity: DataIdentity =
+            serde_json::from_value(model.data_identity.clone()).map_err(|e| {
+                NetError::Identity {
+                    path: path.clone(),
+                    message: e.to_string(),
+                }
+            })?;
         if identity.model_version != MODEL_VERSION {
             return Err(NetError::ModelVersion {
                 path,
@@ -100,8 +105,15 @@ impl Network {
             .iter()
             .map(|name| fault_index(name))
             .collect::<Result<Vec<usize>, _>>()
-            .map_err(|e| NetError::Identity { path: path.clone(), message: e.to_string() })?;
-        Ok(Self { model, identity, indices })
+            .map_err(|e| NetError::Identity {
+                path: path.clone(),
+                message: e.to_string(),
+            })?;
+        Ok(Self {
+            model,
+            identity,
+            indices,
+        })
     }
 
     /// A network from an in-memory model (just trained).
@@ -111,21 +123,49 @@ impl Network {
             .iter()
             .map(|name| fault_index(name))
             .collect::<Result<Vec<usize>, _>>()
-            .map_err(|e| NetError::Identity { path: "<memory>".into(), message: e.to_string() })?;
-        Ok(Self { model, identity, indices })
+            .map_err(|e| NetError::Identity {
+                path: "<memory>".into(),
+                message: e.to_string(),
+            })?;
+        Ok(Self {
+            model,
+            identity,
+            indices,
+        })
     }
 
     /// The simulator that produced the training data (same parameters, command, sampling).
     pub fn simulator(&self) -> Result<Simulator, NetError> {
-        Simulator::new(self.identity.params.clone(), self.identity.command.clone(), self.identity.sampling)
-            .map_err(|source| NetError::Simulator { path: "model".into(), source })
+        Simulator::new(
+            self.identity.params.clone(),
+            self.identity.command.clone(),
+            self.identity.sampling,
+        )
+        .map_err(|source| NetError::Simulator {
+            path: "model".into(),
+            source,
+        })
     }
 
     /// The training box: the smallest and largest bound over the estimated faults.
     pub fn training_box(&self) -> (f64, f64) {
-        let lo = self.identity.lo.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = self.identity.hi.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        if lo.is_finite() && hi.is_finite() { (lo, hi) } else { (0.25, 0.75) }
+        let lo = self
+            .identity
+            .lo
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        let hi = self
+            .identity
+            .hi
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        if lo.is_finite() && hi.is_finite() {
+            (lo, hi)
+        } else {
+            (0.25, 0.75)
+        }
     }
 
     /// Names of the estimated faults.
@@ -144,12 +184,14 @@ impl Estimator for Network {
     }
 
     fn estimate(&self, signal: &[f64]) -> Vec<f64> {
-        self.model.predict(signal).unwrap_or_else(|_| vec![f64::NAN; self.indices.len()])
+        self.model
+            .predict(signal)
+            .unwrap_or_else(|_| vec![f64::NAN; self.indices.len()])
     }
 
     fn estimate_batch(&self, signals: &[f64], _samples: usize) -> Vec<f64> {
-        self.model
-            .predict_batch(signals, 0)
-            .unwrap_or_else(|_| vec![f64::NAN; signals.len() / self.model.network.shape().n_in * self.indices.len()])
+        self.model.predict_batch(signals, 0).unwrap_or_else(|_| {
+            vec![f64::NAN; signals.len() / self.model.network.shape().n_in * self.indices.len()]
+        })
     }
 }

@@ -26,11 +26,17 @@ pub enum ReportError {
 /// Writes `contents` to `path` atomically (temporary file, fsync, rename).
 pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<(), ReportError> {
     use std::io::Write;
-    let io = |source| ReportError::Io { path: path.display().to_string(), source };
+    let io = |source| ReportError::Io {
+        path: path.display().to_string(),
+        source,
+    };
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).map_err(io)?;
     }
-    let mut tmp_name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    let mut tmp_name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
     tmp_name.push(".tmp");
     let tmp = path.with_file_name(tmp_name);
     let mut file = std::fs::File::create(&tmp).map_err(io)?;
@@ -44,15 +50,31 @@ pub fn num(v: f64) -> String {
     if !v.is_finite() {
         return "–".into();
     }
-    if v != 0.0 && v.abs() < 1e-3 { format!("{v:.2e}") } else { format!("{v:.5}") }
+    if v != 0.0 && v.abs() < 1e-3 {
+        format!("{v:.2e}")
+    } else {
+        format!("{v:.5}")
+    }
 }
 
 /// The paper's Table 1 layout for one network: k, mean, std, min, max, plus max |error| and RMSE.
 pub fn table1(per_k: &PerK) -> (Vec<String>, Vec<Vec<String>>) {
-    let header = ["k", "mean", "std", "min", "max", "max |error|", "RMSE"].map(String::from).to_vec();
+    let header = ["k", "mean", "std", "min", "max", "max |error|", "RMSE"]
+        .map(String::from)
+        .to_vec();
     let rows = per_k
         .iter()
-        .map(|(k, s)| vec![k.clone(), num(s.mean), num(s.std), num(s.min), num(s.max), num(s.max_abs), num(s.rmse)])
+        .map(|(k, s)| {
+            vec![
+                k.clone(),
+                num(s.mean),
+                num(s.std),
+                num(s.min),
+                num(s.max),
+                num(s.max_abs),
+                num(s.rmse),
+            ]
+        })
         .collect();
     (header, rows)
 }
@@ -61,7 +83,11 @@ pub fn table1(per_k: &PerK) -> (Vec<String>, Vec<Vec<String>>) {
 pub fn per_k_csv(per_k: &PerK) -> String {
     let mut out = String::from("k,count,mean,std,min,max,max_abs,rmse\n");
     for (k, s) in per_k {
-        let _ = writeln!(out, "{k},{},{},{},{},{},{},{}", s.count, s.mean, s.std, s.min, s.max, s.max_abs, s.rmse);
+        let _ = writeln!(
+            out,
+            "{k},{},{},{},{},{},{},{}",
+            s.count, s.mean, s.std, s.min, s.max, s.max_abs, s.rmse
+        );
     }
     out
 }
@@ -71,7 +97,11 @@ pub fn robustness_csv(evaluation: &Evaluation) -> String {
     let mut out = String::from("noise_percent_of_rms,k,mean,std,max_abs,rmse\n");
     for level in &evaluation.robustness {
         for (k, s) in &level.per_k {
-            let _ = writeln!(out, "{},{k},{},{},{},{}", level.percent_of_rms, s.mean, s.std, s.max_abs, s.rmse);
+            let _ = writeln!(
+                out,
+                "{},{k},{},{},{},{}",
+                level.percent_of_rms, s.mean, s.std, s.max_abs, s.rmse
+            );
         }
     }
     out
@@ -81,12 +111,25 @@ pub fn robustness_csv(evaluation: &Evaluation) -> String {
 pub fn resimulation_chart(evaluation: &Evaluation, traces: &ResimulationTraces) -> Chart {
     let r = &evaluation.resimulation;
     Chart {
-        title: format!("Re-simulation of test case {} (worst {}, error {:+.4})", r.case, r.worst_k, r.error),
+        title: format!(
+            "Re-simulation of test case {} (worst {}, error {:+.4})",
+            r.case, r.worst_k, r.error
+        ),
         x_label: "t [s]".into(),
         y_label: "current [A]".into(),
         series: vec![
-            Series::new("TestMM fine (true k)", &traces.fine.0.t, &traces.fine.0.current, Mark::Line),
-            Series::new("TestANN fine (estimated k)", &traces.fine.1.t, &traces.fine.1.current, Mark::Line),
+            Series::new(
+                "TestMM fine (true k)",
+                &traces.fine.0.t,
+                &traces.fine.0.current,
+                Mark::Line,
+            ),
+            Series::new(
+                "TestANN fine (estimated k)",
+                &traces.fine.1.t,
+                &traces.fine.1.current,
+                Mark::Line,
+            ),
             Series::new("TestMM sampled", &traces.t, &traces.coarse.0, Mark::Dots),
             Series::new("TestANN sampled", &traces.t, &traces.coarse.1, Mark::Dots),
         ],
@@ -95,8 +138,21 @@ pub fn resimulation_chart(evaluation: &Evaluation, traces: &ResimulationTraces) 
 
 /// The difference of the two re-simulated currents.
 pub fn difference_chart(evaluation: &Evaluation, traces: &ResimulationTraces) -> Chart {
-    let fine: Vec<f64> = traces.fine.0.current.iter().zip(&traces.fine.1.current).map(|(a, b)| a - b).collect();
-    let coarse: Vec<f64> = traces.coarse.0.iter().zip(&traces.coarse.1).map(|(a, b)| a - b).collect();
+    let fine: Vec<f64> = traces
+        .fine
+        .0
+        .current
+        .iter()
+        .zip(&traces.fine.1.current)
+        .map(|(a, b)| a - b)
+        .collect();
+    let coarse: Vec<f64> = traces
+        .coarse
+        .0
+        .iter()
+        .zip(&traces.coarse.1)
+        .map(|(a, b)| a - b)
+        .collect();
     Chart {
         title: format!(
             "TestMM − TestANN, case {} (RMS {:.4} A sampled, {:.4} A fine)",
@@ -115,13 +171,20 @@ pub fn difference_chart(evaluation: &Evaluation, traces: &ResimulationTraces) ->
 
 /// Max |error| per k against the noise level.
 pub fn robustness_chart(evaluation: &Evaluation) -> Chart {
-    let levels: Vec<f64> = evaluation.robustness.iter().map(|l| l.percent_of_rms).collect();
+    let levels: Vec<f64> = evaluation
+        .robustness
+        .iter()
+        .map(|l| l.percent_of_rms)
+        .collect();
     let series = evaluation
         .k_names
         .iter()
         .map(|k| {
-            let max_abs: Vec<f64> =
-                evaluation.robustness.iter().map(|l| l.per_k.get(k).map_or(f64::NAN, |s| s.max_abs)).collect();
+            let max_abs: Vec<f64> = evaluation
+                .robustness
+                .iter()
+                .map(|l| l.per_k.get(k).map_or(f64::NAN, |s| s.max_abs))
+                .collect();
             Series::new(k.clone(), &levels, &max_abs, Mark::LineWithDots)
         })
         .collect();
@@ -146,18 +209,36 @@ pub fn write_evaluation(
     let stem = label.replace([' ', '=', '/'], "_");
     let tables = dir.join("tables");
     let figures = dir.join("figures");
-    write_atomic(&tables.join(format!("{stem}_test.csv")), per_k_csv(&evaluation.per_k).as_bytes())?;
-    write_atomic(&tables.join(format!("{stem}_heldout.csv")), per_k_csv(&evaluation.heldout).as_bytes())?;
-    write_atomic(&tables.join(format!("{stem}_robustness.csv")), robustness_csv(evaluation).as_bytes())?;
+    write_atomic(
+        &tables.join(format!("{stem}_test.csv")),
+        per_k_csv(&evaluation.per_k).as_bytes(),
+    )?;
+    write_atomic(
+        &tables.join(format!("{stem}_heldout.csv")),
+        per_k_csv(&evaluation.heldout).as_bytes(),
+    )?;
+    write_atomic(
+        &tables.join(format!("{stem}_robustness.csv")),
+        robustness_csv(evaluation).as_bytes(),
+    )?;
     let json = serde_json::to_vec_pretty(evaluation).expect("an evaluation always serialises");
     write_atomic(&tables.join(format!("{stem}_evaluation.json")), &json)?;
 
     let c = &evaluation.config;
-    doc.heading(3, format!("{label}: {} test signals (k uniform in [{}, {}], seed {})", c.tests, c.lo, c.hi, c.seed));
+    doc.heading(
+        3,
+        format!(
+            "{label}: {} test signals (k uniform in [{}, {}], seed {})",
+            c.tests, c.lo, c.hi, c.seed
+        ),
+    );
     let (header, rows) = table1(&evaluation.per_k);
     doc.table(header, rows);
     if !evaluation.heldout.is_empty() {
-        doc.paragraph(format!("Held-out set of {} signals (same box, another seed stream):", c.heldout));
+        doc.paragraph(format!(
+            "Held-out set of {} signals (same box, another seed stream):",
+            c.heldout
+        ));
         let (header, rows) = table1(&evaluation.heldout);
         doc.table(header, rows);
     }
@@ -173,14 +254,30 @@ pub fn write_evaluation(
         r.rms_difference_fine
     ));
     for (name, chart, caption) in [
-        ("resimulation", resimulation_chart(evaluation, traces), "TestMM (true k) and TestANN (estimated k) currents"),
-        ("difference", difference_chart(evaluation, traces), "Difference of the re-simulated currents"),
-        ("robustness", robustness_chart(evaluation), "Max |error| per k vs measurement noise"),
+        (
+            "resimulation",
+            resimulation_chart(evaluation, traces),
+            "TestMM (true k) and TestANN (estimated k) currents",
+        ),
+        (
+            "difference",
+            difference_chart(evaluation, traces),
+            "Difference of the re-simulated currents",
+        ),
+        (
+            "robustness",
+            robustness_chart(evaluation),
+            "Max |error| per k vs measurement noise",
+        ),
     ] {
         let path = figures.join(format!("{stem}_{name}.svg"));
         let svg = chart.to_svg_string()?;
         write_atomic(&path, svg.as_bytes())?;
-        let relative = path.strip_prefix(doc_root).unwrap_or(&path).display().to_string();
+        let relative = path
+            .strip_prefix(doc_root)
+            .unwrap_or(&path)
+            .display()
+            .to_string();
         doc.figure(relative, svg, format!("{label}: {caption}"));
     }
     let mut header = vec!["noise [% RMS]".to_string()];
@@ -190,7 +287,12 @@ pub fn write_evaluation(
         .iter()
         .map(|l| {
             let mut row = vec![format!("{}", l.percent_of_rms)];
-            row.extend(evaluation.k_names.iter().map(|k| l.per_k.get(k).map_or("–".into(), |s| num(s.max_abs))));
+            row.extend(
+                evaluation
+                    .k_names
+                    .iter()
+                    .map(|k| l.per_k.get(k).map_or("–".into(), |s| num(s.max_abs))),
+            );
             row
         })
         .collect();
@@ -213,7 +315,9 @@ mod tests {
     #[test]
     fn tables_and_csv_hold_every_k() {
         let s = ErrorStats::of(&[-0.01, 0.02]).unwrap();
-        let per_k: PerK = [("k1".to_string(), s), ("k2".to_string(), s)].into_iter().collect();
+        let per_k: PerK = [("k1".to_string(), s), ("k2".to_string(), s)]
+            .into_iter()
+            .collect();
         let (header, rows) = table1(&per_k);
         assert_eq!(header[0], "k");
         assert_eq!(rows.len(), 2);

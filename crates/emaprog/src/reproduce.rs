@@ -2,7 +2,9 @@
 //! repeatable study. Everything it makes is named by a hash of what it depends on, so a second run
 //! with the same configuration reuses the databases and models instead of recomputing them.
 
-use crate::dataset::{self, DatasetError, DatasetSpec, GenerateOptions, GenerateOutcome, Preset, Progress};
+use crate::dataset::{
+    self, DatasetError, DatasetSpec, GenerateOptions, GenerateOutcome, Preset, Progress,
+};
 use crate::document::Document;
 use crate::doe::{Design, DesignError, DesignFile};
 use crate::evaluate::{Estimator, EvalConfig, Evaluation, TestSet, draw_sets, evaluate};
@@ -145,29 +147,48 @@ pub enum ReproduceError {
 impl ReproduceConfig {
     /// Parses and checks a configuration.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ReproduceError> {
-        let config: Self =
-            toml::from_str(text).map_err(|e| ReproduceError::Config { origin: origin.into(), message: e.to_string() })?;
+        let config: Self = toml::from_str(text).map_err(|e| ReproduceError::Config {
+            origin: origin.into(),
+            message: e.to_string(),
+        })?;
         config.validate(origin)?;
         Ok(config)
     }
 
     /// The embedded default.
     pub fn embedded() -> Self {
-        Self::from_toml(DEFAULT_CONFIG, "embedded default").expect("the embedded configuration is valid")
+        Self::from_toml(DEFAULT_CONFIG, "embedded default")
+            .expect("the embedded configuration is valid")
     }
 
     fn validate(&self, origin: &str) -> Result<(), ReproduceError> {
-        let bad = |message: String| Err(ReproduceError::Config { origin: origin.into(), message });
+        let bad = |message: String| {
+            Err(ReproduceError::Config {
+                origin: origin.into(),
+                message,
+            })
+        };
         if self.case == Case::Custom && self.design.is_none() {
             return bad("case = \"custom\" needs a [design] table (the design-file schema)".into());
         }
         if self.case != Case::Custom && self.design.is_some() {
-            return bad(format!("[design] is only allowed with case = \"custom\" (case is {:?})", self.case));
+            return bad(format!(
+                "[design] is only allowed with case = \"custom\" (case is {:?})",
+                self.case
+            ));
         }
         if self.training.hidden.is_empty() && self.window.hidden.is_empty() {
-            return bad("training.hidden (or window.hidden) must name at least one hidden size".into());
+            return bad(
+                "training.hidden (or window.hidden) must name at least one hidden size".into(),
+            );
         }
-        if let Some(h) = self.training.hidden.iter().chain(&self.window.hidden).find(|&&h| h == 0) {
+        if let Some(h) = self
+            .training
+            .hidden
+            .iter()
+            .chain(&self.window.hidden)
+            .find(|&&h| h == 0)
+        {
             return bad(format!("hidden size {h} is not allowed: at least 1"));
         }
         if self.training.max_epochs == 0 {
@@ -176,8 +197,15 @@ impl ReproduceConfig {
         if self.evaluation.tests == 0 {
             return bad("evaluation.tests must be at least 1".into());
         }
-        if let Some(v) = self.evaluation.noise_percent.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
-            return bad(format!("evaluation.noise_percent {v}: levels must be finite and >= 0"));
+        if let Some(v) = self
+            .evaluation
+            .noise_percent
+            .iter()
+            .find(|v| !(v.is_finite() && **v >= 0.0))
+        {
+            return bad(format!(
+                "evaluation.noise_percent {v}: levels must be finite and >= 0"
+            ));
         }
         Ok(())
     }
@@ -211,10 +239,20 @@ impl ReproduceConfig {
 
     /// The networks of the study: (label, hidden, sampling).
     pub fn networks(&self) -> Vec<(String, usize, Sampling)> {
-        let main = self.training.hidden.iter().map(|&h| (h.to_string(), h, self.sampling));
-        let window = self.window.hidden.iter().map(|&h| (format!("{h}-window"), h, Sampling::Window));
+        let main = self
+            .training
+            .hidden
+            .iter()
+            .map(|&h| (h.to_string(), h, self.sampling));
+        let window = self
+            .window
+            .hidden
+            .iter()
+            .map(|&h| (format!("{h}-window"), h, Sampling::Window));
         let mut all: Vec<_> = main.collect();
-        all.extend(window.filter(|(_, _, s)| *s != self.sampling || self.sampling == Sampling::Window));
+        all.extend(
+            window.filter(|(_, _, s)| *s != self.sampling || self.sampling == Sampling::Window),
+        );
         all
     }
 }
@@ -294,7 +332,10 @@ fn short_hash(parts: &[&str]) -> String {
         hasher.update(part.as_bytes());
         hasher.update([0u8]);
     }
-    hasher.finalize()[..6].iter().map(|b| format!("{b:02x}")).collect()
+    hasher.finalize()[..6]
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// The database for `sampling`, generated unless an identical one is already complete.
@@ -305,7 +346,11 @@ fn database(
     out: &Path,
     reporter: &mut dyn Reporter,
 ) -> Result<DatabaseRecord, ReproduceError> {
-    let spec = DatasetSpec { seed: config.seed, sampling, ..DatasetSpec::new(design.clone()) };
+    let spec = DatasetSpec {
+        seed: config.seed,
+        sampling,
+        ..DatasetSpec::new(design.clone())
+    };
     let identity = short_hash(&[
         MODEL_VERSION,
         &spec.params.hash(),
@@ -314,11 +359,20 @@ fn database(
         &design.to_json(),
         &spec.seed.to_string(),
     ]);
-    let path = out.join("data").join(format!("{}-{sampling}-{identity}.parquet", design.name()));
+    let path = out
+        .join("data")
+        .join(format!("{}-{sampling}-{identity}.parquet", design.name()));
     let timing_path = path.with_extension("timing.json");
-    reporter.stage(&format!("database {} ({} simulations, {sampling} sampling)", path.display(), design.len()));
+    reporter.stage(&format!(
+        "database {} ({} simulations, {sampling} sampling)",
+        path.display(),
+        design.len()
+    ));
     let progress = Arc::new(Progress::new());
-    let options = GenerateOptions { progress: Some(progress.clone()), ..GenerateOptions::default() };
+    let options = GenerateOptions {
+        progress: Some(progress.clone()),
+        ..GenerateOptions::default()
+    };
     let clock = Instant::now();
     let stop_display = reporter.generating(progress);
     let outcome = dataset::generate(&spec, &path, &options);
@@ -328,7 +382,10 @@ fn database(
         GenerateOutcome::Interrupted { .. } => return Err(ReproduceError::Interrupted),
     };
     let generation_seconds = if report.up_to_date {
-        std::fs::read_to_string(&timing_path).ok().and_then(|t| t.trim().parse().ok()).unwrap_or(f64::NAN)
+        std::fs::read_to_string(&timing_path)
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+            .unwrap_or(f64::NAN)
     } else {
         let seconds = clock.elapsed().as_secs_f64();
         write_atomic(&timing_path, format!("{seconds}\n").as_bytes())?;
@@ -353,7 +410,8 @@ fn network(
     reporter: &mut dyn Reporter,
 ) -> Result<(Network, HistorySummary, bool, PathBuf), ReproduceError> {
     let train_config = config.train_config(hidden);
-    let config_json = serde_json::to_string(&train_config).expect("a training configuration always serialises");
+    let config_json =
+        serde_json::to_string(&train_config).expect("a training configuration always serialises");
     let identity = short_hash(&[&database.sha256, &config_json, CODE_VERSION]);
     let dir = out.join("models").join(format!("N{label}-{identity}"));
     if let Ok(net) = Network::load(&dir)
@@ -365,23 +423,41 @@ fn network(
         let summary = info.summary.clone();
         return Ok((net, summary, true, dir));
     }
-    reporter.stage(&format!("network N = {label}: training {} ({} epochs at most)", train_config.method.name(), train_config.max_epochs));
+    reporter.stage(&format!(
+        "network N = {label}: training {} ({} epochs at most)",
+        train_config.method.name(),
+        train_config.max_epochs
+    ));
     let dataset = dataset::Dataset::open(Path::new(&database.path))?;
     let mut observer = |record: &EpochRecord| {
         reporter.epoch(label, record, train_config.max_epochs);
         ControlFlow::Continue(())
     };
     // An interrupted training resumes from its checkpoint in the same folder.
-    let output = train_on_dataset(&dataset, &database.sha256, &train_config, &dir, true, &mut observer)?;
+    let output = train_on_dataset(
+        &dataset,
+        &database.sha256,
+        &train_config,
+        &dir,
+        true,
+        &mut observer,
+    )?;
     let net = Network::load(&dir)?;
     Ok((net, output.summary, false, dir))
 }
 
 /// Runs the study into `out` and writes `report.md`, `report.html`, `results.json`, `run.json`,
 /// the tables, figures, models, logs and `config.toml`.
-pub fn reproduce(config: &ReproduceConfig, out: &Path, reporter: &mut dyn Reporter) -> Result<StudyResults, ReproduceError> {
+pub fn reproduce(
+    config: &ReproduceConfig,
+    out: &Path,
+    reporter: &mut dyn Reporter,
+) -> Result<StudyResults, ReproduceError> {
     let clock = Instant::now();
-    let config_text = toml::to_string_pretty(config).map_err(|e| ReproduceError::Config { origin: "config".into(), message: e.to_string() })?;
+    let config_text = toml::to_string_pretty(config).map_err(|e| ReproduceError::Config {
+        origin: "config".into(),
+        message: e.to_string(),
+    })?;
     write_atomic(&out.join("config.toml"), config_text.as_bytes())?;
     let design = config.design()?;
     let networks = config.networks();
@@ -392,18 +468,30 @@ pub fn reproduce(config: &ReproduceConfig, out: &Path, reporter: &mut dyn Report
     samplings.dedup();
     let mut databases = BTreeMap::new();
     for &sampling in &samplings {
-        databases.insert(sampling.as_str().to_string(), database(config, &design, sampling, out, reporter)?);
+        databases.insert(
+            sampling.as_str().to_string(),
+            database(config, &design, sampling, out, reporter)?,
+        );
     }
 
     let mut trained = Vec::new();
     for (label, hidden, sampling) in &networks {
         let db = &databases[sampling.as_str()];
-        trained.push((label.clone(), *hidden, *sampling, network(config, label, *hidden, db, out, reporter)?));
+        trained.push((
+            label.clone(),
+            *hidden,
+            *sampling,
+            network(config, label, *hidden, db, out, reporter)?,
+        ));
     }
 
     let (lo, hi) = (
         design.lo().iter().copied().fold(f64::INFINITY, f64::min),
-        design.hi().iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        design
+            .hi()
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max),
     );
     let e = &config.evaluation;
     let eval_config = EvalConfig {
@@ -422,13 +510,26 @@ pub fn reproduce(config: &ReproduceConfig, out: &Path, reporter: &mut dyn Report
     for (label, hidden, sampling, (net, summary, reused, dir)) in &trained {
         let sim = net.simulator()?;
         if !sets.contains_key(sampling.as_str()) {
-            reporter.stage(&format!("simulating {} test and {} held-out signals ({sampling})", e.tests, e.heldout));
-            sets.insert(sampling.as_str(), draw_sets(&sim, net.fault_indices(), &eval_config));
+            reporter.stage(&format!(
+                "simulating {} test and {} held-out signals ({sampling})",
+                e.tests, e.heldout
+            ));
+            sets.insert(
+                sampling.as_str(),
+                draw_sets(&sim, net.fault_indices(), &eval_config),
+            );
         }
         let (tests, heldout) = &sets[sampling.as_str()];
         reporter.stage(&format!("evaluating N = {label}"));
         let (evaluation, traces) = evaluate(net, &sim, &eval_config, tests, heldout);
-        write_evaluation(&mut sections, &format!("N={label}"), &evaluation, &traces, out, out)?;
+        write_evaluation(
+            &mut sections,
+            &format!("N={label}"),
+            &evaluation,
+            &traces,
+            out,
+            out,
+        )?;
         records.insert(
             label.clone(),
             NetworkRecord {
@@ -452,16 +553,31 @@ pub fn reproduce(config: &ReproduceConfig, out: &Path, reporter: &mut dyn Report
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    let results = StudyResults { config: config.clone(), provenance, databases, networks: records, seconds: clock.elapsed().as_secs_f64() };
+    let results = StudyResults {
+        config: config.clone(),
+        provenance,
+        databases,
+        networks: records,
+        seconds: clock.elapsed().as_secs_f64(),
+    };
 
     summary_section(&mut doc, &results);
     doc.blocks.extend(sections.blocks);
     provenance_section(&mut doc, &results, &config_text);
     write_atomic(&out.join("report.md"), doc.to_markdown().as_bytes())?;
-    write_atomic(&out.join("report.html"), doc.to_html("emaprog reproduce").as_bytes())?;
+    write_atomic(
+        &out.join("report.html"),
+        doc.to_html("emaprog reproduce").as_bytes(),
+    )?;
     let by_hidden: BTreeMap<&String, &NetworkRecord> = results.networks.iter().collect();
-    write_atomic(&out.join("results.json"), &serde_json::to_vec_pretty(&by_hidden).expect("results serialise"))?;
-    write_atomic(&out.join("run.json"), &serde_json::to_vec_pretty(&results).expect("results serialise"))?;
+    write_atomic(
+        &out.join("results.json"),
+        &serde_json::to_vec_pretty(&by_hidden).expect("results serialise"),
+    )?;
+    write_atomic(
+        &out.join("run.json"),
+        &serde_json::to_vec_pretty(&results).expect("results serialise"),
+    )?;
     Ok(results)
 }
 
@@ -474,7 +590,12 @@ const PAPER_TABLE1: [(usize, [f64; 5]); 3] = [
 
 fn summary_section(doc: &mut Document, results: &StudyResults) {
     let c = &results.config;
-    doc.heading(1, format!("emaprog reproduce: the {:?} case", c.case).to_lowercase().replace("emaprog reproduce: the", "emaprog reproduce — the"));
+    doc.heading(
+        1,
+        format!("emaprog reproduce: the {:?} case", c.case)
+            .to_lowercase()
+            .replace("emaprog reproduce: the", "emaprog reproduce — the"),
+    );
     doc.paragraph(format!(
         "Monitoring model `{}` (parameter hash `{}`), {} sampling for the main networks, {} trained with {:?}; \
          {} test signals with k uniform in the design box, the same for every network. Error = estimated − true.",
@@ -485,16 +606,30 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
         c.training.method,
         c.evaluation.tests
     ));
-    doc.heading(2, "Max |error| per k over the test signals, next to the paper");
-    let names: Vec<String> = results.networks.values().next().map(|n| n.evaluation.k_names.clone()).unwrap_or_default();
+    doc.heading(
+        2,
+        "Max |error| per k over the test signals, next to the paper",
+    );
+    let names: Vec<String> = results
+        .networks
+        .values()
+        .next()
+        .map(|n| n.evaluation.k_names.clone())
+        .unwrap_or_default();
     let mut header = vec!["network".to_string()];
     header.extend(names.iter().cloned());
     let mut rows = Vec::new();
     for (label, net) in &results.networks {
         let mut row = vec![format!("ours N = {label}")];
-        row.extend(names.iter().map(|k| net.evaluation.per_k.get(k).map_or("–".into(), |s| num(s.max_abs))));
+        row.extend(names.iter().map(|k| {
+            net.evaluation
+                .per_k
+                .get(k)
+                .map_or("–".into(), |s| num(s.max_abs))
+        }));
         rows.push(row);
-        if c.case == Case::Simple && net.sampling == c.sampling
+        if c.case == Case::Simple
+            && net.sampling == c.sampling
             && let Some((_, paper)) = PAPER_TABLE1.iter().find(|(h, _)| *h == net.hidden)
         {
             let mut row = vec![format!("paper N = {}", net.hidden)];
@@ -511,32 +646,57 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
             vec![
                 format!("database ({sampling}, {} rows)", db.rows),
                 format!("{:.1} s", db.generation_seconds),
-                if db.reused { "reused".into() } else { "generated".into() },
+                if db.reused {
+                    "reused".into()
+                } else {
+                    "generated".into()
+                },
             ]
         })
         .collect();
     for (label, net) in &results.networks {
         rows.push(vec![
-            format!("training N = {label} ({} epochs, best {}, stop: {:?})", net.training.epochs, net.training.best_epoch, net.training.stop_reason),
+            format!(
+                "training N = {label} ({} epochs, best {}, stop: {:?})",
+                net.training.epochs, net.training.best_epoch, net.training.stop_reason
+            ),
             format!("{:.1} s", net.training.seconds),
-            if net.reused { "reused".into() } else { "trained".into() },
+            if net.reused {
+                "reused".into()
+            } else {
+                "trained".into()
+            },
         ]);
         rows.push(vec![
             format!("inference N = {label}, one signal, one thread"),
-            format!("median {:.2} µs, max {:.2} µs", net.evaluation.latency_us.median, net.evaluation.latency_us.max),
+            format!(
+                "median {:.2} µs, max {:.2} µs",
+                net.evaluation.latency_us.median, net.evaluation.latency_us.max
+            ),
             "measured".into(),
         ]);
     }
-    rows.push(vec!["this run, wall time".into(), format!("{:.1} s", results.seconds), String::new()]);
+    rows.push(vec![
+        "this run, wall time".into(),
+        format!("{:.1} s", results.seconds),
+        String::new(),
+    ]);
     doc.table(vec!["step".into(), "time".into(), "this run".into()], rows);
     doc.heading(2, "Networks");
 }
 
 fn provenance_section(doc: &mut Document, results: &StudyResults, config_text: &str) {
     doc.heading(2, "Provenance");
-    let mut rows: Vec<Vec<String>> = results.provenance.iter().map(|(k, v)| vec![k.clone(), v.clone()]).collect();
+    let mut rows: Vec<Vec<String>> = results
+        .provenance
+        .iter()
+        .map(|(k, v)| vec![k.clone(), v.clone()])
+        .collect();
     for (sampling, db) in &results.databases {
-        rows.push(vec![format!("database ({sampling})"), format!("{} (sha256 {})", db.path, db.sha256)]);
+        rows.push(vec![
+            format!("database ({sampling})"),
+            format!("{} (sha256 {})", db.path, db.sha256),
+        ]);
     }
     doc.table(vec!["what".into(), "value".into()], rows);
     doc.paragraph("The exact configuration (also in `config.toml`):");
@@ -563,10 +723,25 @@ mod tests {
     #[test]
     fn bad_configurations_name_the_problem() {
         let bad = DEFAULT_CONFIG.replace("hidden = [40, 60, 80]", "hidden = [0]");
-        assert!(ReproduceConfig::from_toml(&bad, "t").unwrap_err().to_string().contains("hidden size 0"));
+        assert!(
+            ReproduceConfig::from_toml(&bad, "t")
+                .unwrap_err()
+                .to_string()
+                .contains("hidden size 0")
+        );
         let bad = DEFAULT_CONFIG.replace("case = \"simple\"", "case = \"custom\"");
-        assert!(ReproduceConfig::from_toml(&bad, "t").unwrap_err().to_string().contains("[design]"));
+        assert!(
+            ReproduceConfig::from_toml(&bad, "t")
+                .unwrap_err()
+                .to_string()
+                .contains("[design]")
+        );
         let bad = DEFAULT_CONFIG.replace("tests = 100", "tests = 100\ntypo = 1");
-        assert!(ReproduceConfig::from_toml(&bad, "t").unwrap_err().to_string().contains("typo"));
+        assert!(
+            ReproduceConfig::from_toml(&bad, "t")
+                .unwrap_err()
+                .to_string()
+                .contains("typo")
+        );
     }
 }

@@ -76,10 +76,18 @@ pub fn train_on_dataset(
     resume: bool,
     observer: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
 ) -> Result<TrainOutput, TrainError> {
-    std::fs::create_dir_all(out).map_err(|source| TrainError::Io { path: out.display().to_string(), source })?;
+    std::fs::create_dir_all(out).map_err(|source| TrainError::Io {
+        path: out.display().to_string(),
+        source,
+    })?;
     let identity = data_identity(dataset, sha256);
     let faults = dataset.chosen_faults().len();
-    let data = ema_nn::Dataset::new(dataset.signals().to_vec(), dataset.k_chosen(), dataset.n_samples(), faults)?;
+    let data = ema_nn::Dataset::new(
+        dataset.signals().to_vec(),
+        dataset.k_chosen(),
+        dataset.n_samples(),
+        faults,
+    )?;
     let meta = ModelMeta {
         output_names: identity.faults.clone(),
         data_identity: serde_json::to_value(&identity).unwrap_or(serde_json::Value::Null),
@@ -96,8 +104,12 @@ pub fn train_on_dataset(
 
 /// The model folder's files, for listing in reports.
 pub fn model_files(out: &Path) -> Vec<PathBuf> {
-    [ema_nn::model::WEIGHTS_FILE, ema_nn::model::SIDECAR_FILE, LOG_FILE]
-        .iter()
-        .map(|f| out.join(f))
-        .collect()
+    [
+        ema_nn::model::WEIGHTS_FILE,
+        ema_nn::model::SIDECAR_FILE,
+        LOG_FILE,
+    ]
+    .iter()
+    .map(|f| out.join(f))
+    .collect()
 }

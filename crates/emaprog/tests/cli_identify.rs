@@ -15,7 +15,8 @@ use std::sync::OnceLock;
 fn model_dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
-        let root = std::env::temp_dir().join(format!("emaprog-identify-test-{}", std::process::id()));
+        let root =
+            std::env::temp_dir().join(format!("emaprog-identify-test-{}", std::process::id()));
         let design = DesignFile::from_toml(
             "faults = [\"k1\", \"k2\", \"k3\"]\n[[parts]]\nkind = \"lhs\"\ncount = 120\n",
             "test",
@@ -24,17 +25,33 @@ fn model_dir() -> &'static Path {
         .design()
         .unwrap();
         let data = root.join("db.parquet");
-        let outcome = dataset::generate(&DatasetSpec::new(design), &data, &GenerateOptions::default()).unwrap();
+        let outcome = dataset::generate(
+            &DatasetSpec::new(design),
+            &data,
+            &GenerateOptions::default(),
+        )
+        .unwrap();
         assert!(matches!(outcome, GenerateOutcome::Complete(_)));
-        let config = TrainConfig { hidden: 4, max_epochs: 3, method: Method::Lm(LmParams::default()), ..TrainConfig::default() };
+        let config = TrainConfig {
+            hidden: 4,
+            max_epochs: 3,
+            method: Method::Lm(LmParams::default()),
+            ..TrainConfig::default()
+        };
         let model = root.join("model");
-        train_on_file(&data, &config, &model, false, &mut |_| ControlFlow::Continue(())).unwrap();
+        train_on_file(&data, &config, &model, false, &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
         model
     })
 }
 
 fn emaprog(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_emaprog")).args(args).output().expect("emaprog runs")
+    Command::new(env!("CARGO_BIN_EXE_emaprog"))
+        .args(args)
+        .output()
+        .expect("emaprog runs")
 }
 
 fn write_signal(name: &str, header: &str, rows: impl Iterator<Item = String>) -> PathBuf {
@@ -51,9 +68,24 @@ fn simulated_signal() -> Vec<f64> {
 
 #[test]
 fn identify_answers_with_k_zones_and_latency() {
-    let signal = write_signal("good.csv", "# model = mm-1\ncurrent", simulated_signal().into_iter().map(|v| v.to_string()));
-    let out = emaprog(&["identify", "--model", model_dir().to_str().unwrap(), "--signal", signal.to_str().unwrap(), "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let signal = write_signal(
+        "good.csv",
+        "# model = mm-1\ncurrent",
+        simulated_signal().into_iter().map(|v| v.to_string()),
+    );
+    let out = emaprog(&[
+        "identify",
+        "--model",
+        model_dir().to_str().unwrap(),
+        "--signal",
+        signal.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for k in ["k1", "k2", "k3"] {
         let estimate = v["k"][k].as_f64().unwrap();
@@ -66,15 +98,44 @@ fn identify_answers_with_k_zones_and_latency() {
 
 #[test]
 fn identify_resamples_a_fine_trace() {
-    let (_, fine) = Simulator::nominal().run_fine(&FaultVector::with_levels(&[0, 1, 2], &[0.3, 0.5, 0.72]).unwrap());
-    let rows = fine.t.iter().zip(&fine.current).map(|(t, i)| format!("{t},{i}"));
+    let (_, fine) = Simulator::nominal()
+        .run_fine(&FaultVector::with_levels(&[0, 1, 2], &[0.3, 0.5, 0.72]).unwrap());
+    let rows = fine
+        .t
+        .iter()
+        .zip(&fine.current)
+        .map(|(t, i)| format!("{t},{i}"));
     let signal = write_signal("fine.csv", "t,current", rows);
-    let out = emaprog(&["identify", "--model", model_dir().to_str().unwrap(), "--signal", signal.to_str().unwrap(), "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let coarse = write_signal("coarse.csv", "current", simulated_signal().into_iter().map(|v| v.to_string()));
-    let out2 = emaprog(&["identify", "--model", model_dir().to_str().unwrap(), "--signal", coarse.to_str().unwrap(), "--json"]);
-    let (a, b): (serde_json::Value, serde_json::Value) =
-        (serde_json::from_slice(&out.stdout).unwrap(), serde_json::from_slice(&out2.stdout).unwrap());
+    let out = emaprog(&[
+        "identify",
+        "--model",
+        model_dir().to_str().unwrap(),
+        "--signal",
+        signal.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let coarse = write_signal(
+        "coarse.csv",
+        "current",
+        simulated_signal().into_iter().map(|v| v.to_string()),
+    );
+    let out2 = emaprog(&[
+        "identify",
+        "--model",
+        model_dir().to_str().unwrap(),
+        "--signal",
+        coarse.to_str().unwrap(),
+        "--json",
+    ]);
+    let (a, b): (serde_json::Value, serde_json::Value) = (
+        serde_json::from_slice(&out.stdout).unwrap(),
+        serde_json::from_slice(&out2.stdout).unwrap(),
+    );
     for k in ["k1", "k2", "k3"] {
         let (x, y) = (a["k"][k].as_f64().unwrap(), b["k"][k].as_f64().unwrap());
         assert!((x - y).abs() < 1e-9, "{k}: fine-trace {x} vs samples {y}");
@@ -85,18 +146,54 @@ fn identify_resamples_a_fine_trace() {
 fn identify_rejects_bad_input_clearly() {
     let model = model_dir().to_str().unwrap().to_string();
     let good = simulated_signal();
-    let short = write_signal("short.csv", "current", good[..60].iter().map(|v| v.to_string()));
-    let nan = write_signal("nan.csv", "current", good.iter().enumerate().map(|(i, v)| if i == 7 { "NaN".into() } else { v.to_string() }));
-    let other_model = write_signal("mm0.csv", "# model = mm-0\ncurrent", good.iter().map(|v| v.to_string()));
-    let other_command = write_signal("sine.csv", "# command = sine(0.05,4)\ncurrent", good.iter().map(|v| v.to_string()));
+    let short = write_signal(
+        "short.csv",
+        "current",
+        good[..60].iter().map(|v| v.to_string()),
+    );
+    let nan = write_signal(
+        "nan.csv",
+        "current",
+        good.iter()
+            .enumerate()
+            .map(|(i, v)| if i == 7 { "NaN".into() } else { v.to_string() }),
+    );
+    let other_model = write_signal(
+        "mm0.csv",
+        "# model = mm-0\ncurrent",
+        good.iter().map(|v| v.to_string()),
+    );
+    let other_command = write_signal(
+        "sine.csv",
+        "# command = sine(0.05,4)\ncurrent",
+        good.iter().map(|v| v.to_string()),
+    );
     let no_column = write_signal("nocol.csv", "voltage", good.iter().map(|v| v.to_string()));
     let cases: Vec<(Vec<String>, &str)> = vec![
-        (vec!["--signal".into(), short.display().to_string()], "60 samples"),
-        (vec!["--signal".into(), nan.display().to_string()], "not finite"),
-        (vec!["--signal".into(), other_model.display().to_string()], "mm-0"),
-        (vec!["--signal".into(), other_command.display().to_string()], "sine"),
-        (vec!["--signal".into(), no_column.display().to_string()], "`current`"),
-        (vec!["--signal".into(), "/nonexistent/signal.csv".into()], "cannot read"),
+        (
+            vec!["--signal".into(), short.display().to_string()],
+            "60 samples",
+        ),
+        (
+            vec!["--signal".into(), nan.display().to_string()],
+            "not finite",
+        ),
+        (
+            vec!["--signal".into(), other_model.display().to_string()],
+            "mm-0",
+        ),
+        (
+            vec!["--signal".into(), other_command.display().to_string()],
+            "sine",
+        ),
+        (
+            vec!["--signal".into(), no_column.display().to_string()],
+            "`current`",
+        ),
+        (
+            vec!["--signal".into(), "/nonexistent/signal.csv".into()],
+            "cannot read",
+        ),
     ];
     for (extra, needle) in cases {
         let mut args = vec!["identify".to_string(), "--model".into(), model.clone()];
@@ -110,9 +207,25 @@ fn identify_rejects_bad_input_clearly() {
     let good_file = write_signal("ok.csv", "current", good.iter().map(|v| v.to_string()));
     let out = emaprog(&["identify", "--signal", good_file.to_str().unwrap()]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--model"));
-    let out = emaprog(&["identify", "--model", "/nonexistent", "--signal", good_file.to_str().unwrap()]);
+    let out = emaprog(&[
+        "identify",
+        "--model",
+        "/nonexistent",
+        "--signal",
+        good_file.to_str().unwrap(),
+    ]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("/nonexistent"));
-    let out = emaprog(&["identify", "--model", &model, "--signal", good_file.to_str().unwrap(), "--method", "de", "--box", "0.8,0.2"]);
+    let out = emaprog(&[
+        "identify",
+        "--model",
+        &model,
+        "--signal",
+        good_file.to_str().unwrap(),
+        "--method",
+        "de",
+        "--box",
+        "0.8,0.2",
+    ]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--box"));
 }
 
@@ -120,10 +233,24 @@ fn identify_rejects_bad_input_clearly() {
 fn evaluate_prints_the_per_k_json() {
     let dir = tempfile::tempdir().unwrap();
     let out = emaprog(&[
-        "evaluate", "--model", model_dir().to_str().unwrap(), "--tests", "8", "--heldout", "16", "--noise", "0,1",
-        "--out", dir.path().to_str().unwrap(), "--json",
+        "evaluate",
+        "--model",
+        model_dir().to_str().unwrap(),
+        "--tests",
+        "8",
+        "--heldout",
+        "16",
+        "--noise",
+        "0,1",
+        "--out",
+        dir.path().to_str().unwrap(),
+        "--json",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for k in ["k1", "k2", "k3"] {
         for field in ["mean", "std", "min", "max", "max_abs", "rmse"] {
@@ -131,5 +258,8 @@ fn evaluate_prints_the_per_k_json() {
         }
     }
     assert_eq!(v["robustness"].as_array().unwrap().len(), 2);
-    assert!(dir.path().join("report.md").is_file() && dir.path().join("figures/net_resimulation.svg").is_file());
+    assert!(
+        dir.path().join("report.md").is_file()
+            && dir.path().join("figures/net_resimulation.svg").is_file()
+    );
 }

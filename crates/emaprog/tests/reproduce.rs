@@ -45,30 +45,55 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
     let first = reproduce(&config, out, &mut Silent).unwrap();
     assert_eq!(first.networks.keys().collect::<Vec<_>>(), ["3", "3-window"]);
     assert!(first.databases.values().all(|d| !d.reused && d.rows == 49));
-    assert!(first.networks.values().all(|n| !n.reused && n.training.epochs <= 4));
+    assert!(
+        first
+            .networks
+            .values()
+            .all(|n| !n.reused && n.training.epochs <= 4)
+    );
 
-    for file in ["report.md", "report.html", "results.json", "run.json", "config.toml"] {
+    for file in [
+        "report.md",
+        "report.html",
+        "results.json",
+        "run.json",
+        "config.toml",
+    ] {
         assert!(out.join(file).is_file(), "{file} missing");
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    for needle in ["Max |error| per k", "Computational cost", "N=3-window", "| k1 |", "Provenance", "figures/N_3_resimulation.svg"] {
+    for needle in [
+        "Max |error| per k",
+        "Computational cost",
+        "N=3-window",
+        "| k1 |",
+        "Provenance",
+        "figures/N_3_resimulation.svg",
+    ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");
     }
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("<svg") && html.contains("<table>"));
-    let results: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
     for key in ["3", "3-window"] {
         let per_k = &results[key]["per_k"];
         for k in ["k1", "k2"] {
             for field in ["mean", "std", "min", "max", "max_abs", "rmse"] {
-                assert!(per_k[k][field].is_number(), "results.json {key}.per_k.{k}.{field}");
+                assert!(
+                    per_k[k][field].is_number(),
+                    "results.json {key}.per_k.{k}.{field}"
+                );
             }
         }
     }
     assert!(out.join("tables/N_3_test.csv").is_file());
     assert!(out.join("figures/N_3-window_robustness.svg").is_file());
-    let config_back: ReproduceConfig =
-        ReproduceConfig::from_toml(&std::fs::read_to_string(out.join("config.toml")).unwrap(), "written").unwrap();
+    let config_back: ReproduceConfig = ReproduceConfig::from_toml(
+        &std::fs::read_to_string(out.join("config.toml")).unwrap(),
+        "written",
+    )
+    .unwrap();
     assert_eq!(config_back, config);
 
     // The same configuration again: nothing is regenerated or retrained, the numbers are the same.

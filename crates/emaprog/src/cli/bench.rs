@@ -21,6 +21,19 @@ pub enum Bench {
         #[arg(long, default_value_t = 400)]
         batch: usize,
     },
+    /// One Levenberg–Marquardt epoch on the simple case's shape (6,125 × 100 → 5, N = 80) with the
+    /// structured and the textbook JᵀJ in the same run.
+    Lm {
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+        /// Hidden neurons.
+        #[arg(long, default_value_t = 80)]
+        hidden: usize,
+        /// Skip the (slow) textbook epoch.
+        #[arg(long)]
+        no_textbook: bool,
+    },
 }
 
 /// What `bench sim` measured.
@@ -48,6 +61,11 @@ struct SimBench {
 pub fn run(bench: Bench) -> Result<()> {
     match bench {
         Bench::Sim { json, batch } => sim(json, batch),
+        Bench::Lm {
+            json,
+            hidden,
+            no_textbook,
+        } => lm(json, hidden, !no_textbook),
     }
 }
 
@@ -123,6 +141,61 @@ fn sim(json: bool, batch: usize) -> Result<()> {
             result.batched_ns_per_step, result.batched_ns_per_step_median
         );
         println!("  all threads: {:.0} simulations/s", result.sims_per_s);
+    }
+    Ok(())
+}
+
+fn lm(json: bool, hidden: usize, textbook: bool) -> Result<()> {
+    let config = ema_nn::bench::BenchConfig {
+        hidden,
+        textbook,
+        ..ema_nn::bench::BenchConfig::default()
+    };
+    if !json {
+        eprintln!(
+            "one LM epoch: {} samples x {} inputs -> {} outputs, N = {hidden}{} ...",
+            config.n_samples,
+            config.n_inputs,
+            config.n_outputs,
+            if textbook {
+                ", structured and textbook JtJ"
+            } else {
+                ""
+            }
+        );
+    }
+    let report = ema_nn::bench::lm_epoch_bench(&config)?;
+    let mut value = serde_json::to_value(&report)?;
+    value["benchmark"] = "lm".into();
+    value["cpu"] = cpu_model().into();
+    value["code_version"] = CODE_VERSION.into();
+    if json {
+        println!("{value}");
+    } else {
+        println!(
+            "LM epoch on {} ({} threads), P = {} parameters",
+            cpu_model(),
+            report.threads,
+            report.n_params
+        );
+        println!(
+            "  structured: {:.2} s/epoch (JtJ {:.2} s, {:.1} GFLOP/s, {} solves)",
+            report.structured_epoch_s,
+            report.structured_jtj_s,
+            report.structured_gflops,
+            report.structured_trials
+        );
+        println!(
+            "  mixed f32/f64: {:.2} s/epoch ({:.1} GFLOP/s)",
+            report.mixed_epoch_s, report.mixed_gflops
+        );
+        if let (Some(t), Some(g), Some(x)) = (
+            report.textbook_epoch_s,
+            report.textbook_gflops,
+            report.epoch_speedup,
+        ) {
+            println!("  textbook: {t:.2} s/epoch ({g:.1} GFLOP/s); structured is {x:.1}x faster");
+        }
     }
     Ok(())
 }

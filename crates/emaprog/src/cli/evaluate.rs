@@ -2,8 +2,10 @@
 
 use anyhow::{Context, Result, bail};
 use emaprog::document::Document;
-use emaprog::evaluate::{EvalConfig, Estimator, draw_sets, evaluate};
-use emaprog::model_based::{Budget, DeParams, ModelBasedEstimator, PsoParams, RefineParams, Search, compare};
+use emaprog::evaluate::{Estimator, EvalConfig, draw_sets, evaluate};
+use emaprog::model_based::{
+    Budget, DeParams, ModelBasedEstimator, PsoParams, RefineParams, Search, compare,
+};
 use emaprog::network::Network;
 use emaprog::report::{num, table1, write_atomic, write_evaluation};
 use std::path::PathBuf;
@@ -68,7 +70,8 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(bad) = args.noise.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
         bail!("--noise {bad}: levels are % of the signal RMS, finite and >= 0");
     }
-    let network = Network::load(&args.model).with_context(|| format!("loading the model {}", args.model.display()))?;
+    let network = Network::load(&args.model)
+        .with_context(|| format!("loading the model {}", args.model.display()))?;
     let sim = network.simulator()?;
     let (lo, hi) = network.training_box();
     let config = EvalConfig {
@@ -80,9 +83,15 @@ pub fn run(args: Args) -> Result<()> {
         noise_percent: args.noise.clone(),
         ..EvalConfig::default()
     };
-    let out = args.out.clone().unwrap_or_else(|| args.model.join("evaluation"));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.model.join("evaluation"));
     if !args.json {
-        eprintln!("simulating {} test and {} held-out signals ...", config.tests, config.heldout);
+        eprintln!(
+            "simulating {} test and {} held-out signals ...",
+            config.tests, config.heldout
+        );
     }
     let (tests, heldout) = draw_sets(&sim, network.fault_indices(), &config);
     let (evaluation, traces) = evaluate(&network, &sim, &config, &tests, &heldout);
@@ -91,7 +100,12 @@ pub fn run(args: Args) -> Result<()> {
     doc.heading(1, format!("Evaluation of {}", args.model.display()));
     write_evaluation(&mut doc, "net", &evaluation, &traces, &out, &out)?;
 
-    let others: Vec<MethodArg> = args.method.iter().copied().filter(|m| *m != MethodArg::Net).collect();
+    let others: Vec<MethodArg> = args
+        .method
+        .iter()
+        .copied()
+        .filter(|m| *m != MethodArg::Net)
+        .collect();
     let mut comparisons = Vec::new();
     if !others.is_empty() {
         let estimators: Vec<ModelBasedEstimator> = others
@@ -107,7 +121,10 @@ pub fn run(args: Args) -> Result<()> {
                     indices: network.fault_indices().to_vec(),
                     lo,
                     hi,
-                    budget: Budget { max_simulations: budget, ..Budget::default() },
+                    budget: Budget {
+                        max_simulations: budget,
+                        ..Budget::default()
+                    },
                     seed: args.seed,
                     search,
                     start: Some(&network as &dyn Estimator),
@@ -116,25 +133,47 @@ pub fn run(args: Args) -> Result<()> {
             })
             .collect();
         for (m, estimator) in others.iter().zip(&estimators) {
-            let cases = if *m == MethodArg::NetRefine { tests.len() } else { args.search_tests.min(tests.len()) };
+            let cases = if *m == MethodArg::NetRefine {
+                tests.len()
+            } else {
+                args.search_tests.min(tests.len())
+            };
             if !args.json {
-                eprintln!("identifying {cases} test signals with {} ...", estimator.name());
+                eprintln!(
+                    "identifying {cases} test signals with {} ...",
+                    estimator.name()
+                );
             }
             comparisons.push(compare(estimator, &network, &tests, cases));
         }
         doc.heading(2, "Comparison of methods on the same test signals");
         let mut header = vec!["method".to_string(), "cases".into()];
-        header.extend(evaluation.k_names.iter().flat_map(|k| [format!("{k} max |err|"), format!("{k} RMSE")]));
-        header.extend(["simulations / id".to_string(), "s / id".into(), "time vs net".into()]);
+        header.extend(
+            evaluation
+                .k_names
+                .iter()
+                .flat_map(|k| [format!("{k} max |err|"), format!("{k} RMSE")]),
+        );
+        header.extend([
+            "simulations / id".to_string(),
+            "s / id".into(),
+            "time vs net".into(),
+        ]);
         let rows = comparisons
             .iter()
             .flat_map(|c| [&c.baseline, &c.method])
             .map(|r| {
                 let mut row = vec![r.method.clone(), r.cases.to_string()];
                 row.extend(r.per_k.values().flat_map(|s| [num(s.max_abs), num(s.rmse)]));
-                row.extend([format!("{:.0}", r.simulations_per_case), format!("{:.3e}", r.seconds_per_case)]);
+                row.extend([
+                    format!("{:.0}", r.simulations_per_case),
+                    format!("{:.3e}", r.seconds_per_case),
+                ]);
                 let net_seconds = evaluation.latency_us.median * 1e-6;
-                row.push(format!("{:.0}×", r.seconds_per_case / net_seconds.max(1e-12)));
+                row.push(format!(
+                    "{:.0}×",
+                    r.seconds_per_case / net_seconds.max(1e-12)
+                ));
                 row
             })
             .collect();
@@ -143,7 +182,10 @@ pub fn run(args: Args) -> Result<()> {
         write_atomic(&out.join("tables/comparison.json"), &json)?;
     }
     write_atomic(&out.join("report.md"), doc.to_markdown().as_bytes())?;
-    write_atomic(&out.join("report.html"), doc.to_html("emaprog evaluation").as_bytes())?;
+    write_atomic(
+        &out.join("report.html"),
+        doc.to_html("emaprog evaluation").as_bytes(),
+    )?;
 
     if args.json {
         let mut value = serde_json::to_value(&evaluation)?;

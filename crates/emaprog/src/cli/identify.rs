@@ -4,7 +4,9 @@ use anyhow::{Context, Result, bail};
 use ema_sim::{K_NAMES, K_NOMINAL, MODEL_VERSION, Params, Simulator, fault_index};
 use emaprog::evaluate::Estimator;
 use emaprog::health::Zone;
-use emaprog::model_based::{Budget, DeParams, ModelBasedEstimator, PsoParams, RefineParams, Search};
+use emaprog::model_based::{
+    Budget, DeParams, ModelBasedEstimator, PsoParams, RefineParams, Search,
+};
 use emaprog::network::Network;
 use emaprog::signal::{SignalSpec, read_signal};
 use serde_json::{Map, Value, json};
@@ -57,9 +59,15 @@ pub struct Args {
 
 fn parse_box(text: &str) -> Result<(f64, f64)> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    let [lo, hi] = parts.as_slice() else { bail!("--box {text:?}: give two numbers LO,HI") };
-    let lo: f64 = lo.parse().with_context(|| format!("--box: {lo:?} is not a number"))?;
-    let hi: f64 = hi.parse().with_context(|| format!("--box: {hi:?} is not a number"))?;
+    let [lo, hi] = parts.as_slice() else {
+        bail!("--box {text:?}: give two numbers LO,HI")
+    };
+    let lo: f64 = lo
+        .parse()
+        .with_context(|| format!("--box: {lo:?} is not a number"))?;
+    let hi: f64 = hi
+        .parse()
+        .with_context(|| format!("--box: {hi:?} is not a number"))?;
     if !(0.0 <= lo && lo < hi && hi <= 1.0) {
         bail!("--box {lo},{hi}: need 0 <= LO < HI <= 1");
     }
@@ -70,9 +78,15 @@ fn parse_box(text: &str) -> Result<(f64, f64)> {
 fn expected_declarations(sim: &Simulator) -> BTreeMap<String, String> {
     let mut identity = BTreeMap::new();
     for (keys, value) in [
-        (["model", "emaprog.model_version"], MODEL_VERSION.to_string()),
+        (
+            ["model", "emaprog.model_version"],
+            MODEL_VERSION.to_string(),
+        ),
         (["command", "emaprog.command"], sim.command().label()),
-        (["sampling", "emaprog.sampling"], sim.sampling().as_str().to_string()),
+        (
+            ["sampling", "emaprog.sampling"],
+            sim.sampling().as_str().to_string(),
+        ),
     ] {
         for key in keys {
             identity.insert(key.to_string(), value.clone());
@@ -97,7 +111,9 @@ fn median_latency_us(estimator: &dyn Estimator, signal: &[f64], repeats: usize) 
 /// Runs `emaprog identify`.
 pub fn run(args: Args) -> Result<()> {
     let network = match &args.model {
-        Some(dir) => Some(Network::load(dir).with_context(|| format!("loading the model {}", dir.display()))?),
+        Some(dir) => Some(
+            Network::load(dir).with_context(|| format!("loading the model {}", dir.display()))?,
+        ),
         None => None,
     };
     let sim = match &network {
@@ -123,7 +139,8 @@ pub fn run(args: Args) -> Result<()> {
     let signal = raw.resample(&spec, &args.signal)?;
 
     let start = Instant::now();
-    let (k, simulations, latency_us): (Vec<f64>, Option<usize>, f64) = match (args.method, &network) {
+    let (k, simulations, latency_us): (Vec<f64>, Option<usize>, f64) = match (args.method, &network)
+    {
         (MethodArg::Net, Some(net)) => {
             let k = net.estimate(&signal);
             let latency = median_latency_us(net, &signal, 1000);
@@ -140,7 +157,10 @@ pub fn run(args: Args) -> Result<()> {
                 indices: indices.clone(),
                 lo,
                 hi,
-                budget: Budget { max_simulations: args.budget, ..Budget::default() },
+                budget: Budget {
+                    max_simulations: args.budget,
+                    ..Budget::default()
+                },
                 seed: args.seed,
                 search,
                 start: network.as_ref().map(|n| n as &dyn Estimator),
@@ -181,7 +201,9 @@ pub fn run(args: Args) -> Result<()> {
             println!("{name:<4} {value:>9.5}  {}", Zone::of(*value).as_str());
         }
         match simulations {
-            None => println!("latency {latency_us:.2} µs per estimate (median of 1000 calls, one thread)"),
+            None => println!(
+                "latency {latency_us:.2} µs per estimate (median of 1000 calls, one thread)"
+            ),
             Some(s) => println!("{s} simulations in {seconds:.3} s"),
         }
     }

@@ -5,7 +5,7 @@ use crate::cli::train::EpochDisplay;
 use anyhow::{Context, Result};
 use ema_nn::EpochRecord;
 use emaprog::dataset::Progress;
-use emaprog::reproduce::{Case, ReproduceConfig, Reporter, reproduce};
+use emaprog::reproduce::{Case, Reporter, ReproduceConfig, reproduce};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -79,7 +79,8 @@ pub fn run(args: Args) -> Result<()> {
     }
     let mut config = match &args.config {
         Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
             ReproduceConfig::from_toml(&text, &path.display().to_string())?
         }
         None => ReproduceConfig::embedded(),
@@ -98,9 +99,16 @@ pub fn run(args: Args) -> Result<()> {
     println!("        {}", args.out.join("report.html").display());
     println!("results: {}", args.out.join("results.json").display());
     for (label, net) in &results.networks {
-        let worst = net.evaluation.per_k.iter().max_by(|a, b| a.1.max_abs.total_cmp(&b.1.max_abs));
+        let worst = net
+            .evaluation
+            .per_k
+            .iter()
+            .max_by(|a, b| a.1.max_abs.total_cmp(&b.1.max_abs));
         if let Some((k, s)) = worst {
-            println!("N = {label}: worst max |error| {:.4} on {k} ({} epochs, {:.0} s training)", s.max_abs, net.training.epochs, net.training.seconds);
+            println!(
+                "N = {label}: worst max |error| {:.4} on {k} ({} epochs, {:.0} s training)",
+                s.max_abs, net.training.epochs, net.training.seconds
+            );
         }
     }
     Ok(())

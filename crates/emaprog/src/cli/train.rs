@@ -86,8 +86,10 @@ pub fn run(args: Args) -> Result<()> {
         args.out.display()
     );
     let mut show = EpochDisplay::new(config.max_epochs);
-    let output = train_on_file(&args.data, &config, &args.out, args.resume, &mut |r| show.update(r))
-        .with_context(|| format!("training on {}", args.data.display()))?;
+    let output = train_on_file(&args.data, &config, &args.out, args.resume, &mut |r| {
+        show.update(r)
+    })
+    .with_context(|| format!("training on {}", args.data.display()))?;
     show.finish();
     let s = &output.summary;
     println!(
@@ -117,12 +119,17 @@ impl EpochDisplay {
         let bar = std::io::stderr().is_terminal().then(|| {
             let bar = indicatif::ProgressBar::new(max_epochs as u64);
             bar.set_style(
-                indicatif::ProgressStyle::with_template("{elapsed_precise} epoch {pos}/{len} {msg}")
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                indicatif::ProgressStyle::with_template(
+                    "{elapsed_precise} epoch {pos}/{len} {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
             );
             bar
         });
-        Self { bar, last_line: Instant::now() }
+        Self {
+            bar,
+            last_line: Instant::now(),
+        }
     }
 
     /// Shows one epoch; never stops the run.
@@ -134,7 +141,8 @@ impl EpochDisplay {
             r.mu.map_or("-".into(), |m| format!("{m:.0e}")),
             r.grad_norm,
             r.seconds,
-            r.jtj_gflops.map_or(String::new(), |g| format!(" JtJ {g:.0} GFLOP/s"))
+            r.jtj_gflops
+                .map_or(String::new(), |g| format!(" JtJ {g:.0} GFLOP/s"))
         );
         if let Some(bar) = &self.bar {
             bar.set_position(r.epoch as u64);
