@@ -3,6 +3,7 @@
 //! the worst case, and the inference latency. Any [`Estimator`] — the network, a metaheuristic,
 //! a refined network — goes through the same code.
 
+use crate::doe::{Design, Part};
 use crate::stats::{ErrorStats, Spread, per_output_stats};
 use ema_sim::{FaultVector, FineTrace, K_NAMES, Simulator, add_measurement_noise, rms};
 use rayon::prelude::*;
@@ -185,8 +186,8 @@ pub struct ResimulationTraces {
     pub fine: (FineTrace, FineTrace),
 }
 
-/// Uniform fault vectors in [lo, hi] over `indices` (the rest nominal): case i is a pure
-/// function of (seed, i).
+/// Uniform fault vectors in [lo, hi] over `indices` (the rest nominal): the design of
+/// experiments' random part, so case i is a pure function of (seed, i).
 pub fn uniform_faults(
     indices: &[usize],
     lo: f64,
@@ -194,14 +195,23 @@ pub fn uniform_faults(
     count: usize,
     seed: u64,
 ) -> Vec<FaultVector> {
-    use rand::{Rng, SeedableRng};
-    (0..count)
-        .map(|i| {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            rng.set_stream(i as u64);
-            let levels: Vec<f64> = indices.iter().map(|_| rng.random_range(lo..=hi)).collect();
-            FaultVector::with_levels(indices, &levels).expect("levels inside [0, 1]")
-        })
+    if count == 0 {
+        return Vec::new();
+    }
+    let d = indices.len();
+    let design = Design::new(
+        "test",
+        indices.to_vec(),
+        vec![lo; d],
+        vec![hi; d],
+        vec![Part::Random {
+            count: count as u64,
+        }],
+    )
+    .expect("the test box lies inside the training box, within [0, 1]");
+    let sampler = design.sampler(seed);
+    (0..count as u64)
+        .map(|i| sampler.point(i).expect("index inside the design").k)
         .collect()
 }
 

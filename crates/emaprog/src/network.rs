@@ -100,33 +100,7 @@ impl Network {
                 expected: MODEL_VERSION.to_string(),
             });
         }
-        let indices = model
-            .output_names
-            .iter()
-            .map(|name| fault_index(name))
-            .collect::<Result<Vec<usize>, _>>()
-            .map_err(|e| NetError::Identity {
-                path: path.clone(),
-                message: e.to_string(),
-            })?;
-        Ok(Self {
-            model,
-            identity,
-            indices,
-        })
-    }
-
-    /// A network from an in-memory model (just trained).
-    pub fn from_model(model: Model, identity: DataIdentity) -> Result<Self, NetError> {
-        let indices = model
-            .output_names
-            .iter()
-            .map(|name| fault_index(name))
-            .collect::<Result<Vec<usize>, _>>()
-            .map_err(|e| NetError::Identity {
-                path: "<memory>".into(),
-                message: e.to_string(),
-            })?;
+        let indices = output_indices(&model, &path)?;
         Ok(Self {
             model,
             identity,
@@ -172,6 +146,19 @@ impl Network {
     pub fn fault_names(&self) -> Vec<&'static str> {
         self.indices.iter().map(|&i| K_NAMES[i]).collect()
     }
+}
+
+/// The fault indices named by the model's outputs (`k1` → 0, ...).
+fn output_indices(model: &Model, path: &str) -> Result<Vec<usize>, NetError> {
+    model
+        .output_names
+        .iter()
+        .map(|name| fault_index(name))
+        .collect::<Result<Vec<usize>, _>>()
+        .map_err(|e| NetError::Identity {
+            path: path.to_string(),
+            message: e.to_string(),
+        })
 }
 
 impl Estimator for Network {

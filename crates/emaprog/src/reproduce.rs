@@ -249,11 +249,7 @@ impl ReproduceConfig {
             .hidden
             .iter()
             .map(|&h| (format!("{h}-window"), h, Sampling::Window));
-        let mut all: Vec<_> = main.collect();
-        all.extend(
-            window.filter(|(_, _, s)| *s != self.sampling || self.sampling == Sampling::Window),
-        );
-        all
+        main.chain(window).collect()
     }
 }
 
@@ -463,7 +459,6 @@ pub fn reproduce(
     let networks = config.networks();
 
     let mut samplings: Vec<Sampling> = networks.iter().map(|n| n.2).collect();
-    samplings.dedup();
     samplings.sort_by_key(|s| s.as_str());
     samplings.dedup();
     let mut databases = BTreeMap::new();
@@ -590,12 +585,12 @@ const PAPER_TABLE1: [(usize, [f64; 5]); 3] = [
 
 fn summary_section(doc: &mut Document, results: &StudyResults) {
     let c = &results.config;
-    doc.heading(
-        1,
-        format!("emaprog reproduce: the {:?} case", c.case)
-            .to_lowercase()
-            .replace("emaprog reproduce: the", "emaprog reproduce — the"),
-    );
+    let case = match c.case {
+        Case::Simple => "simple",
+        Case::Complete => "complete",
+        Case::Custom => "custom",
+    };
+    doc.heading(1, format!("emaprog reproduce — the {case} case"));
     doc.paragraph(format!(
         "Monitoring model `{}` (parameter hash `{}`), {} sampling for the main networks, {} trained with {:?}; \
          {} test signals with k uniform in the design box, the same for every network. Error = estimated − true.",

@@ -1,5 +1,6 @@
 //! `emaprog evaluate`: the paper's test of a trained network (and of model-based methods).
 
+use crate::cli::identify::MethodArg;
 use anyhow::{Context, Result, bail};
 use emaprog::document::Document;
 use emaprog::evaluate::{Estimator, EvalConfig, draw_sets, evaluate};
@@ -9,20 +10,6 @@ use emaprog::model_based::{
 use emaprog::network::Network;
 use emaprog::report::{num, table1, write_atomic, write_evaluation};
 use std::path::PathBuf;
-
-/// Methods that `--method` accepts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum MethodArg {
-    /// The network.
-    Net,
-    /// Differential evolution over the simulator.
-    De,
-    /// Particle swarm over the simulator.
-    Pso,
-    /// The network refined by bounded LM on k.
-    #[value(name = "net+refine")]
-    NetRefine,
-}
 
 /// Arguments of `emaprog evaluate`.
 #[derive(clap::Args, Debug)]
