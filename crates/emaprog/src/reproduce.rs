@@ -49,6 +49,17 @@ pub enum MethodName {
     Adam,
 }
 
+impl MethodName {
+    /// The name used in reports.
+    pub fn label(self) -> &'static str {
+        match self {
+            MethodName::Lm => "Levenberg–Marquardt (trainlm rules)",
+            MethodName::Lbfgs => "L-BFGS",
+            MethodName::Adam => "Adam",
+        }
+    }
+}
+
 /// `[training]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -592,13 +603,13 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
     };
     doc.heading(1, format!("emaprog reproduce — the {case} case"));
     doc.paragraph(format!(
-        "Monitoring model `{}` (parameter hash `{}`), {} sampling for the main networks, {} trained with {:?}; \
+        "Monitoring model `{}` (parameter hash `{}`), {} sampling for the main networks, {} trained with {}; \
          {} test signals with k uniform in the design box, the same for every network. Error = estimated − true.",
         MODEL_VERSION,
         Params::default().hash(),
         c.sampling,
         c.training.hidden.iter().chain(&c.window.hidden).map(|h| format!("N = {h}")).collect::<Vec<_>>().join(", "),
-        c.training.method,
+        c.training.method.label(),
         c.evaluation.tests
     ));
     doc.heading(

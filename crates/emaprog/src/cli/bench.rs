@@ -167,6 +167,8 @@ fn lm(json: bool, hidden: usize, textbook: bool) -> Result<()> {
     let report = ema_nn::bench::lm_epoch_bench(&config)?;
     let mut value = serde_json::to_value(&report)?;
     value["benchmark"] = "lm".into();
+    let jtj_speedup = report.textbook_jtj_s.map(|t| t / report.structured_jtj_s);
+    value["jtj_speedup"] = jtj_speedup.into();
     value["cpu"] = cpu_model().into();
     value["code_version"] = CODE_VERSION.into();
     if json {
@@ -194,7 +196,10 @@ fn lm(json: bool, hidden: usize, textbook: bool) -> Result<()> {
             report.textbook_gflops,
             report.epoch_speedup,
         ) {
-            println!("  textbook: {t:.2} s/epoch ({g:.1} GFLOP/s); structured is {x:.1}x faster");
+            let kernel = jtj_speedup.unwrap_or(f64::NAN);
+            println!(
+                "  textbook: {t:.2} s/epoch ({g:.1} GFLOP/s); structured epoch {x:.1}x faster, JtJ kernel {kernel:.1}x faster"
+            );
         }
     }
     Ok(())
