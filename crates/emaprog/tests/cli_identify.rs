@@ -61,18 +61,8 @@ fn write_signal(name: &str, header: &str, rows: impl Iterator<Item = String>) ->
     path
 }
 
-fn simulated_signal() -> Vec<f64> {
-    let k = FaultVector::with_levels(&[0, 1, 2], &[0.3, 0.5, 0.72]).unwrap();
-    Simulator::nominal().run(&k).current
-}
-
-#[test]
-fn identify_answers_with_k_zones_and_latency() {
-    let signal = write_signal(
-        "good.csv",
-        "# model = mm-1\ncurrent",
-        simulated_signal().into_iter().map(|v| v.to_string()),
-    );
+/// `emaprog identify --json` on `signal` with the test network; the parsed answer.
+fn identify_json(signal: &Path) -> serde_json::Value {
     let out = emaprog(&[
         "identify",
         "--model",
@@ -86,7 +76,22 @@ fn identify_answers_with_k_zones_and_latency() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn simulated_signal() -> Vec<f64> {
+    let k = FaultVector::with_levels(&[0, 1, 2], &[0.3, 0.5, 0.72]).unwrap();
+    Simulator::nominal().run(&k).current
+}
+
+#[test]
+fn identify_answers_with_k_zones_and_latency() {
+    let signal = write_signal(
+        "good.csv",
+        "# model = mm-1\ncurrent",
+        simulated_signal().into_iter().map(|v| v.to_string()),
+    );
+    let v = identify_json(&signal);
     for k in ["k1", "k2", "k3"] {
         let estimate = v["k"][k].as_f64().unwrap();
         assert!(estimate.is_finite());
@@ -106,36 +111,12 @@ fn identify_resamples_a_fine_trace() {
         .zip(&fine.current)
         .map(|(t, i)| format!("{t},{i}"));
     let signal = write_signal("fine.csv", "t,current", rows);
-    let out = emaprog(&[
-        "identify",
-        "--model",
-        model_dir().to_str().unwrap(),
-        "--signal",
-        signal.to_str().unwrap(),
-        "--json",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let coarse = write_signal(
         "coarse.csv",
         "current",
         simulated_signal().into_iter().map(|v| v.to_string()),
     );
-    let out2 = emaprog(&[
-        "identify",
-        "--model",
-        model_dir().to_str().unwrap(),
-        "--signal",
-        coarse.to_str().unwrap(),
-        "--json",
-    ]);
-    let (a, b): (serde_json::Value, serde_json::Value) = (
-        serde_json::from_slice(&out.stdout).unwrap(),
-        serde_json::from_slice(&out2.stdout).unwrap(),
-    );
+    let (a, b) = (identify_json(&signal), identify_json(&coarse));
     for k in ["k1", "k2", "k3"] {
         let (x, y) = (a["k"][k].as_f64().unwrap(), b["k"][k].as_f64().unwrap());
         assert!((x - y).abs() < 1e-9, "{k}: fine-trace {x} vs samples {y}");
