@@ -317,3 +317,42 @@ fn go_err(c: &TrainConfig, data: &Dataset) -> String {
     .unwrap_err()
     .to_string()
 }
+
+#[test]
+fn weight_decay_shrinks_the_weights_and_zero_is_plain_lm() {
+    let data = common::latent_dataset(300, 20, 11);
+    let with_decay = |weight_decay: f64| {
+        let mut c = lm_config(8, 15);
+        c.val_fraction = 0.0;
+        c.method = Method::Lm(LmParams {
+            weight_decay,
+            ..LmParams::default()
+        });
+        go(&c, &data)
+    };
+    let norm = |out: &ema_nn::TrainOutput| {
+        out.model
+            .network
+            .params()
+            .iter()
+            .map(|w| w * w)
+            .sum::<f64>()
+    };
+    let plain = go(
+        &TrainConfig {
+            val_fraction: 0.0,
+            ..lm_config(8, 15)
+        },
+        &data,
+    );
+    let zero = with_decay(0.0);
+    assert_eq!(zero.model.network.params(), plain.model.network.params());
+    let decayed = with_decay(1.0);
+    assert!(
+        norm(&decayed) < 0.9 * norm(&plain),
+        "‖w‖² {} with decay vs {} without",
+        norm(&decayed),
+        norm(&plain)
+    );
+    assert!(decayed.summary.train_mse >= plain.summary.train_mse);
+}

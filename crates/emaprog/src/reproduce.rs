@@ -76,6 +76,9 @@ pub struct TrainingSection {
     pub max_fail: usize,
     /// Epochs at most.
     pub max_epochs: usize,
+    /// LM only: L2 penalty λ on the weights (SSE + λ‖w‖²); 0, the default, is plain trainlm.
+    #[serde(default)]
+    pub weight_decay: f64,
 }
 
 /// `[window]`: networks trained on window-mean signals too.
@@ -202,6 +205,12 @@ impl ReproduceConfig {
         {
             return bad(format!("hidden size {h} is not allowed: at least 1"));
         }
+        if self.training.weight_decay != 0.0 && self.training.method != MethodName::Lm {
+            return bad(format!(
+                "training.weight_decay = {} applies to method = \"lm\" only",
+                self.training.weight_decay
+            ));
+        }
         if self.training.max_epochs == 0 {
             return bad("training.max_epochs must be at least 1".into());
         }
@@ -240,7 +249,10 @@ impl ReproduceConfig {
             max_epochs: t.max_epochs,
             max_fail: t.max_fail,
             method: match t.method {
-                MethodName::Lm => Method::Lm(LmParams::default()),
+                MethodName::Lm => Method::Lm(LmParams {
+                    weight_decay: t.weight_decay,
+                    ..LmParams::default()
+                }),
                 MethodName::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
                 MethodName::Adam => Method::Adam(ema_nn::AdamParams::default()),
             },
@@ -741,6 +753,15 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("[design]")
+        );
+        let bad = DEFAULT_CONFIG
+            .replace("method = \"lm\"", "method = \"adam\"")
+            .replace("weight_decay = 0.0", "weight_decay = 0.1");
+        assert!(
+            ReproduceConfig::from_toml(&bad, "t")
+                .unwrap_err()
+                .to_string()
+                .contains("weight_decay")
         );
         let bad = DEFAULT_CONFIG.replace("tests = 100", "tests = 100\ntypo = 1");
         assert!(

@@ -84,6 +84,9 @@ pub struct LmParams {
     pub min_grad: f64,
     /// JᵀJ algorithm (structured by default; the textbook form is for checks and benchmarks).
     pub jtj: JtjForm,
+    /// L2 penalty λ on all weights and biases: LM then minimises MSE + λ·‖w‖²/m (m residuals),
+    /// i.e. SSE + λ·‖w‖². 0 (the default) is plain trainlm.
+    pub weight_decay: f64,
 }
 
 impl Default for LmParams {
@@ -95,6 +98,7 @@ impl Default for LmParams {
             mu_max: 1e10,
             min_grad: 1e-7,
             jtj: JtjForm::Structured,
+            weight_decay: 0.0,
         }
     }
 }
@@ -255,6 +259,7 @@ impl TrainConfig {
                     return Err(invalid("mu", p.mu, "at most mu_max"));
                 }
                 nonneg("min_grad", p.min_grad)?;
+                nonneg("weight_decay", p.weight_decay)?;
             }
             Method::Adam(p) => {
                 pos("lr", p.lr)?;

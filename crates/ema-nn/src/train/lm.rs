@@ -101,6 +101,10 @@ impl Trainer for Lm {
         self.last_jtj = Some(stats);
         let m = (ctx.train.n_samples() * s.n_out) as f64;
         let perf = stats.sse / m;
+        // The penalised objective in MSE units; with weight_decay = 0 it is the MSE exactly.
+        let decay = self.params.weight_decay;
+        let penalty = |w: &[f64]| decay * w.iter().map(|x| x * x).sum::<f64>() / m;
+        let objective = perf + penalty(params);
         let gnorm = 2.0 * ws.grad.iter().map(|g| g * g).sum::<f64>().sqrt() / m;
         let mut out = EpochOutcome {
             stepped: false,
@@ -126,7 +130,7 @@ impl Trainer for Lm {
                 .enumerate()
                 .for_each(|(c, (w, j))| {
                     w[c..].copy_from_slice(&j[c..]);
-                    w[c] += mu;
+                    w[c] += mu + decay;
                 });
             let mut a = MatMut::from_column_major_slice_mut(&mut self.work, p, p);
             let factored = llt::factor::cholesky_in_place(
@@ -140,8 +144,8 @@ impl Trainer for Lm {
                 state.mu *= self.params.mu_inc;
                 continue;
             }
-            for (t, g) in self.trial.iter_mut().zip(&ws.grad) {
-                *t = -g;
+            for ((t, g), w) in self.trial.iter_mut().zip(&ws.grad).zip(params.iter()) {
+                *t = -(g + decay * w);
             }
             llt::solve::solve_in_place(
                 MatRef::from_column_major_slice(&self.work, p, p),
@@ -153,7 +157,7 @@ impl Trainer for Lm {
                 *t += x;
             }
             let perf2 = mse(s, &self.trial, ctx.train, ctx.chunk, ctx.par);
-            if perf2 < perf {
+            if perf2 + penalty(&self.trial) < objective {
                 params.copy_from_slice(&self.trial);
                 state.mu = (state.mu * self.params.mu_dec).max(1e-20);
                 out.stepped = true;

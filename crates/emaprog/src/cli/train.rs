@@ -57,6 +57,9 @@ pub struct Args {
     /// Validation fraction.
     #[arg(long, default_value_t = 0.05)]
     val_fraction: f64,
+    /// LM only: L2 penalty λ on the weights (minimises SSE + λ‖w‖²); 0 is plain trainlm.
+    #[arg(long, default_value_t = 0.0)]
+    weight_decay: f64,
     /// Continue an interrupted run from its checkpoint.
     #[arg(long)]
     resume: bool,
@@ -74,7 +77,17 @@ pub fn run(args: Args) -> Result<()> {
         val_fraction: args.val_fraction,
         max_epochs: args.epochs.unwrap_or(defaults.max_epochs),
         time_limit_s: args.time_limit,
-        method: args.method.method(),
+        method: match args.method.method() {
+            Method::Lm(lm) => Method::Lm(LmParams {
+                weight_decay: args.weight_decay,
+                ..lm
+            }),
+            other if args.weight_decay != 0.0 => bail!(
+                "--weight-decay applies to --method lm only, not {}",
+                other.name()
+            ),
+            other => other,
+        },
         ..defaults
     };
     eprintln!(
