@@ -236,16 +236,31 @@ impl Default for RefineParams {
     }
 }
 
-fn check_positive(name: &'static str, value: f64) -> Result<(), IdentifyError> {
-    if value.is_finite() && value > 0.0 {
+/// `Ok` when `ok`, else the typed error naming the setting, its value and what is allowed.
+fn require(
+    ok: bool,
+    name: &'static str,
+    value: f64,
+    allowed: &'static str,
+) -> Result<(), IdentifyError> {
+    if ok {
         Ok(())
     } else {
         Err(IdentifyError::BadSetting {
             name,
             value,
-            allowed: "a finite value > 0",
+            allowed,
         })
     }
+}
+
+fn check_positive(name: &'static str, value: f64) -> Result<(), IdentifyError> {
+    require(
+        value.is_finite() && value > 0.0,
+        name,
+        value,
+        "a finite value > 0",
+    )
 }
 
 fn random_point(rng: &mut ChaCha8Rng, problem: &Problem) -> Vec<f64> {
@@ -269,21 +284,19 @@ pub fn differential_evolution(
     budget: &Budget,
     seed: u64,
 ) -> Result<Identification, IdentifyError> {
-    if params.population < 4 {
-        return Err(IdentifyError::BadSetting {
-            name: "population",
-            value: params.population as f64,
-            allowed: "at least 4",
-        });
-    }
+    require(
+        params.population >= 4,
+        "population",
+        params.population as f64,
+        "at least 4",
+    )?;
     check_positive("weight", params.weight)?;
-    if !(0.0..=1.0).contains(&params.crossover) {
-        return Err(IdentifyError::BadSetting {
-            name: "crossover",
-            value: params.crossover,
-            allowed: "[0, 1]",
-        });
-    }
+    require(
+        (0.0..=1.0).contains(&params.crossover),
+        "crossover",
+        params.crossover,
+        "[0, 1]",
+    )?;
     let start = Instant::now();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut population: Vec<Vec<f64>> = (0..params.population)
@@ -345,13 +358,12 @@ pub fn particle_swarm(
     budget: &Budget,
     seed: u64,
 ) -> Result<Identification, IdentifyError> {
-    if params.particles < 2 {
-        return Err(IdentifyError::BadSetting {
-            name: "particles",
-            value: params.particles as f64,
-            allowed: "at least 2",
-        });
-    }
+    require(
+        params.particles >= 2,
+        "particles",
+        params.particles as f64,
+        "at least 2",
+    )?;
     check_positive("inertia", params.inertia)?;
     let start = Instant::now();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -416,13 +428,12 @@ pub fn refine(
 ) -> Result<Identification, IdentifyError> {
     check_positive("fd_step", params.fd_step)?;
     check_positive("damping", params.damping)?;
-    if start.len() != problem.dims() {
-        return Err(IdentifyError::BadSetting {
-            name: "start",
-            value: start.len() as f64,
-            allowed: "one level per fault searched",
-        });
-    }
+    require(
+        start.len() == problem.dims(),
+        "start",
+        start.len() as f64,
+        "one level per fault searched",
+    )?;
     let clock = Instant::now();
     let dims = problem.dims();
     let mut k = start.to_vec();
