@@ -245,19 +245,25 @@ fn per_k(estimator: &dyn Estimator, set: &TestSet) -> (PerK, Vec<f64>) {
 
 /// Times one estimate per call over the test signals, on the calling thread.
 pub fn latency(estimator: &dyn Estimator, set: &TestSet, repeats: usize) -> Spread {
-    let mut micros = Vec::with_capacity(set.len() * repeats);
-    for i in 0..set.len() {
-        for _ in 0..repeats.max(1) {
-            let start = Instant::now();
-            std::hint::black_box(estimator.estimate(std::hint::black_box(set.signal(i))));
-            micros.push(start.elapsed().as_secs_f64() * 1e6);
-        }
-    }
+    let micros: Vec<f64> = (0..set.len())
+        .flat_map(|i| call_times_us(estimator, set.signal(i), repeats))
+        .collect();
     Spread::of(&micros).unwrap_or(Spread {
         median: f64::NAN,
         max: f64::NAN,
         min: f64::NAN,
     })
+}
+
+/// Wall time of each of `repeats` (at least one) estimates of `signal` on this thread, µs.
+pub fn call_times_us(estimator: &dyn Estimator, signal: &[f64], repeats: usize) -> Vec<f64> {
+    (0..repeats.max(1))
+        .map(|_| {
+            let start = Instant::now();
+            std::hint::black_box(estimator.estimate(std::hint::black_box(signal)));
+            start.elapsed().as_secs_f64() * 1e6
+        })
+        .collect()
 }
 
 /// Runs the whole evaluation of one estimator on test sets drawn from `config`.

@@ -92,10 +92,7 @@ const PALETTE: [RGBColor; 6] = [
 impl Chart {
     /// Draws the chart to `path` (`.svg` or `.png`, 1000 × 560 pixels).
     pub fn save(&self, path: &Path) -> Result<(), PlotError> {
-        REGISTER.call_once(|| {
-            // The embedded font is a fixed, valid TrueType file.
-            let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
-        });
+        register_font();
         let name = path.display().to_string();
         let extension = path
             .extension()
@@ -107,36 +104,28 @@ impl Chart {
             Some("png") => self.draw(BitMapBackend::new(path, size).into_drawing_area()),
             _ => return Err(PlotError::UnknownFormat { path: name }),
         };
-        result.map_err(|message| match message {
-            DrawOutcome::NoData => PlotError::NoData {
-                title: self.title.clone(),
-            },
-            DrawOutcome::Backend(message) => PlotError::Backend {
-                path: name,
-                message,
-            },
-        })
+        result.map_err(|outcome| self.error(outcome, name))
     }
 
     /// Renders into an in-memory SVG document (for self-contained HTML reports).
     pub fn to_svg_string(&self) -> Result<String, PlotError> {
-        REGISTER.call_once(|| {
-            let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
-        });
+        register_font();
         let mut svg = String::new();
         {
             let area = SVGBackend::with_string(&mut svg, (1000, 560)).into_drawing_area();
-            self.draw(area).map_err(|outcome| match outcome {
-                DrawOutcome::NoData => PlotError::NoData {
-                    title: self.title.clone(),
-                },
-                DrawOutcome::Backend(message) => PlotError::Backend {
-                    path: "<memory>".into(),
-                    message,
-                },
-            })?;
+            self.draw(area)
+                .map_err(|outcome| self.error(outcome, "<memory>".into()))?;
         }
         Ok(svg)
+    }
+
+    fn error(&self, outcome: DrawOutcome, path: String) -> PlotError {
+        match outcome {
+            DrawOutcome::NoData => PlotError::NoData {
+                title: self.title.clone(),
+            },
+            DrawOutcome::Backend(message) => PlotError::Backend { path, message },
+        }
     }
 
     fn bounds(&self) -> Option<((f64, f64), (f64, f64))> {
@@ -229,6 +218,14 @@ impl Chart {
         area.present().map_err(backend)?;
         Ok(())
     }
+}
+
+/// Makes the embedded font known to plotters, once per process.
+fn register_font() {
+    REGISTER.call_once(|| {
+        // The embedded font is a fixed, valid TrueType file, so registration cannot fail.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
 }
 
 enum DrawOutcome {

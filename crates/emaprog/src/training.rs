@@ -6,7 +6,7 @@ use crate::network::DataIdentity;
 use ema_nn::{EpochRecord, ModelMeta, NnError, RunOptions, TrainConfig, TrainOutput};
 use ema_sim::K_NAMES;
 use std::ops::ControlFlow;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// File names inside a model folder besides the model itself.
 pub const LOG_FILE: &str = "train.log.jsonl";
@@ -100,16 +100,4 @@ pub fn train_on_dataset(
     let output = ema_nn::train(config, &data, meta, &options, observer)?;
     output.model.save(out)?;
     Ok(output)
-}
-
-/// The model folder's files, for listing in reports.
-pub fn model_files(out: &Path) -> Vec<PathBuf> {
-    [
-        ema_nn::model::WEIGHTS_FILE,
-        ema_nn::model::SIDECAR_FILE,
-        LOG_FILE,
-    ]
-    .iter()
-    .map(|f| out.join(f))
-    .collect()
 }

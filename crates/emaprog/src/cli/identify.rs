@@ -2,13 +2,14 @@
 
 use anyhow::{Context, Result, bail};
 use ema_sim::{K_NAMES, K_NOMINAL, MODEL_VERSION, Params, Simulator, fault_index};
-use emaprog::evaluate::Estimator;
+use emaprog::evaluate::{Estimator, call_times_us};
 use emaprog::health::Zone;
 use emaprog::model_based::{
     Budget, DeParams, ModelBasedEstimator, PsoParams, RefineParams, Search,
 };
 use emaprog::network::Network;
 use emaprog::signal::{SignalSpec, read_signal};
+use emaprog::stats::Spread;
 use serde_json::{Map, Value, json};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -97,15 +98,8 @@ fn expected_declarations(sim: &Simulator) -> BTreeMap<String, String> {
 
 /// Median latency of `repeats` calls of the estimate on this thread, µs.
 fn median_latency_us(estimator: &dyn Estimator, signal: &[f64], repeats: usize) -> f64 {
-    let mut times: Vec<f64> = (0..repeats)
-        .map(|_| {
-            let start = Instant::now();
-            std::hint::black_box(estimator.estimate(std::hint::black_box(signal)));
-            start.elapsed().as_secs_f64() * 1e6
-        })
-        .collect();
-    times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
+    let times = call_times_us(estimator, signal, repeats);
+    Spread::of(&times).map_or(f64::NAN, |s| s.median)
 }
 
 /// Runs `emaprog identify`.
