@@ -49,13 +49,46 @@ pub enum IdentifyError {
     },
 }
 
+/// A box: one [lo, hi] interval per fault searched.
+#[derive(Debug, Clone, PartialEq)]
+struct Bounds {
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+}
+
+impl Bounds {
+    fn clamp(&self, levels: &mut [f64]) {
+        for ((v, lo), hi) in levels.iter_mut().zip(&self.lo).zip(&self.hi) {
+            *v = v.clamp(*lo, *hi);
+        }
+    }
+
+    /// This box intersected with the cube of half-width `radius` around `centre`.
+    fn around(&self, centre: &[f64], radius: f64) -> Bounds {
+        let mut lo = self.lo.clone();
+        let mut hi = self.hi.clone();
+        for (d, c) in centre.iter().enumerate() {
+            lo[d] = lo[d].max(c - radius).min(self.hi[d]);
+            hi[d] = hi[d].min(c + radius).max(lo[d]);
+        }
+        Bounds { lo, hi }
+    }
+
+    fn random_point(&self, rng: &mut ChaCha8Rng) -> Vec<f64> {
+        self.lo
+            .iter()
+            .zip(&self.hi)
+            .map(|(&lo, &hi)| rng.random_range(lo..=hi))
+            .collect()
+    }
+}
+
 /// The fitting problem: which faults, within which box, against which measured signal.
 pub struct Problem<'a> {
     sim: &'a Simulator,
     measured: &'a [f64],
     indices: Vec<usize>,
-    lo: f64,
-    hi: f64,
+    bounds: Bounds,
     simulations: AtomicUsize,
 }
 
@@ -84,8 +117,10 @@ impl<'a> Problem<'a> {
             sim,
             measured,
             indices: indices.to_vec(),
-            lo,
-            hi,
+            bounds: Bounds {
+                lo: vec![lo; indices.len()],
+                hi: vec![hi; indices.len()],
+            },
             simulations: AtomicUsize::new(0),
         })
     }
@@ -98,12 +133,6 @@ impl<'a> Problem<'a> {
     /// Simulations run so far.
     pub fn simulations(&self) -> usize {
         self.simulations.load(Ordering::Relaxed)
-    }
-
-    fn clamp(&self, levels: &mut [f64]) {
-        for v in levels {
-            *v = v.clamp(self.lo, self.hi);
-        }
     }
 
     fn fault_vector(&self, levels: &[f64]) -> FaultVector {
@@ -129,6 +158,12 @@ impl<'a> Problem<'a> {
         candidates.par_iter().map(|c| self.cost(c)).collect()
     }
 }
+
+/// Simulations a metaheuristic (DE, PSO) gets per identification by default.
+pub const SEARCH_BUDGET: usize = 4_000;
+
+/// Simulations a refinement gets per identification by default: "a few hundred".
+pub const REFINE_BUDGET: usize = 300;
 
 /// When to stop searching.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -212,17 +247,31 @@ impl Default for PsoParams {
     }
 }
 
-/// Bounded Levenberg–Marquardt on k with a forward-difference Jacobian of the simulator.
+/// Local refinement: bounded Levenberg–Marquardt descents on k with a forward-difference
+/// Jacobian of the simulator, restarted near the best fit so far (see [`refine`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RefineParams {
-    /// Iterations at most.
+    /// Iterations at most per descent.
     pub iterations: usize,
     /// Finite-difference step in k.
     pub fd_step: f64,
     /// Initial damping (relative to the diagonal of JᵀJ).
     pub damping: f64,
-    /// Stop when a step moves no level by more than this.
+    /// Stop a descent when a step moves no level by more than this.
     pub min_step: f64,
+    /// Every descent stays within this distance of the start (per k): a trust box a few times
+    /// the first guess's error, so no descent wanders to a distant look-alike fit.
+    pub radius: f64,
+    /// Restarts begin uniformly within this distance (per k) of the best fit so far: basin
+    /// hopping, which walks along the valleys where the coil shorts trade off.
+    pub restart_spread: f64,
+    /// The best fit is kept only if its RMS residual is at most this fraction of the measured
+    /// signal's RMS; otherwise the start is returned. Raise it above the measurement noise for
+    /// noisy signals.
+    pub fit_tolerance: f64,
+    /// Fraction of the samples the first descent fits (the early transient, before most of the
+    /// stick/slip events that make the cost jump).
+    pub early_horizon: f64,
 }
 
 impl Default for RefineParams {
@@ -232,6 +281,10 @@ impl Default for RefineParams {
             fd_step: 1e-3,
             damping: 1e-3,
             min_step: 1e-7,
+            radius: 0.05,
+            restart_spread: 0.01,
+            fit_tolerance: 1e-3,
+            early_horizon: 0.3,
         }
     }
 }
@@ -261,12 +314,6 @@ fn check_positive(name: &'static str, value: f64) -> Result<(), IdentifyError> {
         value,
         "a finite value > 0",
     )
-}
-
-fn random_point(rng: &mut ChaCha8Rng, problem: &Problem) -> Vec<f64> {
-    (0..problem.dims())
-        .map(|_| rng.random_range(problem.lo..=problem.hi))
-        .collect()
 }
 
 fn best_of(costs: &[f64]) -> usize {
@@ -300,7 +347,7 @@ pub fn differential_evolution(
     let start = Instant::now();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut population: Vec<Vec<f64>> = (0..params.population)
-        .map(|_| random_point(&mut rng, problem))
+        .map(|_| problem.bounds.random_point(&mut rng))
         .collect();
     let mut costs = problem.costs(&population);
     let dims = problem.dims();
@@ -330,7 +377,7 @@ pub fn differential_evolution(
                             + params.weight * (population[b][d] - population[c][d]);
                     }
                 }
-                problem.clamp(&mut trial);
+                problem.bounds.clamp(&mut trial);
                 trial
             })
             .collect();
@@ -368,15 +415,18 @@ pub fn particle_swarm(
     let start = Instant::now();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let dims = problem.dims();
-    let span = problem.hi - problem.lo;
-    let max_speed = 0.2 * span;
+    let bounds = &problem.bounds;
+    let max_speed: Vec<f64> = (0..dims)
+        .map(|d| 0.2 * (bounds.hi[d] - bounds.lo[d]))
+        .collect();
     let mut positions: Vec<Vec<f64>> = (0..params.particles)
-        .map(|_| random_point(&mut rng, problem))
+        .map(|_| problem.bounds.random_point(&mut rng))
         .collect();
     let mut velocities: Vec<Vec<f64>> = (0..params.particles)
         .map(|_| {
-            (0..dims)
-                .map(|_| rng.random_range(-max_speed..=max_speed))
+            max_speed
+                .iter()
+                .map(|&m| rng.random_range(-m..=m))
                 .collect()
         })
         .collect();
@@ -397,8 +447,8 @@ pub fn particle_swarm(
                 v[d] = (params.inertia * v[d]
                     + params.cognitive * r1 * (own_best[p][d] - x[d])
                     + params.social * r2 * (leader[d] - x[d]))
-                    .clamp(-max_speed, max_speed);
-                x[d] = (x[d] + v[d]).clamp(problem.lo, problem.hi);
+                    .clamp(-max_speed[d], max_speed[d]);
+                x[d] = (x[d] + v[d]).clamp(bounds.lo[d], bounds.hi[d]);
             }
         }
         let costs = problem.costs(&positions);
@@ -418,16 +468,37 @@ pub fn particle_swarm(
     })
 }
 
-/// Bounded Levenberg–Marquardt on k from `start`: forward-difference Jacobian (one simulation
-/// per fault, in parallel), damped normal equations, steps projected onto the box.
+/// Refines `start` by bounded Levenberg–Marquardt descents, all inside the trust box around it:
+/// 1. a descent on the first `early_horizon` of the samples, then one on all of them from there;
+/// 2. descents from seeded restarts near the best fit so far (basin hopping) until the budget
+///    is spent or the cost is below the budget's tolerance;
+/// 3. the best fit if it fits the signal to `fit_tolerance`, else `start` itself.
+///
+/// Why: the current is a discontinuous function of k — a stick or slip event late in the
+/// transient, and the commutation sector the load comes to rest in, jump with k — so the cost
+/// is piecewise smooth with a small basin around the truth, and a start 0.01–0.03 off often lies
+/// across a jump. The early samples come before most such events and pull the descent towards
+/// the true basin. A descent that reaches it fits a noiseless signal to about 1e-4 of its RMS;
+/// one that stays above the tolerance has stalled in a look-alike basin, lower in cost than the
+/// start yet often further from the truth, so the start is the better answer there.
 pub fn refine(
     problem: &Problem,
     start: &[f64],
     params: &RefineParams,
     budget: &Budget,
+    seed: u64,
 ) -> Result<Identification, IdentifyError> {
     check_positive("fd_step", params.fd_step)?;
     check_positive("damping", params.damping)?;
+    check_positive("radius", params.radius)?;
+    check_positive("restart_spread", params.restart_spread)?;
+    check_positive("fit_tolerance", params.fit_tolerance)?;
+    require(
+        params.early_horizon > 0.0 && params.early_horizon <= 1.0,
+        "early_horizon",
+        params.early_horizon,
+        "a fraction of the samples in (0, 1]",
+    )?;
     require(
         start.len() == problem.dims(),
         "start",
@@ -435,12 +506,62 @@ pub fn refine(
         "one level per fault searched",
     )?;
     let clock = Instant::now();
+    let mut start = start.to_vec();
+    problem.bounds.clamp(&mut start);
+    let start_cost = problem.cost(&start);
+    let trust = problem.bounds.around(&start, params.radius);
+    let signal_energy: f64 = problem.measured.iter().map(|m| m * m).sum();
+    let fitted = (params.fit_tolerance.powi(2) * signal_energy).max(budget.tolerance);
+    let n = problem.measured.len();
+    let early = ((params.early_horizon * n as f64).ceil() as usize).clamp(1, n);
+    let early_fit = descend(problem, &trust, start.clone(), params, budget, early).0;
+    let mut best = descend(problem, &trust, early_fit, params, budget, n);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    // A descent needs its first simulation and one Jacobian to do anything.
+    while best.1 > budget.tolerance
+        && problem.simulations() + problem.dims() + 2 <= budget.max_simulations
+    {
+        let restart_box = trust.around(&best.0, params.restart_spread);
+        let restart = restart_box.random_point(&mut rng);
+        let found = descend(problem, &trust, restart, params, budget, n);
+        if found.1 < best.1 {
+            best = found;
+        }
+    }
+    let (k, residual) = if best.1 <= fitted {
+        best
+    } else {
+        (start, start_cost)
+    };
+    Ok(Identification {
+        k,
+        residual,
+        simulations: problem.simulations(),
+        seconds: clock.elapsed().as_secs_f64(),
+    })
+}
+
+/// One bounded Levenberg–Marquardt descent inside `bounds` from `k`: forward-difference
+/// Jacobian (one simulation per fault, in parallel), damped normal equations, steps projected
+/// onto the box, a step kept only if it lowers the cost. Returns the levels and their cost.
+fn descend(
+    problem: &Problem,
+    bounds: &Bounds,
+    mut k: Vec<f64>,
+    params: &RefineParams,
+    budget: &Budget,
+    horizon: usize,
+) -> (Vec<f64>, f64) {
     let dims = problem.dims();
-    let mut k = start.to_vec();
-    problem.clamp(&mut k);
-    let mut signal = problem.simulate(&k);
-    let residual =
-        |s: &[f64]| -> Vec<f64> { s.iter().zip(problem.measured).map(|(a, b)| a - b).collect() };
+    bounds.clamp(&mut k);
+    let measured = &problem.measured[..horizon];
+    let simulate = |levels: &[f64]| {
+        let mut s = problem.simulate(levels);
+        s.truncate(horizon);
+        s
+    };
+    let mut signal = simulate(&k);
+    let residual = |s: &[f64]| -> Vec<f64> { s.iter().zip(measured).map(|(a, b)| a - b).collect() };
     let mut r = residual(&signal);
     let mut cost: f64 = r.iter().map(|v| v * v).sum();
     let mut damping = params.damping;
@@ -451,8 +572,9 @@ pub fn refine(
         // Step inwards at the upper bound so every perturbed point stays in the box.
         let steps: Vec<f64> = k
             .iter()
-            .map(|&v| {
-                if v + params.fd_step > problem.hi {
+            .zip(&bounds.hi)
+            .map(|(&v, &hi)| {
+                if v + params.fd_step > hi {
                     -params.fd_step
                 } else {
                     params.fd_step
@@ -464,7 +586,7 @@ pub fn refine(
             .map(|d| {
                 let mut shifted = k.clone();
                 shifted[d] += steps[d];
-                let s = problem.simulate(&shifted);
+                let s = simulate(&shifted);
                 s.iter()
                     .zip(&signal)
                     .map(|(a, b)| (a - b) / steps[d])
@@ -489,10 +611,13 @@ pub fn refine(
             }
             let Some(delta) = solve_spd(&system, &jtr, dims) else {
                 damping *= 10.0;
+                if damping > 1e8 {
+                    break;
+                }
                 continue;
             };
             let mut candidate: Vec<f64> = k.iter().zip(&delta).map(|(v, d)| v - d).collect();
-            problem.clamp(&mut candidate);
+            bounds.clamp(&mut candidate);
             let moved = candidate
                 .iter()
                 .zip(&k)
@@ -501,7 +626,7 @@ pub fn refine(
             if moved < params.min_step {
                 break;
             }
-            let candidate_signal = problem.simulate(&candidate);
+            let candidate_signal = simulate(&candidate);
             let candidate_r = residual(&candidate_signal);
             let candidate_cost: f64 = candidate_r.iter().map(|v| v * v).sum();
             if candidate_cost < cost {
@@ -519,12 +644,7 @@ pub fn refine(
             break;
         }
     }
-    Ok(Identification {
-        k,
-        residual: cost,
-        simulations: problem.simulations(),
-        seconds: clock.elapsed().as_secs_f64(),
-    })
+    (k, cost)
 }
 
 /// Solves the small symmetric positive definite system A x = b by Cholesky; `None` if A is not SPD.
@@ -599,7 +719,7 @@ impl ModelBasedEstimator<'_> {
             (None, Some(start)) => {
                 let clock = Instant::now();
                 let guess = start.estimate(signal);
-                let mut found = refine(&problem, &guess, &self.refine, &self.budget)?;
+                let mut found = refine(&problem, &guess, &self.refine, &self.budget, self.seed)?;
                 found.seconds = clock.elapsed().as_secs_f64();
                 Ok(found)
             }
@@ -671,12 +791,108 @@ mod tests {
                 max_simulations: 300,
                 tolerance: 1e-14,
             },
+            0,
         )
         .unwrap();
         for (f, t) in found.k.iter().zip(&truth) {
             assert!((f - t).abs() < 1e-3, "found {:?}, truth {truth:?}", found.k);
         }
         assert!(found.simulations <= 300);
+    }
+
+    fn window_simulator() -> Simulator {
+        Simulator::new(
+            ema_sim::Params::default(),
+            ema_sim::Command::step(),
+            ema_sim::Sampling::Window,
+        )
+        .unwrap()
+    }
+
+    /// A start 0.026 off on k5, across a slip event from the truth (a network's answer on the
+    /// simple case's test set): one descent stalls in the wrong basin, the refinement fits.
+    #[test]
+    fn refine_crosses_a_jump_that_stalls_a_single_descent() {
+        let sim = window_simulator();
+        let indices = [0, 1, 2, 3, 4];
+        let truth = [0.591549, 0.327689, 0.733880, 0.669708, 0.337403];
+        let start = [0.597225, 0.329625, 0.728355, 0.690486, 0.310957];
+        let measured = target(&sim, &indices, &truth);
+        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let budget = Budget {
+            max_simulations: REFINE_BUDGET,
+            tolerance: 1e-14,
+        };
+        let params = RefineParams::default();
+        let (stalled, stalled_cost) = descend(
+            &problem,
+            &problem.bounds,
+            start.to_vec(),
+            &params,
+            &budget,
+            100,
+        );
+        let stalled_error = stalled
+            .iter()
+            .zip(&truth)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            stalled_cost > 1e-3 && stalled_error > 0.01,
+            "one descent: cost {stalled_cost}, max error {stalled_error}"
+        );
+        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let found = refine(&problem, &start, &params, &budget, 0).unwrap();
+        for (f, t) in found.k.iter().zip(&truth) {
+            assert!((f - t).abs() < 2e-3, "found {:?}, truth {truth:?}", found.k);
+        }
+        assert!(found.simulations <= REFINE_BUDGET);
+    }
+
+    /// A signal no k reproduces: nothing fits, so the start comes back with its own cost, and
+    /// every level tried stayed inside the trust box.
+    #[test]
+    fn refine_keeps_the_start_when_nothing_fits() {
+        let sim = window_simulator();
+        let indices = [0, 1, 2, 3, 4];
+        let truth = [0.41, 0.62, 0.33, 0.55, 0.47];
+        let offset: Vec<f64> = target(&sim, &indices, &truth)
+            .iter()
+            .map(|v| v + 0.5)
+            .collect();
+        let problem = Problem::new(&sim, &offset, &indices, 0.25, 0.75).unwrap();
+        let start = [0.42, 0.61, 0.34, 0.56, 0.46];
+        let budget = Budget {
+            max_simulations: 120,
+            tolerance: 1e-14,
+        };
+        let found = refine(&problem, &start, &RefineParams::default(), &budget, 3).unwrap();
+        assert_eq!(found.k, start);
+        assert_eq!(found.residual, problem.cost(&start));
+        assert!(
+            found.simulations <= 121,
+            "{} simulations",
+            found.simulations
+        );
+    }
+
+    #[test]
+    fn trust_box_stays_inside_the_problem_box() {
+        let outer = Bounds {
+            lo: vec![0.25, 0.25],
+            hi: vec![0.75, 0.75],
+        };
+        let trust = outer.around(&[0.27, 0.5], 0.05);
+        assert_eq!(trust.lo, vec![0.25, 0.45]);
+        assert_eq!(trust.hi, vec![0.32, 0.55]);
+        let mut levels = [0.1, 0.9];
+        trust.clamp(&mut levels);
+        assert_eq!(levels, [0.25, 0.55]);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        for _ in 0..100 {
+            let p = trust.random_point(&mut rng);
+            assert!((0.25..=0.32).contains(&p[0]) && (0.45..=0.55).contains(&p[1]));
+        }
     }
 
     #[test]
@@ -766,6 +982,17 @@ mod tests {
             ..DeParams::default()
         };
         assert!(differential_evolution(&problem, &bad, &Budget::default(), 0).is_err());
+        let bad_horizon = RefineParams {
+            early_horizon: 0.0,
+            ..RefineParams::default()
+        };
+        assert!(matches!(
+            refine(&problem, &[0.5], &bad_horizon, &Budget::default(), 0),
+            Err(IdentifyError::BadSetting {
+                name: "early_horizon",
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -244,3 +244,33 @@ fn evaluate_prints_the_per_k_json() {
             && dir.path().join("figures/net_resimulation.svg").is_file()
     );
 }
+
+#[test]
+fn net_refine_keeps_to_its_default_budget_and_box() {
+    let signal = write_signal(
+        "refine.csv",
+        "current",
+        simulated_signal().into_iter().map(|v| v.to_string()),
+    );
+    let model = model_dir().to_str().unwrap();
+    let signal = signal.to_str().unwrap();
+    let args = ["identify", "--model", model, "--signal", signal];
+    let out = emaprog(&[&args[..], &["--method", "net+refine", "--json"]].concat());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let simulations = v["simulations"].as_u64().unwrap();
+    assert!(
+        (1..=300).contains(&simulations),
+        "{simulations} simulations"
+    );
+    for k in ["k1", "k2", "k3"] {
+        assert!((0.25..=0.75).contains(&v["k"][k].as_f64().unwrap()));
+    }
+    let bad = emaprog(&[&args[..], &["--method", "net+refine", "--fit-tolerance=-1"]].concat());
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("fit_tolerance"));
+}

@@ -5,7 +5,8 @@ use anyhow::{Context, Result, bail};
 use emaprog::document::Document;
 use emaprog::evaluate::{Estimator, EvalConfig, draw_sets, evaluate};
 use emaprog::model_based::{
-    Budget, DeParams, ModelBasedEstimator, PsoParams, RefineParams, Search, compare,
+    Budget, DeParams, ModelBasedEstimator, PsoParams, REFINE_BUDGET, RefineParams, SEARCH_BUDGET,
+    Search, compare,
 };
 use emaprog::network::Network;
 use emaprog::report::{num, table1, write_atomic, write_evaluation};
@@ -36,10 +37,10 @@ pub struct Args {
     #[arg(long, default_value_t = 20)]
     search_tests: usize,
     /// Simulations allowed per de/pso identification.
-    #[arg(long, default_value_t = 4000)]
+    #[arg(long, default_value_t = SEARCH_BUDGET)]
     budget: usize,
     /// Simulations allowed per net+refine identification.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = REFINE_BUDGET)]
     refine_budget: usize,
     /// Folder for tables, figures and report.md (default: MODEL/evaluation).
     #[arg(long, value_name = "DIR")]

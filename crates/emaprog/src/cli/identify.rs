@@ -5,7 +5,8 @@ use ema_sim::{K_NAMES, K_NOMINAL, MODEL_VERSION, Params, Simulator, fault_index}
 use emaprog::evaluate::{Estimator, call_times_us};
 use emaprog::health::Zone;
 use emaprog::model_based::{
-    Budget, DeParams, ModelBasedEstimator, PsoParams, RefineParams, Search,
+    Budget, DeParams, ModelBasedEstimator, PsoParams, REFINE_BUDGET, RefineParams, SEARCH_BUDGET,
+    Search,
 };
 use emaprog::network::Network;
 use emaprog::signal::{SignalSpec, read_signal};
@@ -47,12 +48,16 @@ pub struct Args {
     /// Search box of de/pso/refine.
     #[arg(long, value_name = "LO,HI", default_value = "0.25,0.75")]
     r#box: String,
-    /// Simulations allowed per identification (de/pso/refine).
-    #[arg(long, default_value_t = 4000)]
-    budget: usize,
+    /// Simulations allowed per identification [default: 4000 for de/pso, 300 for net+refine].
+    #[arg(long)]
+    budget: Option<usize>,
     /// Seed of de/pso.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// net+refine keeps its fit only if the RMS residual is at most this fraction of the
+    /// signal's RMS (raise it above the measurement noise for noisy signals).
+    #[arg(long, default_value_t = RefineParams::default().fit_tolerance)]
+    fit_tolerance: f64,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -152,13 +157,19 @@ pub fn run(args: Args) -> Result<()> {
                 lo,
                 hi,
                 budget: Budget {
-                    max_simulations: args.budget,
+                    max_simulations: args.budget.unwrap_or(match method {
+                        MethodArg::NetRefine => REFINE_BUDGET,
+                        _ => SEARCH_BUDGET,
+                    }),
                     ..Budget::default()
                 },
                 seed: args.seed,
                 search,
                 start: network.as_ref().map(|n| n as &dyn Estimator),
-                refine: RefineParams::default(),
+                refine: RefineParams {
+                    fit_tolerance: args.fit_tolerance,
+                    ..RefineParams::default()
+                },
             };
             let found = estimator.identify(&signal)?;
             let seconds = found.seconds;
