@@ -87,6 +87,9 @@ pub struct TrainingSection {
 pub struct WindowSection {
     /// Hidden sizes (empty: none).
     pub hidden: Vec<usize>,
+    /// LM only: the L2 penalty of these networks [default: training.weight_decay].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weight_decay: Option<f64>,
 }
 
 /// `[evaluation]`.
@@ -205,11 +208,17 @@ impl ReproduceConfig {
         {
             return bad(format!("hidden size {h} is not allowed: at least 1"));
         }
-        if self.training.weight_decay != 0.0 && self.training.method != MethodName::Lm {
-            return bad(format!(
-                "training.weight_decay = {} applies to method = \"lm\" only",
-                self.training.weight_decay
-            ));
+        for (name, decay) in [
+            ("training.weight_decay", Some(self.training.weight_decay)),
+            ("window.weight_decay", self.window.weight_decay),
+        ] {
+            let Some(decay) = decay else { continue };
+            if !(decay.is_finite() && decay >= 0.0) {
+                return bad(format!("{name} = {decay}: must be finite and >= 0"));
+            }
+            if decay != 0.0 && self.training.method != MethodName::Lm {
+                return bad(format!("{name} = {decay} applies to method = \"lm\" only"));
+            }
         }
         if self.training.max_epochs == 0 {
             return bad("training.max_epochs must be at least 1".into());
@@ -240,17 +249,17 @@ impl ReproduceConfig {
         })
     }
 
-    fn train_config(&self, hidden: usize) -> TrainConfig {
+    fn train_config(&self, plan: &NetworkPlan) -> TrainConfig {
         let t = &self.training;
         TrainConfig {
-            hidden,
+            hidden: plan.hidden,
             seed: t.seed,
             val_fraction: t.val_fraction,
             max_epochs: t.max_epochs,
             max_fail: t.max_fail,
             method: match t.method {
                 MethodName::Lm => Method::Lm(LmParams {
-                    weight_decay: t.weight_decay,
+                    weight_decay: plan.weight_decay,
                     ..LmParams::default()
                 }),
                 MethodName::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
@@ -260,20 +269,38 @@ impl ReproduceConfig {
         }
     }
 
-    /// The networks of the study: (label, hidden, sampling).
-    pub fn networks(&self) -> Vec<(String, usize, Sampling)> {
-        let main = self
-            .training
-            .hidden
-            .iter()
-            .map(|&h| (h.to_string(), h, self.sampling));
-        let window = self
-            .window
-            .hidden
-            .iter()
-            .map(|&h| (format!("{h}-window"), h, Sampling::Window));
+    /// The networks of the study, in training order.
+    pub fn networks(&self) -> Vec<NetworkPlan> {
+        let main = self.training.hidden.iter().map(|&hidden| NetworkPlan {
+            label: hidden.to_string(),
+            hidden,
+            sampling: self.sampling,
+            weight_decay: self.training.weight_decay,
+        });
+        let window = self.window.hidden.iter().map(|&hidden| NetworkPlan {
+            label: format!("{hidden}-window"),
+            hidden,
+            sampling: Sampling::Window,
+            weight_decay: self
+                .window
+                .weight_decay
+                .unwrap_or(self.training.weight_decay),
+        });
         main.chain(window).collect()
     }
+}
+
+/// One network of a study.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetworkPlan {
+    /// Its key in `results.json`: the hidden size, with `-window` for window-mean networks.
+    pub label: String,
+    /// Hidden neurons.
+    pub hidden: usize,
+    /// Sampling of its training signals.
+    pub sampling: Sampling,
+    /// LM's L2 penalty λ.
+    pub weight_decay: f64,
 }
 
 /// Hooks for progress on the terminal (the library prints nothing itself).
@@ -422,13 +449,13 @@ fn database(
 /// The trained network, loaded from its folder when an identical training already finished.
 fn network(
     config: &ReproduceConfig,
-    label: &str,
-    hidden: usize,
+    plan: &NetworkPlan,
     database: &DatabaseRecord,
     out: &Path,
     reporter: &mut dyn Reporter,
 ) -> Result<(Network, HistorySummary, bool, PathBuf), ReproduceError> {
-    let train_config = config.train_config(hidden);
+    let label = plan.label.as_str();
+    let train_config = config.train_config(plan);
     let config_json =
         serde_json::to_string(&train_config).expect("a training configuration always serialises");
     let identity = short_hash(&[&database.sha256, &config_json, CODE_VERSION]);
@@ -481,7 +508,7 @@ pub fn reproduce(
     let design = config.design()?;
     let networks = config.networks();
 
-    let mut samplings: Vec<Sampling> = networks.iter().map(|n| n.2).collect();
+    let mut samplings: Vec<Sampling> = networks.iter().map(|n| n.sampling).collect();
     samplings.sort_by_key(|s| s.as_str());
     samplings.dedup();
     let mut databases = BTreeMap::new();
@@ -493,13 +520,13 @@ pub fn reproduce(
     }
 
     let mut trained = Vec::new();
-    for (label, hidden, sampling) in &networks {
-        let db = &databases[sampling.as_str()];
+    for plan in &networks {
+        let db = &databases[plan.sampling.as_str()];
         trained.push((
-            label.clone(),
-            *hidden,
-            *sampling,
-            network(config, label, *hidden, db, out, reporter)?,
+            plan.label.clone(),
+            plan.hidden,
+            plan.sampling,
+            network(config, plan, db, out, reporter)?,
         ));
     }
 
@@ -734,8 +761,12 @@ mod tests {
         assert_eq!(c.sampling, Sampling::Point);
         assert_eq!(c.window.hidden, [80]);
         assert_eq!(c.design().unwrap().len(), 6_125);
-        let labels: Vec<String> = c.networks().into_iter().map(|n| n.0).collect();
+        let plans = c.networks();
+        let labels: Vec<&str> = plans.iter().map(|n| n.label.as_str()).collect();
         assert_eq!(labels, ["40", "60", "80", "80-window"]);
+        // The paper's networks are plain trainlm; the window one carries its own penalty.
+        let decays: Vec<f64> = plans.iter().map(|n| n.weight_decay).collect();
+        assert_eq!(decays, [0.0, 0.0, 0.0, 3e-3]);
     }
 
     #[test]
@@ -762,6 +793,13 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("weight_decay")
+        );
+        let bad = DEFAULT_CONFIG.replace("weight_decay = 3e-3", "weight_decay = -1.0");
+        assert!(
+            ReproduceConfig::from_toml(&bad, "t")
+                .unwrap_err()
+                .to_string()
+                .contains("window.weight_decay = -1")
         );
         let bad = DEFAULT_CONFIG.replace("tests = 100", "tests = 100\ntypo = 1");
         assert!(
