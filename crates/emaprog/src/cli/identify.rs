@@ -51,7 +51,7 @@ pub struct Args {
     /// Simulations allowed per identification [default: 4000 for de/pso, 300 for net+refine].
     #[arg(long)]
     budget: Option<usize>,
-    /// Seed of de/pso.
+    /// Seed of de/pso and of the restarts of net+refine.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// net+refine keeps its fit only if the RMS residual is at most this fraction of the
