@@ -90,6 +90,9 @@ pub struct WindowSection {
     /// LM only: the L2 penalty of these networks [default: training.weight_decay].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weight_decay: Option<f64>,
+    /// Epochs at most for these networks [default: training.max_epochs].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_epochs: Option<usize>,
 }
 
 /// `[evaluation]`.
@@ -220,8 +223,8 @@ impl ReproduceConfig {
                 return bad(format!("{name} = {decay} applies to method = \"lm\" only"));
             }
         }
-        if self.training.max_epochs == 0 {
-            return bad("training.max_epochs must be at least 1".into());
+        if self.training.max_epochs == 0 || self.window.max_epochs == Some(0) {
+            return bad("training.max_epochs and window.max_epochs must be at least 1".into());
         }
         if self.evaluation.tests == 0 {
             return bad("evaluation.tests must be at least 1".into());
@@ -255,7 +258,7 @@ impl ReproduceConfig {
             hidden: plan.hidden,
             seed: t.seed,
             val_fraction: t.val_fraction,
-            max_epochs: t.max_epochs,
+            max_epochs: plan.max_epochs,
             max_fail: t.max_fail,
             method: match t.method {
                 MethodName::Lm => Method::Lm(LmParams {
@@ -276,6 +279,7 @@ impl ReproduceConfig {
             hidden,
             sampling: self.sampling,
             weight_decay: self.training.weight_decay,
+            max_epochs: self.training.max_epochs,
         });
         let window = self.window.hidden.iter().map(|&hidden| NetworkPlan {
             label: format!("{hidden}-window"),
@@ -285,6 +289,7 @@ impl ReproduceConfig {
                 .window
                 .weight_decay
                 .unwrap_or(self.training.weight_decay),
+            max_epochs: self.window.max_epochs.unwrap_or(self.training.max_epochs),
         });
         main.chain(window).collect()
     }
@@ -301,6 +306,8 @@ pub struct NetworkPlan {
     pub sampling: Sampling,
     /// LM's L2 penalty λ.
     pub weight_decay: f64,
+    /// Epochs at most.
+    pub max_epochs: usize,
 }
 
 /// Hooks for progress on the terminal (the library prints nothing itself).
@@ -764,9 +771,11 @@ mod tests {
         let plans = c.networks();
         let labels: Vec<&str> = plans.iter().map(|n| n.label.as_str()).collect();
         assert_eq!(labels, ["40", "60", "80", "80-window"]);
-        // The paper's networks are plain trainlm; the window one carries its own penalty.
+        // The paper's networks are plain trainlm; the window one has its own penalty and cap.
         let decays: Vec<f64> = plans.iter().map(|n| n.weight_decay).collect();
         assert_eq!(decays, [0.0, 0.0, 0.0, 3e-3]);
+        let epochs: Vec<usize> = plans.iter().map(|n| n.max_epochs).collect();
+        assert_eq!(epochs, [40, 40, 40, 100]);
     }
 
     #[test]
