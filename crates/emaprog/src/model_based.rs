@@ -420,7 +420,7 @@ pub fn particle_swarm(
         .map(|d| 0.2 * (bounds.hi[d] - bounds.lo[d]))
         .collect();
     let mut positions: Vec<Vec<f64>> = (0..params.particles)
-        .map(|_| problem.bounds.random_point(&mut rng))
+        .map(|_| bounds.random_point(&mut rng))
         .collect();
     let mut velocities: Vec<Vec<f64>> = (0..params.particles)
         .map(|_| {
@@ -849,8 +849,7 @@ mod tests {
         assert!(found.simulations <= REFINE_BUDGET);
     }
 
-    /// A signal no k reproduces: nothing fits, so the start comes back with its own cost, and
-    /// every level tried stayed inside the trust box.
+    /// A signal no k reproduces: nothing fits, so the start comes back with its own cost.
     #[test]
     fn refine_keeps_the_start_when_nothing_fits() {
         let sim = window_simulator();

@@ -778,44 +778,26 @@ mod tests {
         assert_eq!(epochs, [40, 40, 40, 100]);
     }
 
+    /// The error that `toml` is refused with.
+    fn refusal(toml: &str) -> String {
+        ReproduceConfig::from_toml(toml, "t")
+            .unwrap_err()
+            .to_string()
+    }
+
     #[test]
     fn bad_configurations_name_the_problem() {
         let bad = DEFAULT_CONFIG.replace("hidden = [40, 60, 80]", "hidden = [0]");
-        assert!(
-            ReproduceConfig::from_toml(&bad, "t")
-                .unwrap_err()
-                .to_string()
-                .contains("hidden size 0")
-        );
+        assert!(refusal(&bad).contains("hidden size 0"));
         let bad = DEFAULT_CONFIG.replace("case = \"simple\"", "case = \"custom\"");
-        assert!(
-            ReproduceConfig::from_toml(&bad, "t")
-                .unwrap_err()
-                .to_string()
-                .contains("[design]")
-        );
+        assert!(refusal(&bad).contains("[design]"));
         let bad = DEFAULT_CONFIG
             .replace("method = \"lm\"", "method = \"adam\"")
             .replace("weight_decay = 0.0", "weight_decay = 0.1");
-        assert!(
-            ReproduceConfig::from_toml(&bad, "t")
-                .unwrap_err()
-                .to_string()
-                .contains("weight_decay")
-        );
+        assert!(refusal(&bad).contains("weight_decay"));
         let bad = DEFAULT_CONFIG.replace("weight_decay = 3e-3", "weight_decay = -1.0");
-        assert!(
-            ReproduceConfig::from_toml(&bad, "t")
-                .unwrap_err()
-                .to_string()
-                .contains("window.weight_decay = -1")
-        );
+        assert!(refusal(&bad).contains("window.weight_decay = -1"));
         let bad = DEFAULT_CONFIG.replace("tests = 100", "tests = 100\ntypo = 1");
-        assert!(
-            ReproduceConfig::from_toml(&bad, "t")
-                .unwrap_err()
-                .to_string()
-                .contains("typo")
-        );
+        assert!(refusal(&bad).contains("typo"));
     }
 }

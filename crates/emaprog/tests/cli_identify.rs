@@ -61,16 +61,18 @@ fn write_signal(name: &str, header: &str, rows: impl Iterator<Item = String>) ->
     path
 }
 
-/// `emaprog identify --json` on `signal` with the test network; the parsed answer.
-fn identify_json(signal: &Path) -> serde_json::Value {
-    let out = emaprog(&[
+/// `emaprog identify --json` on `signal` with the test network and `extra` arguments; the parsed
+/// answer.
+fn identify_json(signal: &Path, extra: &[&str]) -> serde_json::Value {
+    let base = [
         "identify",
         "--model",
         model_dir().to_str().unwrap(),
         "--signal",
         signal.to_str().unwrap(),
         "--json",
-    ]);
+    ];
+    let out = emaprog(&[&base[..], extra].concat());
     assert!(
         out.status.success(),
         "{}",
@@ -91,7 +93,7 @@ fn identify_answers_with_k_zones_and_latency() {
         "# model = mm-1\ncurrent",
         simulated_signal().into_iter().map(|v| v.to_string()),
     );
-    let v = identify_json(&signal);
+    let v = identify_json(&signal, &[]);
     for k in ["k1", "k2", "k3"] {
         let estimate = v["k"][k].as_f64().unwrap();
         assert!(estimate.is_finite());
@@ -116,7 +118,7 @@ fn identify_resamples_a_fine_trace() {
         "current",
         simulated_signal().into_iter().map(|v| v.to_string()),
     );
-    let (a, b) = (identify_json(&signal), identify_json(&coarse));
+    let (a, b) = (identify_json(&signal, &[]), identify_json(&coarse, &[]));
     for k in ["k1", "k2", "k3"] {
         let (x, y) = (a["k"][k].as_f64().unwrap(), b["k"][k].as_f64().unwrap());
         assert!((x - y).abs() < 1e-9, "{k}: fine-trace {x} vs samples {y}");
@@ -252,16 +254,7 @@ fn net_refine_keeps_to_its_default_budget_and_box() {
         "current",
         simulated_signal().into_iter().map(|v| v.to_string()),
     );
-    let model = model_dir().to_str().unwrap();
-    let signal = signal.to_str().unwrap();
-    let args = ["identify", "--model", model, "--signal", signal];
-    let out = emaprog(&[&args[..], &["--method", "net+refine", "--json"]].concat());
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = identify_json(&signal, &["--method", "net+refine"]);
     let simulations = v["simulations"].as_u64().unwrap();
     assert!(
         (1..=300).contains(&simulations),
@@ -270,7 +263,18 @@ fn net_refine_keeps_to_its_default_budget_and_box() {
     for k in ["k1", "k2", "k3"] {
         assert!((0.25..=0.75).contains(&v["k"][k].as_f64().unwrap()));
     }
-    let bad = emaprog(&[&args[..], &["--method", "net+refine", "--fit-tolerance=-1"]].concat());
+    let model = model_dir().to_str().unwrap();
+    let signal = signal.to_str().unwrap();
+    let bad = emaprog(&[
+        "identify",
+        "--model",
+        model,
+        "--signal",
+        signal,
+        "--method",
+        "net+refine",
+        "--fit-tolerance=-1",
+    ]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("fit_tolerance"));
 }
