@@ -12,11 +12,12 @@ use crate::network::{NetError, Network};
 use crate::provenance::{CODE_VERSION, cpu_model};
 use crate::report::{ReportError, num, write_atomic, write_evaluation};
 use crate::training::{TrainError, train_on_dataset};
-use ema_nn::{EpochRecord, HistorySummary, LbfgsParams, LmParams, Method, TrainConfig};
+use ema_nn::{EpochRecord, HistorySummary, JtjForm, LbfgsParams, LmParams, Method, TrainConfig};
 use ema_sim::{MODEL_VERSION, Params, Sampling};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
+use std::collections::btree_map::Entry;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -79,20 +80,35 @@ pub struct TrainingSection {
     /// LM only: L2 penalty λ on the weights (SSE + λ‖w‖²); 0, the default, is plain trainlm.
     #[serde(default)]
     pub weight_decay: f64,
+    /// LM only: how JᵀJ is accumulated [default: structured, all f64].
+    #[serde(default)]
+    pub jtj: JtjForm,
 }
 
-/// `[window]`: networks trained on window-mean signals too.
+/// `[window]` or `[topup]`: networks beside the paper's, each section with its own training
+/// settings. `[window]` trains on 5 ms window means; `[topup]` on the main sampling of the design
+/// topped up with `sobol` Sobol points, to show what more data buys.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
-pub struct WindowSection {
+pub struct ExtraSection {
     /// Hidden sizes (empty: none).
     pub hidden: Vec<usize>,
+    /// `[topup]` only: Owen-scrambled Sobol points appended to the design (at least 1).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub sobol: u64,
     /// LM only: the L2 penalty of these networks [default: training.weight_decay].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weight_decay: Option<f64>,
     /// Epochs at most for these networks [default: training.max_epochs].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_epochs: Option<usize>,
+    /// LM only: how these networks accumulate JᵀJ [default: training.jtj].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jtj: Option<JtjForm>,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// `[evaluation]`.
@@ -128,7 +144,10 @@ pub struct ReproduceConfig {
     pub training: TrainingSection,
     /// Extra window-mean networks.
     #[serde(default)]
-    pub window: WindowSection,
+    pub window: ExtraSection,
+    /// Extra networks on the topped-up design.
+    #[serde(default)]
+    pub topup: ExtraSection,
     /// Evaluation.
     pub evaluation: EvaluationSection,
 }
@@ -197,34 +216,55 @@ impl ReproduceConfig {
                 self.case
             ));
         }
-        if self.training.hidden.is_empty() && self.window.hidden.is_empty() {
-            return bad(
-                "training.hidden (or window.hidden) must name at least one hidden size".into(),
-            );
-        }
-        if let Some(h) = self
-            .training
+        let t = &self.training;
+        let extras = [("window", &self.window), ("topup", &self.topup)];
+        let mut hidden = t
             .hidden
             .iter()
-            .chain(&self.window.hidden)
-            .find(|&&h| h == 0)
-        {
+            .chain(extras.iter().flat_map(|(_, x)| &x.hidden));
+        if hidden.clone().next().is_none() {
+            return bad(
+                "training.hidden (or window.hidden, topup.hidden) must name at least one hidden size"
+                    .into(),
+            );
+        }
+        if let Some(h) = hidden.find(|&&h| h == 0) {
             return bad(format!("hidden size {h} is not allowed: at least 1"));
         }
-        for (name, decay) in [
-            ("training.weight_decay", Some(self.training.weight_decay)),
-            ("window.weight_decay", self.window.weight_decay),
-        ] {
+        if self.window.sobol != 0 {
+            return bad("window.sobol: only [topup] tops the design up".into());
+        }
+        if !self.topup.hidden.is_empty() && self.topup.sobol == 0 {
+            return bad("topup.sobol = 0: a topped-up design needs at least 1 Sobol point".into());
+        }
+        let decays = extras.map(|(name, x)| (name, x.weight_decay));
+        for (name, decay) in [("training", Some(t.weight_decay))]
+            .into_iter()
+            .chain(decays)
+        {
             let Some(decay) = decay else { continue };
             if !(decay.is_finite() && decay >= 0.0) {
-                return bad(format!("{name} = {decay}: must be finite and >= 0"));
+                return bad(format!(
+                    "{name}.weight_decay = {decay}: must be finite and >= 0"
+                ));
             }
-            if decay != 0.0 && self.training.method != MethodName::Lm {
-                return bad(format!("{name} = {decay} applies to method = \"lm\" only"));
+            if decay != 0.0 && t.method != MethodName::Lm {
+                return bad(format!(
+                    "{name}.weight_decay = {decay} applies to method = \"lm\" only"
+                ));
             }
         }
-        if self.training.max_epochs == 0 || self.window.max_epochs == Some(0) {
-            return bad("training.max_epochs and window.max_epochs must be at least 1".into());
+        let mut forms = extras.iter().filter_map(|(_, x)| x.jtj).chain([t.jtj]);
+        if t.method != MethodName::Lm && forms.any(|f| f != JtjForm::default()) {
+            return bad(
+                "jtj applies to method = \"lm\" only (leave it out or set \"structured\")".into(),
+            );
+        }
+        if t.max_epochs == 0 || extras.iter().any(|(_, x)| x.max_epochs == Some(0)) {
+            return bad(
+                "training.max_epochs, window.max_epochs and topup.max_epochs must be at least 1"
+                    .into(),
+            );
         }
         if self.evaluation.tests == 0 {
             return bad("evaluation.tests must be at least 1".into());
@@ -263,6 +303,7 @@ impl ReproduceConfig {
             method: match t.method {
                 MethodName::Lm => Method::Lm(LmParams {
                     weight_decay: plan.weight_decay,
+                    jtj: plan.jtj,
                     ..LmParams::default()
                 }),
                 MethodName::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
@@ -274,40 +315,94 @@ impl ReproduceConfig {
 
     /// The networks of the study, in training order.
     pub fn networks(&self) -> Vec<NetworkPlan> {
-        let main = self.training.hidden.iter().map(|&hidden| NetworkPlan {
-            label: hidden.to_string(),
-            hidden,
-            sampling: self.sampling,
-            weight_decay: self.training.weight_decay,
-            max_epochs: self.training.max_epochs,
-        });
-        let window = self.window.hidden.iter().map(|&hidden| NetworkPlan {
-            label: format!("{hidden}-window"),
-            hidden,
-            sampling: Sampling::Window,
-            weight_decay: self
-                .window
-                .weight_decay
-                .unwrap_or(self.training.weight_decay),
-            max_epochs: self.window.max_epochs.unwrap_or(self.training.max_epochs),
-        });
-        main.chain(window).collect()
+        let main = ExtraSection {
+            hidden: self.training.hidden.clone(),
+            ..ExtraSection::default()
+        };
+        let topped_up = DatabasePlan {
+            topup_sobol: self.topup.sobol,
+            ..DatabasePlan::of(self.sampling)
+        };
+        let mut plans = self.plans(&main, "", DatabasePlan::of(self.sampling));
+        plans.extend(self.plans(&self.window, "-window", DatabasePlan::of(Sampling::Window)));
+        plans.extend(self.plans(&self.topup, "-topup", topped_up));
+        plans
+    }
+
+    /// The networks of one section, its settings falling back on `[training]`'s.
+    fn plans(
+        &self,
+        section: &ExtraSection,
+        suffix: &str,
+        database: DatabasePlan,
+    ) -> Vec<NetworkPlan> {
+        let t = &self.training;
+        section
+            .hidden
+            .iter()
+            .map(|&hidden| NetworkPlan {
+                label: format!("{hidden}{suffix}"),
+                hidden,
+                database,
+                weight_decay: section.weight_decay.unwrap_or(t.weight_decay),
+                max_epochs: section.max_epochs.unwrap_or(t.max_epochs),
+                jtj: section.jtj.unwrap_or(t.jtj),
+            })
+            .collect()
+    }
+}
+
+/// The database a network trains on: the study's design, or the design topped up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DatabasePlan {
+    /// Sampling of its signals.
+    pub sampling: Sampling,
+    /// Sobol points appended to the design (0: the design as it is).
+    pub topup_sobol: u64,
+}
+
+impl DatabasePlan {
+    /// The study's design at `sampling`.
+    pub fn of(sampling: Sampling) -> Self {
+        Self {
+            sampling,
+            topup_sobol: 0,
+        }
+    }
+
+    /// Its key in `run.json`'s `databases`: the sampling, with `-topup` for a topped-up design.
+    pub fn key(&self) -> String {
+        match self.topup_sobol {
+            0 => self.sampling.as_str().to_string(),
+            _ => format!("{}-topup", self.sampling),
+        }
+    }
+
+    /// The design it simulates.
+    fn design(&self, design: &Design) -> Result<Design, ReproduceError> {
+        Ok(match self.topup_sobol {
+            0 => design.clone(),
+            n => design.topped_up(n)?,
+        })
     }
 }
 
 /// One network of a study.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NetworkPlan {
-    /// Its key in `results.json`: the hidden size, with `-window` for window-mean networks.
+    /// Its key in `results.json`: the hidden size, with `-window` for window-mean networks and
+    /// `-topup` for those on the topped-up design.
     pub label: String,
     /// Hidden neurons.
     pub hidden: usize,
-    /// Sampling of its training signals.
-    pub sampling: Sampling,
+    /// Its training database.
+    pub database: DatabasePlan,
     /// LM's L2 penalty λ.
     pub weight_decay: f64,
     /// Epochs at most.
     pub max_epochs: usize,
+    /// LM's JᵀJ accumulation.
+    pub jtj: JtjForm,
 }
 
 /// Hooks for progress on the terminal (the library prints nothing itself).
@@ -353,6 +448,8 @@ pub struct NetworkRecord {
     pub hidden: usize,
     /// Sampling of its signals.
     pub sampling: Sampling,
+    /// Its training database: a key of [`StudyResults::databases`].
+    pub database: String,
     /// The model folder.
     pub model_dir: String,
     /// How training went.
@@ -515,26 +612,23 @@ pub fn reproduce(
     let design = config.design()?;
     let networks = config.networks();
 
-    let mut samplings: Vec<Sampling> = networks.iter().map(|n| n.sampling).collect();
-    samplings.sort_by_key(|s| s.as_str());
-    samplings.dedup();
     let mut databases = BTreeMap::new();
-    for &sampling in &samplings {
-        databases.insert(
-            sampling.as_str().to_string(),
-            database(config, &design, sampling, out, reporter)?,
-        );
+    for plan in networks.iter().map(|n| n.database) {
+        if let Entry::Vacant(slot) = databases.entry(plan.key()) {
+            slot.insert(database(
+                config,
+                &plan.design(&design)?,
+                plan.sampling,
+                out,
+                reporter,
+            )?);
+        }
     }
 
     let mut trained = Vec::new();
     for plan in &networks {
-        let db = &databases[plan.sampling.as_str()];
-        trained.push((
-            plan.label.clone(),
-            plan.hidden,
-            plan.sampling,
-            network(config, plan, db, out, reporter)?,
-        ));
+        let db = &databases[&plan.database.key()];
+        trained.push((plan, network(config, plan, db, out, reporter)?));
     }
 
     let (lo, hi) = (
@@ -559,7 +653,8 @@ pub fn reproduce(
     let mut records = BTreeMap::new();
     let mut doc = Document::default();
     let mut sections = Document::default();
-    for (label, hidden, sampling, (net, summary, reused, dir)) in &trained {
+    for (plan, (net, summary, reused, dir)) in &trained {
+        let (label, sampling) = (&plan.label, plan.database.sampling);
         let sim = net.simulator()?;
         if !sets.contains_key(sampling.as_str()) {
             reporter.stage(&format!(
@@ -585,8 +680,9 @@ pub fn reproduce(
         records.insert(
             label.clone(),
             NetworkRecord {
-                hidden: *hidden,
-                sampling: *sampling,
+                hidden: plan.hidden,
+                sampling,
+                database: plan.database.key(),
                 model_dir: dir.display().to_string(),
                 training: summary.clone(),
                 reused: *reused,
@@ -654,10 +750,27 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
         MODEL_VERSION,
         Params::default().hash(),
         c.sampling,
-        c.training.hidden.iter().chain(&c.window.hidden).map(|h| format!("N = {h}")).collect::<Vec<_>>().join(", "),
+        results.networks.keys().map(|label| format!("N = {label}")).collect::<Vec<_>>().join(", "),
         c.training.method.label(),
         c.evaluation.tests
     ));
+    let mut suffixes = Vec::new();
+    if !c.window.hidden.is_empty() {
+        suffixes.push("`-window`: trained on 5 ms window means (anti-aliased)".to_string());
+    }
+    if !c.topup.hidden.is_empty() {
+        let rows = results
+            .databases
+            .get(&DatabasePlan::of(c.sampling).key())
+            .map_or(String::new(), |db| format!(" ({} rows)", db.rows));
+        suffixes.push(format!(
+            "`-topup`: {} samples of the design{rows} topped up with {} Owen-scrambled Sobol points",
+            c.sampling, c.topup.sobol
+        ));
+    }
+    if !suffixes.is_empty() {
+        doc.paragraph(format!("{}.", suffixes.join("; ")));
+    }
     doc.heading(
         2,
         "Max |error| per k over the test signals, next to the paper",
@@ -681,7 +794,7 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
         }));
         rows.push(row);
         if c.case == Case::Simple
-            && net.sampling == c.sampling
+            && net.database == DatabasePlan::of(c.sampling).key()
             && let Some((_, paper)) = PAPER_TABLE1.iter().find(|(h, _)| *h == net.hidden)
         {
             let mut row = vec![format!("paper N = {}", net.hidden)];
@@ -770,12 +883,22 @@ mod tests {
         assert_eq!(c.design().unwrap().len(), 6_125);
         let plans = c.networks();
         let labels: Vec<&str> = plans.iter().map(|n| n.label.as_str()).collect();
-        assert_eq!(labels, ["40", "60", "80", "80-window"]);
+        assert_eq!(labels, ["40", "60", "80", "80-window", "80-topup"]);
         // The paper's networks are plain trainlm; the window one has its own penalty and cap.
         let decays: Vec<f64> = plans.iter().map(|n| n.weight_decay).collect();
-        assert_eq!(decays, [0.0, 0.0, 0.0, 3e-3]);
+        assert_eq!(decays, [0.0, 0.0, 0.0, 3e-3, 0.0]);
         let epochs: Vec<usize> = plans.iter().map(|n| n.max_epochs).collect();
-        assert_eq!(epochs, [40, 40, 40, 100]);
+        assert_eq!(epochs, [40, 40, 40, 100, 25]);
+        // f32 JᵀJ everywhere but the window network, whose damping falls to where it matters.
+        let mixed: Vec<bool> = plans
+            .iter()
+            .map(|n| n.jtj == JtjForm::StructuredMixed)
+            .collect();
+        assert_eq!(mixed, [true, true, true, false, true]);
+        let keys: Vec<String> = plans.iter().map(|n| n.database.key()).collect();
+        assert_eq!(keys, ["point", "point", "point", "window", "point-topup"]);
+        let topped = plans[4].database.design(&c.design().unwrap()).unwrap();
+        assert_eq!(topped.len(), 6_125 + 16_384);
     }
 
     /// The error that `toml` is refused with.
@@ -797,6 +920,16 @@ mod tests {
         assert!(refusal(&bad).contains("weight_decay"));
         let bad = DEFAULT_CONFIG.replace("weight_decay = 3e-3", "weight_decay = -1.0");
         assert!(refusal(&bad).contains("window.weight_decay = -1"));
+        let bad = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsobol = 8\n");
+        assert!(refusal(&bad).contains("window.sobol"));
+        let bad = DEFAULT_CONFIG.replace("sobol = 16384", "sobol = 0");
+        assert!(refusal(&bad).contains("topup.sobol = 0"));
+        let bad = DEFAULT_CONFIG
+            .replace("method = \"lm\"", "method = \"lbfgs\"")
+            .replace("weight_decay = 3e-3", "weight_decay = 0.0");
+        assert!(refusal(&bad).contains("jtj applies to method = \"lm\" only"));
+        let bad = DEFAULT_CONFIG.replace("max_epochs = 25", "max_epochs = 0");
+        assert!(refusal(&bad).contains("topup.max_epochs"));
         let bad = DEFAULT_CONFIG.replace("tests = 100", "tests = 100\ntypo = 1");
         assert!(refusal(&bad).contains("typo"));
     }

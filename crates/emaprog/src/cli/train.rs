@@ -1,7 +1,7 @@
 //! `emaprog train`: a network on a database file.
 
 use anyhow::{Context, Result, bail};
-use ema_nn::{AdamParams, EpochRecord, LbfgsParams, LmParams, Method, TrainConfig};
+use ema_nn::{AdamParams, EpochRecord, JtjForm, LbfgsParams, LmParams, Method, TrainConfig};
 use emaprog::training::train_on_file;
 use std::io::IsTerminal;
 use std::ops::ControlFlow;
@@ -28,6 +28,15 @@ impl MethodArg {
             MethodArg::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
         }
     }
+}
+
+/// How LM accumulates JᵀJ.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum JtjArg {
+    /// All f64.
+    Structured,
+    /// The big block by an f32 SYRK summed into f64 (about 1.6× faster per N = 80 epoch).
+    StructuredMixed,
 }
 
 /// Arguments of `emaprog train`.
@@ -57,9 +66,15 @@ pub struct Args {
     /// Validation fraction.
     #[arg(long, default_value_t = 0.05)]
     val_fraction: f64,
+    /// Consecutive validation increases that stop training (trainlm: 6).
+    #[arg(long, default_value_t = 6)]
+    max_fail: usize,
     /// LM only: L2 penalty λ on the weights (minimises SSE + λ‖w‖²); 0 is plain trainlm.
     #[arg(long, default_value_t = 0.0)]
     weight_decay: f64,
+    /// LM only: how JᵀJ is accumulated.
+    #[arg(long, value_enum, default_value = "structured")]
+    jtj: JtjArg,
     /// Continue an interrupted run from its checkpoint.
     #[arg(long)]
     resume: bool,
@@ -75,17 +90,25 @@ pub fn run(args: Args) -> Result<()> {
         hidden: args.hidden,
         seed: args.seed,
         val_fraction: args.val_fraction,
+        max_fail: args.max_fail,
         max_epochs: args.epochs.unwrap_or(defaults.max_epochs),
         time_limit_s: args.time_limit,
         method: match args.method.method() {
             Method::Lm(lm) => Method::Lm(LmParams {
                 weight_decay: args.weight_decay,
+                jtj: match args.jtj {
+                    JtjArg::Structured => JtjForm::Structured,
+                    JtjArg::StructuredMixed => JtjForm::StructuredMixed,
+                },
                 ..lm
             }),
             other if args.weight_decay != 0.0 => bail!(
                 "--weight-decay applies to --method lm only, not {}",
                 other.name()
             ),
+            other if !matches!(args.jtj, JtjArg::Structured) => {
+                bail!("--jtj applies to --method lm only, not {}", other.name())
+            }
             other => other,
         },
         ..defaults

@@ -353,6 +353,23 @@ impl Design {
         .expect("the paper's designs are valid")
     }
 
+    /// This design with `count` Owen-scrambled Sobol points appended, named `<name>-topup`. Its
+    /// first points are this design's, unchanged (each part draws from its own seeded streams).
+    pub fn topped_up(&self, count: u64) -> Result<Self, DesignError> {
+        let mut parts = self.parts.clone();
+        parts.push(Part::Sobol {
+            count,
+            scramble: Scramble::Owen,
+        });
+        Self::new(
+            format!("{}-topup", self.name),
+            self.faults.clone(),
+            self.lo.clone(),
+            self.hi.clone(),
+            parts,
+        )
+    }
+
     /// The design's name (`simple`, `complete` or the file's `name`).
     pub fn name(&self) -> &str {
         &self.name
@@ -584,6 +601,21 @@ mod tests {
         assert_eq!(Design::simple().len(), 6_125);
         assert_eq!(Design::complete().len(), 790_625);
         assert_eq!(Design::complete().part_range(1), 390_625..790_625);
+    }
+
+    #[test]
+    fn a_topped_up_design_starts_with_the_original_points() {
+        let design = Design::simple();
+        let topped = design.topped_up(1024).unwrap();
+        assert_eq!(topped.name(), "simple-topup");
+        assert_eq!(topped.len(), 6_125 + 1024);
+        let (a, b) = (design.sampler(7), topped.sampler(7));
+        for index in [0, 3_124, 3_125, 6_124] {
+            assert_eq!(a.point(index).unwrap(), b.point(index).unwrap());
+        }
+        let extra = b.point(6_125).unwrap();
+        assert_eq!(extra.part, PartKind::Sobol);
+        assert!(design.topped_up(0).is_err());
     }
 
     #[test]
