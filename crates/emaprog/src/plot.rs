@@ -192,7 +192,8 @@ impl Chart {
                 chart
                     .draw_series(LineSeries::new(
                         points.clone(),
-                        color.stroke_width(if index == 0 { 1 } else { 2 }),
+                        // Dense traces thin, so overlaid ones and the dots stay visible.
+                        color.stroke_width(if series.mark == Mark::Line { 1 } else { 2 }),
                     ))
                     .map_err(backend)?
                     .label(series.name.as_str())
