@@ -1,4 +1,5 @@
-//! Benchmark of one Levenberg–Marquardt epoch, structured vs textbook JᵀJ.
+//! Benchmarks of one Levenberg–Marquardt epoch: structured vs textbook JᵀJ on the simple case's
+//! shape, and the sub-sampled epoch on the complete case's shape.
 
 use std::time::Instant;
 
@@ -8,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::Dataset;
 use crate::error::{Result, invalid};
-use crate::kernels::{JtjForm, par};
+use crate::kernels::{JtjForm, Rows, par, sse_grad};
 use crate::network::{Network, Shape};
 use crate::train::{EpochContext, Lm, LmParams, Trainer};
 
@@ -155,6 +156,7 @@ pub fn lm_epoch_bench(config: &BenchConfig) -> Result<BenchReport> {
             sse: 0.0,
             flops: 0.0,
             seconds: 0.0,
+            f32_rounding: 0.0,
         });
         Ok((
             epoch_s,
@@ -169,14 +171,7 @@ pub fn lm_epoch_bench(config: &BenchConfig) -> Result<BenchReport> {
     let mut report = BenchReport {
         config: config.clone(),
         n_params: shape.n_params(),
-        threads: match par {
-            faer::Par::Seq => 1,
-            _ => rayon::current_num_threads().min(if config.threads == 0 {
-                usize::MAX
-            } else {
-                config.threads
-            }),
-        },
+        threads: threads_used(par, config.threads),
         structured_epoch_s: s_epoch,
         structured_jtj_s: s_jtj,
         structured_gflops: s_gf,
@@ -206,4 +201,175 @@ pub fn lm_epoch_bench(config: &BenchConfig) -> Result<BenchReport> {
         );
     }
     Ok(report)
+}
+
+/// Signals whose curvature a complete-case LM epoch builds by default (`bench lm --case
+/// complete`, the complete study): about 1.7 × the hidden layer's 9,090 weights at N = 90.
+pub const COMPLETE_CURVATURE_SAMPLES: usize = 16_384;
+
+/// Sizes of the complete-case benchmark (defaults: 790,625 × 100 → 8, N = 90).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CompleteBenchConfig {
+    /// Training signals (790,625).
+    pub n_samples: usize,
+    /// Inputs per signal (100).
+    pub n_inputs: usize,
+    /// Outputs (8).
+    pub n_outputs: usize,
+    /// Hidden neurons (90).
+    pub hidden: usize,
+    /// Signals of the sub-sampled JᵀJ ([`COMPLETE_CURVATURE_SAMPLES`]).
+    pub curvature_samples: usize,
+    /// The JᵀJ form (adaptive: f64 in a first epoch, which has no previous JᵀJ to judge by).
+    pub jtj: JtjForm,
+    /// Threads (0 = all).
+    pub threads: usize,
+    /// Samples per chunk (1024).
+    pub chunk_size: usize,
+    /// Seed of the synthetic data, the initial weights and the subset.
+    pub seed: u64,
+}
+
+impl Default for CompleteBenchConfig {
+    fn default() -> Self {
+        Self {
+            n_samples: 790_625,
+            n_inputs: 100,
+            n_outputs: 8,
+            hidden: 90,
+            curvature_samples: COMPLETE_CURVATURE_SAMPLES,
+            jtj: JtjForm::Adaptive,
+            threads: 0,
+            chunk_size: 1024,
+            seed: 0,
+        }
+    }
+}
+
+/// What one sub-sampled LM epoch on the complete case's shape cost.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CompleteBenchReport {
+    /// The configuration measured.
+    pub config: CompleteBenchConfig,
+    /// Number of network parameters P.
+    pub n_params: usize,
+    /// Threads rayon used.
+    pub threads: usize,
+    /// Seconds of the whole sub-sampled epoch: JᵀJ on the subset, gradient and SSE on every
+    /// signal, every Cholesky solve and trial evaluation.
+    pub subsampled_epoch_s: f64,
+    /// Signals JᵀJ was built from.
+    pub curvature_samples: usize,
+    /// Seconds of the curvature build within the epoch (subset JᵀJ plus full gradient).
+    pub curvature_build_s: f64,
+    /// Achieved GFLOP/s of the JᵀJ products.
+    pub jtj_gflops: f64,
+    /// Whether the epoch accumulated JᵀJ's big block in f32.
+    pub jtj_f32: bool,
+    /// Cholesky solves (mu trials) in the epoch.
+    pub trials: usize,
+    /// Seconds of one forward/backward pass (SSE and gradient) over every signal.
+    pub gradient_pass_s: f64,
+    /// Peak resident memory of the process so far, MB (Linux `VmHWM`; 0 where unknown).
+    pub peak_rss_mb: f64,
+}
+
+/// Peak resident set size of this process in MB (`VmHWM` of `/proc/self/status`; 0 elsewhere).
+pub fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|status| {
+            status
+                .lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Times one sub-sampled LM epoch and one full gradient pass on synthetic data of the complete
+/// case's shape.
+pub fn complete_epoch_bench(config: &CompleteBenchConfig) -> Result<CompleteBenchReport> {
+    if config.n_samples == 0 {
+        return Err(invalid("n_samples", config.n_samples, "at least 1"));
+    }
+    if config.curvature_samples == 0 {
+        return Err(invalid(
+            "curvature_samples",
+            config.curvature_samples,
+            "at least 1",
+        ));
+    }
+    if config.chunk_size == 0 {
+        return Err(invalid("chunk_size", config.chunk_size, "at least 1"));
+    }
+    let shape = Shape::new(config.n_inputs, config.hidden, config.n_outputs)?;
+    let data = synthetic_dataset(
+        config.n_samples,
+        config.n_inputs,
+        config.n_outputs,
+        config.seed,
+    )?;
+    let init = Network::nguyen_widrow(shape, config.seed)?;
+    let par = par(config.threads);
+    let ctx = EpochContext {
+        shape,
+        train: &data,
+        epoch: 0,
+        max_epochs: 1,
+        seed: config.seed,
+        par,
+        chunk: config.chunk_size,
+    };
+    let mut grad = vec![0.0; shape.n_params()];
+    let t0 = Instant::now();
+    sse_grad(
+        shape,
+        init.params(),
+        &data,
+        Rows::All,
+        config.chunk_size,
+        par,
+        &mut grad,
+    );
+    let gradient_pass_s = t0.elapsed().as_secs_f64();
+
+    let mut lm = Lm::new(LmParams {
+        jtj: config.jtj,
+        curvature_samples: Some(config.curvature_samples),
+        ..LmParams::default()
+    });
+    let mut state = lm.init(&ctx, init.params())?;
+    let mut params = init.params().to_vec();
+    let t0 = Instant::now();
+    let outcome = lm.next_epoch(&ctx, &mut params, &mut state)?;
+    let subsampled_epoch_s = t0.elapsed().as_secs_f64();
+    let stats = lm.last_jtj;
+    Ok(CompleteBenchReport {
+        config: config.clone(),
+        n_params: shape.n_params(),
+        threads: threads_used(par, config.threads),
+        subsampled_epoch_s,
+        curvature_samples: outcome.curvature_samples.unwrap_or(config.n_samples),
+        curvature_build_s: stats.map_or(0.0, |s| s.seconds),
+        jtj_gflops: stats.map_or(0.0, |s| s.gflops()),
+        jtj_f32: outcome.jtj_f32.unwrap_or(false),
+        trials: lm.last_trials,
+        gradient_pass_s,
+        peak_rss_mb: peak_rss_mb(),
+    })
+}
+
+/// Threads a kernel parallelism actually uses.
+fn threads_used(par: faer::Par, requested: usize) -> usize {
+    match par {
+        faer::Par::Seq => 1,
+        _ => rayon::current_num_threads().min(if requested == 0 {
+            usize::MAX
+        } else {
+            requested
+        }),
+    }
 }

@@ -16,6 +16,10 @@ use serde::{Deserialize, Serialize};
 use crate::data::Dataset;
 use crate::network::Shape;
 
+/// Longest run of products the f32 SYRK sums in f32 before adding into f64 (faer's depth
+/// blocking, measured: the rounding error stops growing with the chunk beyond it).
+pub const F32_SYRK_DEPTH: usize = 512;
+
 /// faer parallelism for a thread count (0 = all of rayon's threads, 1 = sequential).
 pub fn par(threads: usize) -> Par {
     match threads {
@@ -37,23 +41,34 @@ pub enum JtjForm {
     /// The structured form with the hidden–hidden SYRK of each chunk in f32, accumulated into
     /// f64 (faster; JᵀJ relative error ~1e-6, gradient and errors stay f64).
     StructuredMixed,
+    /// LM chooses per epoch: [`JtjForm::StructuredMixed`] while the damping mu is large enough
+    /// to swamp f32 rounding of JᵀJ, [`JtjForm::Structured`] below that (see `Lm`). Built
+    /// outside LM, it is the all-f64 structured form.
+    Adaptive,
 }
 
-fn cm(s: &[f64], nrows: usize, ncols: usize) -> MatRef<'_, f64> {
+impl JtjForm {
+    /// Whether the hidden–hidden SYRK runs in f32.
+    pub fn is_f32(self) -> bool {
+        self == JtjForm::StructuredMixed
+    }
+}
+
+pub(crate) fn cm(s: &[f64], nrows: usize, ncols: usize) -> MatRef<'_, f64> {
     MatRef::from_column_major_slice(&s[..nrows * ncols], nrows, ncols)
 }
 
-fn cm_mut(s: &mut [f64], nrows: usize, ncols: usize) -> MatMut<'_, f64> {
+pub(crate) fn cm_mut(s: &mut [f64], nrows: usize, ncols: usize) -> MatMut<'_, f64> {
     MatMut::from_column_major_slice_mut(&mut s[..nrows * ncols], nrows, ncols)
 }
 
 /// `[W1 | b1]` as an `N × (n_in + 1)` view of the flat parameters.
-fn w1aug(s: Shape, p: &[f64]) -> MatRef<'_, f64> {
+pub(crate) fn w1aug(s: Shape, p: &[f64]) -> MatRef<'_, f64> {
     MatRef::from_row_major_slice(&p[..s.n_hidden_params()], s.n_hidden, s.n_in + 1)
 }
 
 /// `[W2 | b2]` as a `K × (N + 1)` view of the flat parameters.
-fn w2aug(s: Shape, p: &[f64]) -> MatRef<'_, f64> {
+pub(crate) fn w2aug(s: Shape, p: &[f64]) -> MatRef<'_, f64> {
     MatRef::from_row_major_slice(&p[s.n_hidden_params()..], s.n_out, s.n_hidden + 1)
 }
 
@@ -83,16 +98,20 @@ impl Rows<'_> {
 
 /// Per-chunk buffers, column-major, sized once for `cap` samples.
 #[derive(Debug, Default)]
-struct ChunkBuf {
-    xt: Vec<f64>,
-    ht: Vec<f64>,
-    y: Vec<f64>,
-    d: Vec<f64>,
+pub(crate) struct ChunkBuf {
+    /// Inputs with the bias column, `c × (n_in + 1)`.
+    pub(crate) xt: Vec<f64>,
+    /// Hidden activations with the bias column, `c × (N + 1)`.
+    pub(crate) ht: Vec<f64>,
+    /// Errors (or outputs), `c × K`.
+    pub(crate) y: Vec<f64>,
+    /// `1 − h²`, `c × N`.
+    pub(crate) d: Vec<f64>,
     delta: Vec<f64>,
 }
 
 impl ChunkBuf {
-    fn new(s: Shape, cap: usize) -> Self {
+    pub(crate) fn new(s: Shape, cap: usize) -> Self {
         Self {
             xt: vec![0.0; cap * (s.n_in + 1)],
             ht: vec![0.0; cap * (s.n_hidden + 1)],
@@ -107,7 +126,7 @@ impl ChunkBuf {
     /// `targets == false`). Returns the sum of squared errors.
     // Internal hot-path helper: the arguments are the chunk's coordinates, not a config.
     #[allow(clippy::too_many_arguments)]
-    fn forward(
+    pub(crate) fn forward(
         &mut self,
         s: Shape,
         p: &[f64],
@@ -159,7 +178,7 @@ impl ChunkBuf {
     }
 
     /// From `ht` and errors `y`, fills `d = 1 − h²` and `delta = d ∘ (E·W2)`.
-    fn backward(&mut self, s: Shape, p: &[f64], c: usize, par: Par) {
+    pub(crate) fn backward(&mut self, s: Shape, p: &[f64], c: usize, par: Par) {
         let n = s.n_hidden;
         for (d, h) in self.d[..n * c].iter_mut().zip(&self.ht[..n * c]) {
             *d = 1.0 - h * h;
@@ -180,7 +199,7 @@ impl ChunkBuf {
 
     /// Adds this chunk's gradient `Jᵀe` into `gh` (N × (n_in+1), column-major) and
     /// `go` (K × (N+1), column-major).
-    fn add_grad(&self, s: Shape, c: usize, gh: &mut [f64], go: &mut [f64], par: Par) {
+    pub(crate) fn add_grad(&self, s: Shape, c: usize, gh: &mut [f64], go: &mut [f64], par: Par) {
         let (n_in, n, k) = (s.n_in, s.n_hidden, s.n_out);
         matmul(
             cm_mut(gh, n, n_in + 1),
@@ -202,7 +221,7 @@ impl ChunkBuf {
 }
 
 /// Copies the column-major gradient blocks into the flat parameter layout.
-fn scatter_grad(s: Shape, gh: &[f64], go: &[f64], grad: &mut [f64]) {
+pub(crate) fn scatter_grad(s: Shape, gh: &[f64], go: &[f64], grad: &mut [f64]) {
     let (n_in, n, k) = (s.n_in, s.n_hidden, s.n_out);
     for j in 0..n {
         for i in 0..=n_in {
@@ -327,6 +346,9 @@ pub struct JtjStats {
     pub flops: f64,
     /// Wall-clock seconds of the whole build (forward, gradient and JᵀJ).
     pub seconds: f64,
+    /// Estimated spectral norm of the error that accumulating JᵀJ's hidden–hidden block in f32
+    /// makes (or would make): see [`JtjWorkspace::f32_rounding_norm`].
+    pub f32_rounding: f64,
 }
 
 impl JtjStats {
@@ -358,6 +380,8 @@ pub struct JtjWorkspace {
     ef: Vec<f64>,
     z32: Vec<f32>,
     acc32: Vec<f32>,
+    a_sq: Vec<f64>,
+    rounding_var: f64,
 }
 
 impl JtjWorkspace {
@@ -369,15 +393,19 @@ impl JtjWorkspace {
         let ph = shape.n_hidden_params();
         let n1 = shape.n_hidden + 1;
         let (z, ef) = match form {
-            JtjForm::Structured | JtjForm::StructuredMixed => (vec![0.0; chunk * ph], Vec::new()),
+            JtjForm::Structured | JtjForm::StructuredMixed | JtjForm::Adaptive => {
+                (vec![0.0; chunk * ph], Vec::new())
+            }
             JtjForm::Textbook => (
                 vec![0.0; chunk * shape.n_out * p],
                 vec![0.0; chunk * shape.n_out],
             ),
         };
         let (z32, acc32) = match form {
-            JtjForm::StructuredMixed => (vec![0.0f32; chunk * ph], vec![0.0f32; ph * ph]),
-            _ => (Vec::new(), Vec::new()),
+            JtjForm::StructuredMixed | JtjForm::Adaptive => {
+                (vec![0.0f32; chunk * ph], vec![0.0f32; ph * ph])
+            }
+            JtjForm::Structured | JtjForm::Textbook => (Vec::new(), Vec::new()),
         };
         Self {
             shape,
@@ -393,6 +421,8 @@ impl JtjWorkspace {
             ef,
             z32,
             acc32,
+            a_sq: vec![0.0; shape.n_hidden * shape.n_hidden],
+            rounding_var: 0.0,
         }
     }
 
@@ -404,6 +434,19 @@ impl JtjWorkspace {
 
     /// Builds JᵀJ (lower triangle) and Jᵀe at parameters `p` over all rows of `data`.
     pub fn build(&mut self, form: JtjForm, p: &[f64], data: &Dataset, par: Par) -> JtjStats {
+        self.build_rows(form, p, data, Rows::All, par)
+    }
+
+    /// Builds JᵀJ (lower triangle) and Jᵀe at parameters `p` over the selected rows of `data`.
+    /// A workspace made for another form than `form` must not be given the f32 form.
+    pub(crate) fn build_rows(
+        &mut self,
+        form: JtjForm,
+        p: &[f64],
+        data: &Dataset,
+        rows: Rows<'_>,
+        par: Par,
+    ) -> JtjStats {
         let t0 = Instant::now();
         let s = self.shape;
         self.jtj.par_chunks_mut(1 << 16).for_each(|c| c.fill(0.0));
@@ -412,25 +455,27 @@ impl JtjWorkspace {
         self.go.fill(0.0);
         self.cross.fill(0.0);
         self.hh.fill(0.0);
-        let n_rows = data.n_samples();
+        self.prepare_rounding(p);
+        let n_rows = rows.len(data);
         let mut total = 0.0;
         let mut flops = 0.0;
         let mut k0 = 0;
         while k0 < n_rows {
             let c = self.chunk.min(n_rows - k0);
-            total += self.buf.forward(s, p, data, Rows::All, k0, c, true, par);
+            total += self.buf.forward(s, p, data, rows, k0, c, true, par);
             self.buf.backward(s, p, c, par);
             match form {
-                JtjForm::Structured | JtjForm::StructuredMixed => {
+                JtjForm::Structured | JtjForm::StructuredMixed | JtjForm::Adaptive => {
                     self.buf.add_grad(s, c, &mut self.gh, &mut self.go, par);
-                    flops += self.structured_chunk(c, form == JtjForm::StructuredMixed, par);
+                    flops += self.structured_chunk(c, form.is_f32(), par);
+                    self.add_rounding(c);
                 }
                 JtjForm::Textbook => flops += self.textbook_chunk(p, c, par),
             }
             k0 += c;
         }
         match form {
-            JtjForm::Structured | JtjForm::StructuredMixed => {
+            JtjForm::Structured | JtjForm::StructuredMixed | JtjForm::Adaptive => {
                 self.structured_finish(p);
                 scatter_grad(s, &self.gh, &self.go, &mut self.grad);
             }
@@ -440,7 +485,70 @@ impl JtjWorkspace {
             sse: total,
             flops,
             seconds: t0.elapsed().as_secs_f64(),
+            f32_rounding: self.f32_rounding_norm(),
         }
+    }
+
+    /// `A∘A` with `A = W2ᵀW2`, for the rounding estimate.
+    fn prepare_rounding(&mut self, params: &[f64]) {
+        let s = self.shape;
+        let (n, ph) = (s.n_hidden, s.n_hidden_params());
+        let w2 = |o: usize, j: usize| params[ph + o * (n + 1) + j];
+        for j in 0..n {
+            for jp in 0..n {
+                let a: f64 = (0..s.n_out).map(|o| w2(o, j) * w2(o, jp)).sum();
+                self.a_sq[j * n + jp] = a * a;
+            }
+        }
+        self.rounding_var = 0.0;
+    }
+
+    /// Adds this chunk's share of `V = Σ_s Σ_ab (A_jj'·z_sa·z_sb)²` over the hidden block's
+    /// entries (a = (j, i), b = (j', i')), i.e. `Σ_s ‖x̃_s‖⁴ · Σ_jj' A_jj'² d_sj² d_sj'²`.
+    /// Sequential, so the estimate is the same whatever the thread count.
+    fn add_rounding(&mut self, c: usize) {
+        let (n_in, n) = (self.shape.n_in, self.shape.n_hidden);
+        let (xt, d) = (&self.buf.xt, &self.buf.d);
+        let mut u = vec![0.0; n];
+        for r in 0..c {
+            let xx: f64 = (0..=n_in).map(|i| xt[i * c + r] * xt[i * c + r]).sum();
+            for (j, uj) in u.iter_mut().enumerate() {
+                *uj = d[j * c + r] * d[j * c + r];
+            }
+            let q: f64 = u
+                .iter()
+                .zip(self.a_sq.chunks_exact(n))
+                .map(|(uj, row)| uj * row.iter().zip(&u).map(|(a, v)| a * v).sum::<f64>())
+                .sum();
+            self.rounding_var += xx * xx * q;
+        }
+    }
+
+    /// Estimated spectral norm of the f32 rounding error of the hidden–hidden block.
+    ///
+    /// Rounding a product `A_jj'·z_sa·z_sb` to f32 errs by about ε of it with a random sign, so
+    /// the error of entry (a, b) summed over samples has a standard deviation of about
+    /// `ε·√(Σ_s (A_jj'·z_sa·z_sb)²)`: over all n² entries an RMS of `ε·√V / n`, and an `n × n`
+    /// matrix of such independent errors has a spectral norm of about `2√n` times that,
+    /// `2·ε·√V / √n`. The f32 SYRK, though, accumulates runs of up to [`F32_SYRK_DEPTH`] products
+    /// in f32 before they reach f64, and the error grows in proportion to the run's length; the
+    /// factor `run / 4` is calibrated with `examples/jtj_rounding.rs`, which puts this estimate
+    /// within 1.0–1.4× of the true norm on the simple case's point, window and topped-up
+    /// databases at N = 80 (chunks of 128 and 1024 signals).
+    pub fn f32_rounding_norm(&self) -> f64 {
+        let n = self.shape.n_hidden_params() as f64;
+        let run = self.chunk.min(F32_SYRK_DEPTH) as f64;
+        2.0 * f32::EPSILON as f64 * self.rounding_var.sqrt() / n.sqrt() * run / 4.0
+    }
+
+    /// Multiplies JᵀJ (its lower triangle) by `factor`: a subset's curvature scaled to the full
+    /// set.
+    pub(crate) fn scale_jtj(&mut self, factor: f64) {
+        let p = self.shape.n_params();
+        self.jtj
+            .par_chunks_mut(p)
+            .enumerate()
+            .for_each(|(col, c)| c[col..].iter_mut().for_each(|v| *v *= factor));
     }
 
     /// Z = rows `d_s ⊗ x̃_s`; accumulates ZᵀZ (SYRK), ZᵀH̃ and H̃ᵀH̃.

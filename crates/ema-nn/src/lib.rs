@@ -12,6 +12,7 @@
 pub mod bench;
 pub mod data;
 pub mod error;
+pub mod gram;
 pub mod kernels;
 pub mod model;
 pub mod network;
@@ -21,7 +22,7 @@ pub mod train;
 pub use data::{Dataset, Split, split};
 pub use error::{NnError, Result};
 pub use kernels::{JtjForm, JtjStats, JtjWorkspace};
-pub use model::{Model, ModelMeta, PredictScratch, TrainingInfo, predict};
+pub use model::{Model, ModelMeta, PredictScratch, SubsetStream, TrainingInfo, predict};
 pub use network::{Network, Shape};
 pub use scaler::MinMaxScaler;
 pub use train::{
@@ -35,3 +36,5 @@ pub(crate) const STREAM_INIT: u64 = 0;
 pub(crate) const STREAM_SPLIT: u64 = 1;
 /// First ChaCha8 stream of per-epoch sampling (stream = base + epoch).
 pub(crate) const STREAM_EPOCH_BASE: u64 = 1 << 32;
+/// First ChaCha8 stream of LM's sub-sampled curvature (stream = base + epoch).
+pub const STREAM_CURVATURE_BASE: u64 = 2 << 32;

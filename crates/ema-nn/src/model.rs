@@ -39,6 +39,26 @@ pub struct TrainingInfo {
     pub config: TrainConfig,
     /// Summary of the run.
     pub summary: HistorySummary,
+    /// Where LM's curvature subsets came from (sub-sampled runs only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curvature_subsets: Option<SubsetStream>,
+}
+
+/// The random stream of LM's sub-sampled curvature: epoch e (1-based) built JᵀJ from `samples`
+/// training rows drawn without replacement by `rng` seeded with `seed` on stream
+/// `first_stream + e − 1`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SubsetStream {
+    /// The generator (`ChaCha8`).
+    pub rng: String,
+    /// Its seed (the run's).
+    pub seed: u64,
+    /// The stream of the first epoch.
+    pub first_stream: u64,
+    /// Rows drawn per epoch.
+    pub samples: usize,
+    /// Training rows they were drawn from.
+    pub of_rows: usize,
 }
 
 /// A network with the scalings that map raw signals to it and its outputs back to k.

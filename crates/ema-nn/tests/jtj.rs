@@ -140,3 +140,40 @@ fn mixed_precision_structured_is_close() {
     }
     assert_eq!(a.grad.len(), b.grad.len());
 }
+
+#[test]
+fn the_f32_rounding_estimate_tracks_the_true_error() {
+    // The adaptive precision rule trusts f32 JᵀJ only where mu is 10× this estimate: check it
+    // against the spectral norm of J32 − J64 (hidden block, power iteration).
+    let data = common::random_dataset(3000, 100, 4, 8);
+    let shape = Shape::new(100, 20, 4).unwrap();
+    let net = Network::nguyen_widrow(shape, 2).unwrap();
+    let (p, ph) = (shape.n_params(), shape.n_hidden_params());
+    let mut exact = JtjWorkspace::new(shape, JtjForm::Structured, 1024);
+    let mut rounded = JtjWorkspace::new(shape, JtjForm::StructuredMixed, 1024);
+    let stats = exact.build(JtjForm::Structured, net.params(), &data, par(2));
+    let mixed = rounded.build(JtjForm::StructuredMixed, net.params(), &data, par(2));
+    assert_eq!(
+        stats.f32_rounding, mixed.f32_rounding,
+        "the estimate is form-independent"
+    );
+    let diff = |r: usize, c: usize| {
+        let (r, c) = if r >= c { (r, c) } else { (c, r) };
+        rounded.jtj[c * p + r] - exact.jtj[c * p + r]
+    };
+    let mut v: Vec<f64> = (0..ph).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect();
+    let mut norm = 0.0;
+    for _ in 0..40 {
+        let len = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        v.iter_mut().for_each(|x| *x /= len);
+        v = (0..ph)
+            .map(|r| (0..ph).map(|c| diff(r, c) * v[c]).sum())
+            .collect();
+        norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    }
+    // Never below half the true norm (mu ≥ 10× the estimate then still swamps the rounding 5×).
+    // It is conservative on uniform random inputs (8.6× here) and close on the simple case's
+    // databases (1.0–1.4×, `examples/jtj_rounding.rs`).
+    let ratio = stats.f32_rounding / norm;
+    assert!((0.5..=20.0).contains(&ratio), "estimate / true = {ratio}");
+}

@@ -12,8 +12,19 @@ use ema_nn::{
 #[test]
 fn resumed_run_matches_uninterrupted_run() {
     let data = common::latent_dataset(250, 12, 3);
+    // P = 5·13 + 5·6 = 95: curvature from 40 signals (200 rows) is solved in the primal form,
+    // from 15 (75 rows) in the dual one.
+    let subsampled = |m| {
+        Method::Lm(LmParams {
+            curvature_samples: Some(m),
+            jtj: ema_nn::JtjForm::Adaptive,
+            ..LmParams::default()
+        })
+    };
     for method in [
         Method::Lm(LmParams::default()),
+        subsampled(40),
+        subsampled(15),
         Method::Adam(AdamParams::default()),
         Method::Lbfgs(LbfgsParams::default()),
     ] {

@@ -50,6 +50,68 @@ fn lm_decreases_training_error_on_every_accepted_step() {
     }
 }
 
+/// Training bits of a run.
+fn weight_bits(o: &ema_nn::TrainOutput) -> Vec<u64> {
+    o.model
+        .network
+        .params()
+        .iter()
+        .map(|v| v.to_bits())
+        .collect()
+}
+
+#[test]
+fn curvature_from_every_signal_is_plain_lm_bit_for_bit() {
+    let data = common::latent_dataset(300, 20, 1);
+    let plain = go(&lm_config(6, 8), &data);
+    let n_train = 285; // 95 % of 300
+    for m in [n_train, n_train + 1, 10_000] {
+        let mut c = lm_config(6, 8);
+        c.method = Method::Lm(LmParams {
+            curvature_samples: Some(m),
+            ..LmParams::default()
+        });
+        let out = go(&c, &data);
+        assert_eq!(weight_bits(&out), weight_bits(&plain), "M = {m}");
+        assert!(
+            out.history
+                .iter()
+                .all(|r| r.curvature_samples == Some(n_train))
+        );
+    }
+}
+
+#[test]
+fn subsampled_lm_learns_in_both_forms_and_logs_its_subset() {
+    // P = 6·21 + 5·7 = 161: 60 signals × 5 outputs are solved in the primal form, 20 in the dual.
+    let data = common::latent_dataset(600, 20, 1);
+    let plain = go(&lm_config(6, 15), &data);
+    for m in [60, 20] {
+        let mut c = lm_config(6, 15);
+        c.method = Method::Lm(LmParams {
+            curvature_samples: Some(m),
+            jtj: ema_nn::JtjForm::Adaptive,
+            ..LmParams::default()
+        });
+        let out = go(&c, &data);
+        for w in out.history.windows(2) {
+            assert!(w[1].train_mse < w[0].train_mse, "M = {m}");
+        }
+        assert!(out.history.iter().all(|r| r.curvature_samples == Some(m)));
+        let first = out.history[0].train_mse;
+        let last = out.history.last().unwrap().train_mse;
+        assert!(last < 0.1 * first, "M = {m}: {first} -> {last}");
+        // With a full-rank curvature (M·K ≥ P), within a small factor of full-curvature LM after
+        // the same number of epochs; a rank-deficient one learns more slowly (measured: 10×).
+        if m * 5 >= 161 {
+            assert!(
+                last < 5.0 * plain.history.last().unwrap().train_mse,
+                "M = {m}: {last}"
+            );
+        }
+    }
+}
+
 #[test]
 fn stops_at_max_epochs() {
     let data = common::latent_dataset(200, 10, 2);

@@ -83,6 +83,37 @@ pub struct TrainingSection {
     /// LM only: how JᵀJ is accumulated [default: structured, all f64].
     #[serde(default)]
     pub jtj: JtjForm,
+    /// LM only: signals JᵀJ is built from each epoch [default: all, plain trainlm].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curvature_samples: Option<CurvatureSamples>,
+}
+
+/// `curvature_samples`: a number of signals, or `"all"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum CurvatureSamples {
+    /// Every training signal (plain trainlm).
+    All(AllSignals),
+    /// A fresh random subset of this many signals each epoch.
+    Count(usize),
+}
+
+/// The word `"all"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AllSignals {
+    /// Every signal.
+    All,
+}
+
+impl CurvatureSamples {
+    /// As [`LmParams::curvature_samples`]: `None` for every signal.
+    pub fn count(self) -> Option<usize> {
+        match self {
+            CurvatureSamples::All(_) => None,
+            CurvatureSamples::Count(m) => Some(m),
+        }
+    }
 }
 
 /// `[window]` or `[topup]`: networks beside the paper's, each section with its own training
@@ -105,6 +136,9 @@ pub struct ExtraSection {
     /// LM only: how these networks accumulate JᵀJ [default: training.jtj].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub jtj: Option<JtjForm>,
+    /// LM only: signals their JᵀJ is built from [default: training.curvature_samples].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curvature_samples: Option<CurvatureSamples>,
 }
 
 fn is_zero(n: &u64) -> bool {
@@ -260,6 +294,24 @@ impl ReproduceConfig {
                 "jtj applies to method = \"lm\" only (leave it out or set \"structured\")".into(),
             );
         }
+        let curvatures = [("training", t.curvature_samples)]
+            .into_iter()
+            .chain(extras.map(|(name, x)| (name, x.curvature_samples)));
+        for (name, curvature) in curvatures {
+            match curvature.map(CurvatureSamples::count) {
+                Some(Some(0)) => {
+                    return bad(format!(
+                        "{name}.curvature_samples = 0: at least 1 signal, or \"all\""
+                    ));
+                }
+                Some(Some(_)) if t.method != MethodName::Lm => {
+                    return bad(format!(
+                        "{name}.curvature_samples applies to method = \"lm\" only"
+                    ));
+                }
+                _ => {}
+            }
+        }
         if t.max_epochs == 0 || extras.iter().any(|(_, x)| x.max_epochs == Some(0)) {
             return bad(
                 "training.max_epochs, window.max_epochs and topup.max_epochs must be at least 1"
@@ -304,6 +356,7 @@ impl ReproduceConfig {
                 MethodName::Lm => Method::Lm(LmParams {
                     weight_decay: plan.weight_decay,
                     jtj: plan.jtj,
+                    curvature_samples: plan.curvature_samples,
                     ..LmParams::default()
                 }),
                 MethodName::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
@@ -347,6 +400,10 @@ impl ReproduceConfig {
                 weight_decay: section.weight_decay.unwrap_or(t.weight_decay),
                 max_epochs: section.max_epochs.unwrap_or(t.max_epochs),
                 jtj: section.jtj.unwrap_or(t.jtj),
+                curvature_samples: section
+                    .curvature_samples
+                    .or(t.curvature_samples)
+                    .and_then(CurvatureSamples::count),
             })
             .collect()
     }
@@ -403,6 +460,8 @@ pub struct NetworkPlan {
     pub max_epochs: usize,
     /// LM's JᵀJ accumulation.
     pub jtj: JtjForm,
+    /// LM's sub-sampled curvature (`None`: every signal).
+    pub curvature_samples: Option<usize>,
 }
 
 /// Hooks for progress on the terminal (the library prints nothing itself).
@@ -452,6 +511,9 @@ pub struct NetworkRecord {
     pub database: String,
     /// The model folder.
     pub model_dir: String,
+    /// The trainer, in words (method, JᵀJ precision, curvature subset, penalty).
+    #[serde(default)]
+    pub trainer: String,
     /// How training went.
     pub training: HistorySummary,
     /// Whether this run reused the model.
@@ -684,6 +746,7 @@ pub fn reproduce(
                 sampling,
                 database: plan.database.key(),
                 model_dir: dir.display().to_string(),
+                trainer: trainer_words(&config.train_config(plan)),
                 training: summary.clone(),
                 reused: *reused,
                 evaluation,
@@ -727,6 +790,27 @@ pub fn reproduce(
         &serde_json::to_vec_pretty(&results).expect("results serialise"),
     )?;
     Ok(results)
+}
+
+/// How a network is trained, in the report's words.
+pub fn trainer_words(config: &TrainConfig) -> String {
+    let Method::Lm(lm) = &config.method else {
+        return config.method.name().to_string();
+    };
+    let mut words = vec![match lm.jtj {
+        JtjForm::Structured => "LM, JᵀJ in f64".to_string(),
+        JtjForm::StructuredMixed => "LM, JᵀJ by f32 SYRK".to_string(),
+        JtjForm::Adaptive => "LM, JᵀJ in f32 while mu swamps its rounding, else f64".to_string(),
+        JtjForm::Textbook => "LM, textbook JᵀJ".to_string(),
+    }];
+    words.push(match lm.curvature_samples {
+        None => "curvature from every signal (trainlm)".to_string(),
+        Some(m) => format!("curvature from {m} random signals an epoch"),
+    });
+    if lm.weight_decay > 0.0 {
+        words.push(format!("L2 penalty λ = {}", lm.weight_decay));
+    }
+    words.join(", ")
 }
 
 /// The paper's Table 1 (simple case), max |error| per k over its 100 tests.
@@ -822,8 +906,8 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
     for (label, net) in &results.networks {
         rows.push(vec![
             format!(
-                "training N = {label} ({} epochs, best {}, stop: {:?})",
-                net.training.epochs, net.training.best_epoch, net.training.stop_reason
+                "training N = {label} ({}; {} epochs, best {}, stop: {:?})",
+                net.trainer, net.training.epochs, net.training.best_epoch, net.training.stop_reason
             ),
             format!("{:.1} s", net.training.seconds),
             if net.reused {

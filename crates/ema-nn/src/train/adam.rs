@@ -112,6 +112,8 @@ impl Trainer for Adam {
             grad_norm: gnorm,
             mu: None,
             jtj_gflops: None,
+            jtj_f32: None,
+            curvature_samples: None,
             step: Some(lr),
             stop: (gnorm < hp.min_grad).then_some(StopReason::MinGrad),
         })

@@ -87,6 +87,13 @@ pub struct LmParams {
     /// L2 penalty λ on all weights and biases: LM then minimises MSE + λ·‖w‖²/m (m residuals),
     /// i.e. SSE + λ·‖w‖². 0 (the default) is plain trainlm.
     pub weight_decay: f64,
+    /// Sub-sampled curvature: each epoch builds JᵀJ from this many training signals, drawn
+    /// afresh without replacement (ChaCha8 keyed by the seed, stream
+    /// [`STREAM_CURVATURE_BASE`](crate::STREAM_CURVATURE_BASE) + epoch) and scaled to the full
+    /// set; the gradient, the step's acceptance, validation and stopping use every signal.
+    /// `None` (the default) or at least the training-set size is plain trainlm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curvature_samples: Option<usize>,
 }
 
 impl Default for LmParams {
@@ -99,6 +106,7 @@ impl Default for LmParams {
             min_grad: 1e-7,
             jtj: JtjForm::Structured,
             weight_decay: 0.0,
+            curvature_samples: None,
         }
     }
 }
@@ -260,6 +268,9 @@ impl TrainConfig {
                 }
                 nonneg("min_grad", p.min_grad)?;
                 nonneg("weight_decay", p.weight_decay)?;
+                if p.curvature_samples == Some(0) {
+                    return Err(invalid("curvature_samples", 0, "at least 1 signal"));
+                }
             }
             Method::Adam(p) => {
                 pos("lr", p.lr)?;

@@ -82,6 +82,8 @@ impl Trainer for Lbfgs {
             grad_norm: gnorm,
             mu: None,
             jtj_gflops: None,
+            jtj_f32: None,
+            curvature_samples: None,
             step: None,
             stop: None,
         };

@@ -6,32 +6,119 @@ use faer::{MatMut, MatRef};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
 use super::{EpochContext, EpochOutcome, StopReason, Trainer};
+use crate::STREAM_CURVATURE_BASE;
 use crate::error::Result;
-use crate::kernels::{JtjStats, JtjWorkspace, mse};
+use crate::gram::GramWorkspace;
+use crate::kernels::{JtjForm, JtjStats, JtjWorkspace, Rows, mse, sse_grad};
 use crate::train::config::LmParams;
 
-/// LM's checkpointed state: only the damping (JᵀJ is rebuilt from the parameters each epoch).
+/// LM's checkpointed state: the damping, and the scale of JᵀJ that the adaptive precision rule
+/// reads (JᵀJ itself is rebuilt from the parameters each epoch).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LmState {
     /// Current damping mu.
     pub mu: f64,
+    /// Estimated f32 rounding error of the last JᵀJ (`None` before the first epoch).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f32_rounding: Option<f64>,
+}
+
+/// Safety factor of the adaptive precision rule: f32 JᵀJ only while mu is at least this many
+/// times the estimated spectral norm of its rounding error
+/// ([`JtjWorkspace::f32_rounding_norm`]), so the rounding moves the damped system's eigenvalues
+/// by at most a tenth.
+pub const F32_SAFETY: f64 = 10.0;
+
+/// The JᵀJ form an epoch builds: `form` itself, or for [`JtjForm::Adaptive`] the f32 SYRK while
+/// `mu ≥ F32_SAFETY · rounding`, the estimated f32 rounding error of the previous epoch's JᵀJ,
+/// and all f64 otherwise. Without a previous JᵀJ (the first epoch) it is all f64.
+pub fn epoch_form(form: JtjForm, mu: f64, rounding: Option<f64>) -> JtjForm {
+    match (form, rounding) {
+        (JtjForm::Adaptive, Some(rounding)) if mu >= F32_SAFETY * rounding => {
+            JtjForm::StructuredMixed
+        }
+        (JtjForm::Adaptive, _) => JtjForm::Structured,
+        (other, _) => other,
+    }
+}
+
+/// The training rows whose curvature epoch `epoch` builds: `m` of the `n` rows drawn without
+/// replacement from ChaCha8 (`seed`, stream [`STREAM_CURVATURE_BASE`] + epoch), in increasing
+/// order. `None` when `m ≥ n`: every row.
+pub fn curvature_rows(n: usize, m: usize, seed: u64, epoch: usize) -> Option<Vec<usize>> {
+    if m >= n {
+        return None;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(STREAM_CURVATURE_BASE + epoch as u64);
+    let mut rows = rand::seq::index::sample(&mut rng, n, m).into_vec();
+    rows.sort_unstable();
+    Some(rows)
+}
+
+/// Builds the epoch's JᵀJ into `ws`: over every row, or over `subset` scaled by `n / |subset|`,
+/// with the gradient Jᵀe and the SSE always over every row (into `ws.grad` and the stats).
+pub(crate) fn build_curvature(
+    ws: &mut JtjWorkspace,
+    form: JtjForm,
+    params: &[f64],
+    ctx: &EpochContext<'_>,
+    subset: Option<&[usize]>,
+) -> JtjStats {
+    let Some(rows) = subset else {
+        return ws.build(form, params, ctx.train, ctx.par);
+    };
+    let t0 = Instant::now();
+    let mut stats = ws.build_rows(form, params, ctx.train, Rows::Index(rows), ctx.par);
+    let factor = ctx.train.n_samples() as f64 / rows.len() as f64;
+    ws.scale_jtj(factor);
+    stats.f32_rounding *= factor;
+    stats.sse = sse_grad(
+        ctx.shape,
+        params,
+        ctx.train,
+        Rows::All,
+        ctx.chunk,
+        ctx.par,
+        &mut ws.grad,
+    );
+    stats.seconds = t0.elapsed().as_secs_f64();
+    stats
 }
 
 /// Levenberg–Marquardt trainer. Each epoch builds JᵀJ and Jᵀe at the current weights, then
 /// solves `(JᵀJ + mu·I)·δ = −Jᵀe` by Cholesky, accepting the first δ that lowers the training
 /// MSE (mu ·= mu_dec) and otherwise raising mu ·= mu_inc and re-solving from the same JᵀJ; a
-/// failed factorisation counts as a failed step.
+/// failed factorisation counts as a failed step. With `curvature_samples`, JᵀJ comes from a
+/// fresh random subset each epoch (scaled to the full set); everything else uses every signal.
+/// A subset of M signals with M·K < P is solved in the dual form ([`GramWorkspace`]): the same
+/// step through an MK × MK system.
 pub struct Lm {
     params: LmParams,
-    ws: Option<JtjWorkspace>,
+    primal: Option<JtjWorkspace>,
+    dual: Option<GramWorkspace>,
+    /// The factorisation buffer (P × P primal, MK × MK dual).
     work: Vec<f64>,
+    grad: Vec<f64>,
+    rhs: Vec<f64>,
+    jb: Vec<f64>,
+    back: Vec<f64>,
     trial: Vec<f64>,
-    stack: Option<MemBuffer>,
+    stack: Option<(usize, MemBuffer)>,
     /// Timing of the last JᵀJ build.
     pub last_jtj: Option<JtjStats>,
     /// Number of mu trials (Cholesky solves) in the last epoch.
     pub last_trials: usize,
+    /// The form the last epoch built (the adaptive rule's choice).
+    pub last_form: Option<JtjForm>,
+    /// Whether the last epoch solved in the dual (Gram) form.
+    pub last_dual: bool,
 }
 
 impl std::fmt::Debug for Lm {
@@ -40,6 +127,8 @@ impl std::fmt::Debug for Lm {
             .field("params", &self.params)
             .field("last_jtj", &self.last_jtj)
             .field("last_trials", &self.last_trials)
+            .field("last_form", &self.last_form)
+            .field("last_dual", &self.last_dual)
             .finish_non_exhaustive()
     }
 }
@@ -49,14 +138,155 @@ impl Lm {
     pub fn new(params: LmParams) -> Self {
         Self {
             params,
-            ws: None,
+            primal: None,
+            dual: None,
             work: Vec::new(),
+            grad: Vec::new(),
+            rhs: Vec::new(),
+            jb: Vec::new(),
+            back: Vec::new(),
             trial: Vec::new(),
             stack: None,
             last_jtj: None,
             last_trials: 0,
+            last_form: None,
+            last_dual: false,
         }
     }
+
+    /// Builds the epoch's curvature (primal JᵀJ or dual Gram matrix) and the full gradient into
+    /// `self.grad`. Returns the build's statistics and the form it used.
+    fn build(
+        &mut self,
+        ctx: &EpochContext<'_>,
+        params: &[f64],
+        state: &LmState,
+        subset: Option<&[usize]>,
+    ) -> (JtjStats, JtjForm) {
+        let s = ctx.shape;
+        self.grad.resize(s.n_params(), 0.0);
+        match subset {
+            Some(rows) if uses_dual(s, rows.len()) => {
+                let t0 = Instant::now();
+                let m = rows.len();
+                let ws = match &mut self.dual {
+                    Some(ws) if ws.dim() == m * s.n_out => ws,
+                    slot => slot.insert(GramWorkspace::new(s, m)),
+                };
+                let flops = ws.build(params, ctx.train, rows, ctx.par);
+                let sse = sse_grad(
+                    s,
+                    params,
+                    ctx.train,
+                    Rows::All,
+                    ctx.chunk,
+                    ctx.par,
+                    &mut self.grad,
+                );
+                let stats = JtjStats {
+                    sse,
+                    flops,
+                    seconds: t0.elapsed().as_secs_f64(),
+                    // The dual form is all f64; the adaptive rule keeps its last estimate.
+                    f32_rounding: state.f32_rounding.unwrap_or(f64::INFINITY),
+                };
+                (stats, JtjForm::Structured)
+            }
+            _ => {
+                let configured = self.params.jtj;
+                let chunk = match configured {
+                    JtjForm::Textbook => (ctx.chunk / s.n_out).max(1),
+                    _ => ctx.chunk,
+                };
+                let ws = self
+                    .primal
+                    .get_or_insert_with(|| JtjWorkspace::new(s, configured, chunk));
+                let form = epoch_form(configured, state.mu, state.f32_rounding);
+                let stats = build_curvature(ws, form, params, ctx, subset);
+                self.grad.copy_from_slice(&ws.grad);
+                (stats, form)
+            }
+        }
+    }
+
+    /// Solves the damped system for `mu` into `self.trial` (the step δ). `false` when the
+    /// factorisation failed (the matrix is not positive definite at this damping).
+    fn solve(&mut self, ctx: &EpochContext<'_>, params: &[f64], mu: f64, dual: bool) -> bool {
+        let s = ctx.shape;
+        let nu = mu + self.params.weight_decay;
+        let (dim, source, shift) = if dual {
+            let ws = self.dual.as_ref().expect("built this epoch");
+            let m = ws.dim() / s.n_out;
+            let scale = ctx.train.n_samples() as f64 / m as f64;
+            (ws.dim(), &ws.gram, nu / scale)
+        } else {
+            let ws = self.primal.as_ref().expect("built this epoch");
+            (s.n_params(), &ws.jtj, nu)
+        };
+        // Lower triangle of the matrix + shift·I into the factorisation buffer.
+        self.work.resize(dim * dim, 0.0);
+        self.work
+            .par_chunks_mut(dim)
+            .zip(source.par_chunks(dim))
+            .enumerate()
+            .for_each(|(c, (w, j))| {
+                w[c..].copy_from_slice(&j[c..]);
+                w[c] += shift;
+            });
+        let stack = match &mut self.stack {
+            Some((d, buf)) if *d == dim => buf,
+            slot => {
+                let scratch =
+                    llt::factor::cholesky_in_place_scratch::<f64>(dim, ctx.par, Default::default())
+                        .or(llt::solve::solve_in_place_scratch::<f64>(dim, 1, ctx.par));
+                &mut slot.insert((dim, MemBuffer::new(scratch))).1
+            }
+        };
+        let a = MatMut::from_column_major_slice_mut(&mut self.work, dim, dim);
+        if llt::factor::cholesky_in_place(
+            a,
+            Default::default(),
+            ctx.par,
+            MemStack::new(stack),
+            Default::default(),
+        )
+        .is_err()
+        {
+            return false;
+        }
+        let factor = MatRef::from_column_major_slice(&self.work, dim, dim);
+        if dual {
+            // δ = (b − Jᵀu) / ν with (G + (ν/f)·I)·u = J·b.
+            let ws = self.dual.as_mut().expect("built this epoch");
+            self.trial.clone_from(&self.jb);
+            llt::solve::solve_in_place(
+                factor,
+                MatMut::from_column_major_slice_mut(&mut self.trial, dim, 1),
+                ctx.par,
+                MemStack::new(stack),
+            );
+            self.back.resize(s.n_params(), 0.0);
+            ws.vjp(params, &self.trial, &mut self.back, ctx.par);
+            self.trial.clear();
+            self.trial
+                .extend(self.rhs.iter().zip(&self.back).map(|(b, jt)| (b - jt) / nu));
+        } else {
+            self.trial.clone_from(&self.rhs);
+            llt::solve::solve_in_place(
+                factor,
+                MatMut::from_column_major_slice_mut(&mut self.trial, dim, 1),
+                ctx.par,
+                MemStack::new(stack),
+            );
+        }
+        true
+    }
+}
+
+/// Whether a subset of `m` signals is solved in the dual form: when its Jacobian has fewer rows
+/// (M·K) than the network has parameters.
+pub fn uses_dual(shape: crate::network::Shape, m: usize) -> bool {
+    m * shape.n_out < shape.n_params()
 }
 
 impl Trainer for Lm {
@@ -67,7 +297,10 @@ impl Trainer for Lm {
     }
 
     fn init(&mut self, _ctx: &EpochContext<'_>, _params: &[f64]) -> Result<LmState> {
-        Ok(LmState { mu: self.params.mu })
+        Ok(LmState {
+            mu: self.params.mu,
+            f32_rounding: None,
+        })
     }
 
     fn next_epoch(
@@ -77,41 +310,34 @@ impl Trainer for Lm {
         state: &mut LmState,
     ) -> Result<EpochOutcome> {
         let s = ctx.shape;
-        let p = s.n_params();
-        let form = self.params.jtj;
-        let chunk = match form {
-            crate::kernels::JtjForm::Textbook => (ctx.chunk / s.n_out).max(1),
-            _ => ctx.chunk,
-        };
-        let ws = self
-            .ws
-            .get_or_insert_with(|| JtjWorkspace::new(s, form, chunk));
-        if self.work.len() != p * p {
-            self.work = vec![0.0; p * p];
-            self.trial = vec![0.0; p];
-        }
-        let stack = self.stack.get_or_insert_with(|| {
-            MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
-                p,
-                ctx.par,
-                Default::default(),
-            ))
-        });
-        let stats = ws.build(form, params, ctx.train, ctx.par);
+        let n = ctx.train.n_samples();
+        let subset = self
+            .params
+            .curvature_samples
+            .and_then(|m| curvature_rows(n, m, ctx.seed, ctx.epoch));
+        let dual = subset.as_ref().is_some_and(|rows| uses_dual(s, rows.len()));
+        let (stats, form) = self.build(ctx, params, state, subset.as_deref());
         self.last_jtj = Some(stats);
-        let m = (ctx.train.n_samples() * s.n_out) as f64;
+        self.last_form = Some(form);
+        self.last_dual = dual;
+        if stats.f32_rounding.is_finite() {
+            state.f32_rounding = Some(stats.f32_rounding);
+        }
+        let m = (n * s.n_out) as f64;
         let perf = stats.sse / m;
         // The penalised objective in MSE units; with weight_decay = 0 it is the MSE exactly.
         let decay = self.params.weight_decay;
         let penalty = |w: &[f64]| decay * w.iter().map(|x| x * x).sum::<f64>() / m;
         let objective = perf + penalty(params);
-        let gnorm = 2.0 * ws.grad.iter().map(|g| g * g).sum::<f64>().sqrt() / m;
+        let gnorm = 2.0 * self.grad.iter().map(|g| g * g).sum::<f64>().sqrt() / m;
         let mut out = EpochOutcome {
             stepped: false,
             train_mse: perf,
             grad_norm: gnorm,
             mu: Some(state.mu),
             jtj_gflops: Some(stats.gflops()),
+            jtj_f32: Some(form.is_f32()),
+            curvature_samples: Some(subset.as_ref().map_or(n, Vec::len)),
             step: None,
             stop: None,
         };
@@ -120,39 +346,25 @@ impl Trainer for Lm {
             out.stop = Some(StopReason::MinGrad);
             return Ok(out);
         }
+        // The right-hand side −(Jᵀe + λ·w), and for the dual form J·b, once per epoch.
+        self.rhs.clear();
+        self.rhs.extend(
+            self.grad
+                .iter()
+                .zip(params.iter())
+                .map(|(g, w)| -(g + decay * w)),
+        );
+        if dual {
+            let ws = self.dual.as_mut().expect("built this epoch");
+            self.jb.resize(ws.dim(), 0.0);
+            ws.jvp(&self.rhs, &mut self.jb, ctx.par);
+        }
         while state.mu <= self.params.mu_max {
             self.last_trials += 1;
-            let mu = state.mu;
-            // Lower triangle of JᵀJ + mu·I into the factorisation buffer.
-            self.work
-                .par_chunks_mut(p)
-                .zip(ws.jtj.par_chunks(p))
-                .enumerate()
-                .for_each(|(c, (w, j))| {
-                    w[c..].copy_from_slice(&j[c..]);
-                    w[c] += mu + decay;
-                });
-            let mut a = MatMut::from_column_major_slice_mut(&mut self.work, p, p);
-            let factored = llt::factor::cholesky_in_place(
-                a.as_mut(),
-                Default::default(),
-                ctx.par,
-                MemStack::new(stack),
-                Default::default(),
-            );
-            if factored.is_err() {
+            if !self.solve(ctx, params, state.mu, dual) {
                 state.mu *= self.params.mu_inc;
                 continue;
             }
-            for ((t, g), w) in self.trial.iter_mut().zip(&ws.grad).zip(params.iter()) {
-                *t = -(g + decay * w);
-            }
-            llt::solve::solve_in_place(
-                MatRef::from_column_major_slice(&self.work, p, p),
-                MatMut::from_column_major_slice_mut(&mut self.trial, p, 1),
-                ctx.par,
-                MemStack::new(stack),
-            );
             for (t, x) in self.trial.iter_mut().zip(params.iter()) {
                 *t += x;
             }
@@ -170,5 +382,185 @@ impl Trainer for Lm {
         out.mu = Some(state.mu);
         out.stop = Some(StopReason::MuMax);
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::Dataset;
+    use crate::kernels::par;
+    use crate::network::{Network, Shape};
+
+    fn setup(n: usize, n_in: usize, hidden: usize, n_out: usize) -> (Shape, Dataset, Network) {
+        let data = crate::bench::synthetic_dataset(n, n_in, n_out, 5).unwrap();
+        let shape = Shape::new(n_in, hidden, n_out).unwrap();
+        let net = Network::nguyen_widrow(shape, 3).unwrap();
+        (shape, data, net)
+    }
+
+    fn ctx<'a>(shape: Shape, data: &'a Dataset, chunk: usize) -> EpochContext<'a> {
+        EpochContext {
+            shape,
+            train: data,
+            epoch: 0,
+            max_epochs: 1,
+            seed: 0,
+            par: par(2),
+            chunk,
+        }
+    }
+
+    fn bits(v: &[f64]) -> Vec<u64> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    #[test]
+    fn a_subset_of_every_row_is_bit_identical_to_plain_lm() {
+        let (shape, data, net) = setup(300, 9, 6, 4);
+        let ctx = ctx(shape, &data, 64);
+        let all: Vec<usize> = (0..data.n_samples()).collect();
+        let mut plain = JtjWorkspace::new(shape, JtjForm::Structured, 64);
+        let mut subset = JtjWorkspace::new(shape, JtjForm::Structured, 64);
+        let a = build_curvature(&mut plain, JtjForm::Structured, net.params(), &ctx, None);
+        let b = build_curvature(
+            &mut subset,
+            JtjForm::Structured,
+            net.params(),
+            &ctx,
+            Some(&all),
+        );
+        assert_eq!(a.sse.to_bits(), b.sse.to_bits());
+        assert_eq!(bits(&plain.jtj), bits(&subset.jtj));
+        assert_eq!(bits(&plain.grad), bits(&subset.grad));
+    }
+
+    #[test]
+    fn a_subsets_curvature_is_its_own_jtj_scaled_to_the_full_set() {
+        let (shape, data, net) = setup(400, 9, 6, 4);
+        let ctx = ctx(shape, &data, 50);
+        let rows = curvature_rows(data.n_samples(), 70, 11, 2).unwrap();
+        assert_eq!(rows.len(), 70);
+        assert!(rows.windows(2).all(|w| w[0] < w[1]), "distinct and sorted");
+        let mut ws = JtjWorkspace::new(shape, JtjForm::Structured, 50);
+        build_curvature(
+            &mut ws,
+            JtjForm::Structured,
+            net.params(),
+            &ctx,
+            Some(&rows),
+        );
+        // The subset as a dataset of its own, through the plain structured build.
+        let own = data.select(&rows);
+        let mut reference = JtjWorkspace::new(shape, JtjForm::Structured, 50);
+        reference.build(JtjForm::Structured, net.params(), &own, par(1));
+        let p = shape.n_params();
+        let scale = 400.0 / 70.0;
+        let mut worst: f64 = 0.0;
+        let mut largest: f64 = 0.0;
+        for c in 0..p {
+            for r in c..p {
+                let want = scale * reference.jtj[c * p + r];
+                worst = worst.max((ws.jtj[c * p + r] - want).abs());
+                largest = largest.max(want.abs());
+            }
+        }
+        assert!(worst <= 1e-10 * largest, "{worst} vs {largest}");
+        // The gradient is the full set's, not the subset's.
+        let mut full = vec![0.0; p];
+        sse_grad(shape, net.params(), &data, Rows::All, 50, par(1), &mut full);
+        for (g, f) in ws.grad.iter().zip(&full) {
+            assert!((g - f).abs() <= 1e-10 * f.abs().max(1.0));
+        }
+    }
+
+    #[test]
+    fn subsets_are_seeded_per_epoch() {
+        let a = curvature_rows(1000, 100, 7, 3).unwrap();
+        assert_eq!(a, curvature_rows(1000, 100, 7, 3).unwrap());
+        assert_ne!(a, curvature_rows(1000, 100, 7, 4).unwrap());
+        assert_ne!(a, curvature_rows(1000, 100, 8, 3).unwrap());
+        assert_eq!(curvature_rows(1000, 1000, 7, 3), None);
+        assert_eq!(curvature_rows(1000, 5000, 7, 3), None);
+    }
+
+    #[test]
+    fn the_dual_step_is_the_primal_step() {
+        // 30 signals × 3 outputs = 90 Jacobian rows < P = 8·13 + 3·9 = 131 parameters.
+        let (shape, data, net) = setup(200, 12, 8, 3);
+        let ctx = ctx(shape, &data, 64);
+        let rows = curvature_rows(data.n_samples(), 30, 1, 0).unwrap();
+        assert!(uses_dual(shape, rows.len()));
+        let state = LmState {
+            mu: 1e-2,
+            f32_rounding: None,
+        };
+        let params = LmParams {
+            weight_decay: 1e-3,
+            curvature_samples: Some(30),
+            ..LmParams::default()
+        };
+        let mut dual = Lm::new(params.clone());
+        dual.build(&ctx, net.params(), &state, Some(&rows));
+        let b: Vec<f64> = dual
+            .grad
+            .iter()
+            .zip(net.params())
+            .map(|(g, w)| -(g + 1e-3 * w))
+            .collect();
+        dual.rhs.clone_from(&b);
+        let ws = dual.dual.as_mut().unwrap();
+        dual.jb.resize(ws.dim(), 0.0);
+        ws.jvp(&b, &mut dual.jb, ctx.par);
+        // The same subset through the primal JᵀJ.
+        let mut primal = Lm::new(params);
+        let mut jtj = JtjWorkspace::new(shape, JtjForm::Structured, 64);
+        build_curvature(
+            &mut jtj,
+            JtjForm::Structured,
+            net.params(),
+            &ctx,
+            Some(&rows),
+        );
+        primal.primal = Some(jtj);
+        primal.rhs = b;
+        for mu in [1e-3, 1e-1, 10.0] {
+            assert!(dual.solve(&ctx, net.params(), mu, true));
+            assert!(primal.solve(&ctx, net.params(), mu, false));
+            let norm = primal.trial.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let diff = dual
+                .trial
+                .iter()
+                .zip(&primal.trial)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt();
+            assert!(
+                diff <= 1e-8 * norm,
+                "mu {mu}: |dual − primal| = {diff}, |step| = {norm}"
+            );
+        }
+    }
+
+    #[test]
+    fn adaptive_precision_uses_f32_only_where_mu_swamps_its_rounding() {
+        let rounding = 0.05;
+        let f32_from = F32_SAFETY * rounding;
+        let form = |mu, r| epoch_form(JtjForm::Adaptive, mu, r);
+        assert_eq!(form(f32_from, Some(rounding)), JtjForm::StructuredMixed);
+        assert_eq!(form(10.0, Some(rounding)), JtjForm::StructuredMixed);
+        assert_eq!(form(0.99 * f32_from, Some(rounding)), JtjForm::Structured);
+        assert_eq!(form(1e-3, Some(rounding)), JtjForm::Structured);
+        // The first epoch has no JᵀJ to judge by: all f64.
+        assert_eq!(form(1e6, None), JtjForm::Structured);
+        // Fixed forms are not adapted.
+        for fixed in [
+            JtjForm::Structured,
+            JtjForm::StructuredMixed,
+            JtjForm::Textbook,
+        ] {
+            assert_eq!(epoch_form(fixed, 1e-9, Some(rounding)), fixed);
+            assert_eq!(epoch_form(fixed, 1e9, Some(rounding)), fixed);
+        }
     }
 }

@@ -23,12 +23,12 @@ use serde::{Deserialize, Serialize};
 pub use adam::{Adam, AdamState};
 pub use config::{AdamParams, LbfgsParams, LmParams, LrSchedule, Method, TrainConfig};
 pub use lbfgs::{Lbfgs, LbfgsState};
-pub use lm::{Lm, LmState};
+pub use lm::{F32_SAFETY, Lm, LmState, curvature_rows, epoch_form};
 
 use crate::data::{Dataset, hex, split};
 use crate::error::{NnError, Result, io_err, json_err};
 use crate::kernels::{mse, par};
-use crate::model::{Model, ModelMeta, TrainingInfo};
+use crate::model::{Model, ModelMeta, SubsetStream, TrainingInfo};
 use crate::network::{Network, Shape};
 use crate::scaler::MinMaxScaler;
 
@@ -66,6 +66,10 @@ pub struct EpochOutcome {
     pub mu: Option<f64>,
     /// Achieved GFLOP/s of the JᵀJ kernel (LM).
     pub jtj_gflops: Option<f64>,
+    /// Whether JᵀJ's big block was accumulated in f32 (LM).
+    pub jtj_f32: Option<bool>,
+    /// Training signals JᵀJ was built from (LM; all of them without sub-sampling).
+    pub curvature_samples: Option<usize>,
     /// Learning rate used (Adam) or accepted step length (L-BFGS).
     pub step: Option<f64>,
     /// A trainer-specific stopping rule that fired.
@@ -127,6 +131,13 @@ pub struct EpochRecord {
     pub elapsed_s: f64,
     /// Achieved GFLOP/s of the JᵀJ kernel (LM).
     pub jtj_gflops: Option<f64>,
+    /// Whether JᵀJ's big block was accumulated in f32 (LM).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jtj_f32: Option<bool>,
+    /// Training signals JᵀJ was built from (LM); with sub-sampling, drawn from ChaCha8 stream
+    /// `STREAM_CURVATURE_BASE + epoch − 1` of the run's seed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curvature_samples: Option<usize>,
     /// Learning rate (Adam) or step length (L-BFGS).
     pub step: Option<f64>,
     /// Consecutive validation failures after this epoch.
@@ -454,6 +465,8 @@ pub fn run_loop<T: Trainer>(
             seconds: t0.elapsed().as_secs_f64(),
             elapsed_s: elapsed,
             jtj_gflops: out.jtj_gflops,
+            jtj_f32: out.jtj_f32,
+            curvature_samples: out.curvature_samples,
             step: out.step,
             val_fail,
             best: is_best,
@@ -584,6 +597,19 @@ pub fn train(
         training: Some(TrainingInfo {
             config: config.clone(),
             summary: out.summary.clone(),
+            curvature_subsets: match &config.method {
+                Method::Lm(lm) => lm
+                    .curvature_samples
+                    .filter(|&m| m < train_set.n_samples())
+                    .map(|samples| SubsetStream {
+                        rng: "ChaCha8".into(),
+                        seed: config.seed,
+                        first_stream: crate::STREAM_CURVATURE_BASE,
+                        samples,
+                        of_rows: train_set.n_samples(),
+                    }),
+                _ => None,
+            },
         }),
     };
     Ok(TrainOutput {

@@ -21,19 +21,35 @@ pub enum Bench {
         #[arg(long, default_value_t = 400)]
         batch: usize,
     },
-    /// One Levenberg–Marquardt epoch on the simple case's shape (6,125 × 100 → 5, N = 80) with the
-    /// structured and the textbook JᵀJ in the same run.
+    /// One Levenberg–Marquardt epoch: on the simple case's shape (6,125 × 100 → 5, N = 80) with
+    /// the structured and the textbook JᵀJ in the same run, or with `--case complete` one
+    /// sub-sampled epoch on the complete case's (790,625 × 100 → 8, N = 90; synthetic data).
     Lm {
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
-        /// Hidden neurons.
-        #[arg(long, default_value_t = 80)]
-        hidden: usize,
-        /// Skip the (slow) textbook epoch.
+        /// Which case's shape.
+        #[arg(long, value_enum, default_value = "simple")]
+        case: BenchCase,
+        /// Hidden neurons [default: 80 simple, 90 complete].
+        #[arg(long)]
+        hidden: Option<usize>,
+        /// Skip the (slow) textbook epoch (simple case).
         #[arg(long)]
         no_textbook: bool,
+        /// Complete case: signals of the sub-sampled JᵀJ.
+        #[arg(long, default_value_t = ema_nn::bench::COMPLETE_CURVATURE_SAMPLES)]
+        curvature_samples: usize,
     },
+}
+
+/// The shapes `bench lm` measures.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BenchCase {
+    /// 6,125 × 100 → 5.
+    Simple,
+    /// 790,625 × 100 → 8.
+    Complete,
 }
 
 /// What `bench sim` measured.
@@ -63,9 +79,18 @@ pub fn run(bench: Bench) -> Result<()> {
         Bench::Sim { json, batch } => sim(json, batch),
         Bench::Lm {
             json,
+            case: BenchCase::Simple,
             hidden,
             no_textbook,
-        } => lm(json, hidden, !no_textbook),
+            ..
+        } => lm(json, hidden.unwrap_or(80), !no_textbook),
+        Bench::Lm {
+            json,
+            case: BenchCase::Complete,
+            hidden,
+            curvature_samples,
+            ..
+        } => lm_complete(json, hidden.unwrap_or(90), curvature_samples),
     }
 }
 
@@ -201,6 +226,51 @@ fn lm(json: bool, hidden: usize, textbook: bool) -> Result<()> {
                 "  textbook: {t:.2} s/epoch ({g:.1} GFLOP/s); structured epoch {x:.1}x faster, JtJ kernel {kernel:.1}x faster"
             );
         }
+    }
+    Ok(())
+}
+
+fn lm_complete(json: bool, hidden: usize, curvature_samples: usize) -> Result<()> {
+    let config = ema_nn::bench::CompleteBenchConfig {
+        hidden,
+        curvature_samples,
+        ..ema_nn::bench::CompleteBenchConfig::default()
+    };
+    if !json {
+        eprintln!(
+            "one sub-sampled LM epoch: {} synthetic signals x {} inputs -> {} outputs, N = {hidden}, \
+             JtJ from {curvature_samples} signals ...",
+            config.n_samples, config.n_inputs, config.n_outputs
+        );
+    }
+    let report = ema_nn::bench::complete_epoch_bench(&config)?;
+    let mut value = serde_json::to_value(&report)?;
+    value["benchmark"] = "lm-complete".into();
+    value["cpu"] = cpu_model().into();
+    value["code_version"] = CODE_VERSION.into();
+    if json {
+        println!("{value}");
+    } else {
+        println!(
+            "LM epoch on {} ({} threads), P = {} parameters",
+            cpu_model(),
+            report.threads,
+            report.n_params
+        );
+        println!(
+            "  sub-sampled epoch: {:.1} s (curvature from {} signals + gradient on all: {:.1} s, \
+             JtJ {:.0} GFLOP/s in {}, {} solves)",
+            report.subsampled_epoch_s,
+            report.curvature_samples,
+            report.curvature_build_s,
+            report.jtj_gflops,
+            if report.jtj_f32 { "f32" } else { "f64" },
+            report.trials
+        );
+        println!(
+            "  one gradient pass over all {} signals: {:.2} s; peak memory {:.0} MB",
+            config.n_samples, report.gradient_pass_s, report.peak_rss_mb
+        );
     }
     Ok(())
 }

@@ -37,6 +37,19 @@ pub enum JtjArg {
     Structured,
     /// The big block by an f32 SYRK summed into f64 (about 1.6× faster per N = 80 epoch).
     StructuredMixed,
+    /// f32 while the damping mu swamps its rounding, f64 below (never stalls).
+    Adaptive,
+}
+
+impl JtjArg {
+    /// The library's form.
+    pub fn form(self) -> JtjForm {
+        match self {
+            JtjArg::Structured => JtjForm::Structured,
+            JtjArg::StructuredMixed => JtjForm::StructuredMixed,
+            JtjArg::Adaptive => JtjForm::Adaptive,
+        }
+    }
 }
 
 /// Arguments of `emaprog train`.
@@ -75,6 +88,10 @@ pub struct Args {
     /// LM only: how JᵀJ is accumulated.
     #[arg(long, value_enum, default_value = "structured")]
     jtj: JtjArg,
+    /// LM only: build JᵀJ each epoch from this many randomly drawn training signals (the
+    /// gradient and the step's acceptance still use all) [default: all, plain trainlm].
+    #[arg(long, value_name = "M")]
+    curvature_samples: Option<usize>,
     /// Continue an interrupted run from its checkpoint.
     #[arg(long)]
     resume: bool,
@@ -84,6 +101,9 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     if args.hidden == 0 {
         bail!("--hidden must be at least 1");
+    }
+    if args.curvature_samples == Some(0) {
+        bail!("--curvature-samples must be at least 1 signal (leave it out for all of them)");
     }
     let defaults = TrainConfig::default();
     let config = TrainConfig {
@@ -96,10 +116,8 @@ pub fn run(args: Args) -> Result<()> {
         method: match args.method.method() {
             Method::Lm(lm) => Method::Lm(LmParams {
                 weight_decay: args.weight_decay,
-                jtj: match args.jtj {
-                    JtjArg::Structured => JtjForm::Structured,
-                    JtjArg::StructuredMixed => JtjForm::StructuredMixed,
-                },
+                jtj: args.jtj.form(),
+                curvature_samples: args.curvature_samples,
                 ..lm
             }),
             other if args.weight_decay != 0.0 => bail!(
@@ -109,6 +127,10 @@ pub fn run(args: Args) -> Result<()> {
             other if !matches!(args.jtj, JtjArg::Structured) => {
                 bail!("--jtj applies to --method lm only, not {}", other.name())
             }
+            other if args.curvature_samples.is_some() => bail!(
+                "--curvature-samples applies to --method lm only, not {}",
+                other.name()
+            ),
             other => other,
         },
         ..defaults
@@ -171,14 +193,19 @@ impl EpochDisplay {
     /// Shows one epoch; never stops the run.
     pub fn update(&mut self, r: &EpochRecord) -> ControlFlow<()> {
         let message = format!(
-            "train {:.3e} val {} mu {} |g| {:.2e} {:.2} s/epoch{}",
+            "train {:.3e} val {} mu {} |g| {:.2e} {:.2} s/epoch{}{}",
             r.train_mse,
             r.val_mse.map_or("-".into(), |v| format!("{v:.3e}")),
             r.mu.map_or("-".into(), |m| format!("{m:.0e}")),
             r.grad_norm,
             r.seconds,
             r.jtj_gflops
-                .map_or(String::new(), |g| format!(" JtJ {g:.0} GFLOP/s"))
+                .map_or(String::new(), |g| format!(" JtJ {g:.0} GFLOP/s")),
+            match r.jtj_f32 {
+                Some(true) => " f32",
+                Some(false) => " f64",
+                None => "",
+            }
         );
         if let Some(bar) = &self.bar {
             bar.set_position(r.epoch as u64);
