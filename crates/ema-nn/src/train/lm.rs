@@ -209,9 +209,9 @@ impl Lm {
         }
     }
 
-    /// Solves the damped system for `mu` into `self.trial` (the step δ). `false` when the
-    /// factorisation failed (the matrix is not positive definite at this damping).
-    fn solve(&mut self, ctx: &EpochContext<'_>, params: &[f64], mu: f64, dual: bool) -> bool {
+    /// Factorises the damped system for `mu` (the epoch's JᵀJ or Gram matrix + shift·I) into
+    /// `self.work`. `false` when the matrix is not positive definite at this damping.
+    fn factorize(&mut self, ctx: &EpochContext<'_>, mu: f64, dual: bool) -> bool {
         let s = ctx.shape;
         let nu = mu + self.params.weight_decay;
         let (dim, source, shift) = if dual {
@@ -233,54 +233,79 @@ impl Lm {
                 w[c..].copy_from_slice(&j[c..]);
                 w[c] += shift;
             });
-        let stack = match &mut self.stack {
-            Some((d, buf)) if *d == dim => buf,
-            slot => {
-                let scratch =
-                    llt::factor::cholesky_in_place_scratch::<f64>(dim, ctx.par, Default::default())
-                        .or(llt::solve::solve_in_place_scratch::<f64>(dim, 1, ctx.par));
-                &mut slot.insert((dim, MemBuffer::new(scratch))).1
-            }
-        };
+        let stack = scratch(&mut self.stack, ctx, dim);
         let a = MatMut::from_column_major_slice_mut(&mut self.work, dim, dim);
-        if llt::factor::cholesky_in_place(
+        llt::factor::cholesky_in_place(
             a,
             Default::default(),
             ctx.par,
             MemStack::new(stack),
             Default::default(),
         )
-        .is_err()
-        {
-            return false;
-        }
-        let factor = MatRef::from_column_major_slice(&self.work, dim, dim);
-        if dual {
+        .is_ok()
+    }
+
+    /// The step δ for the right-hand side `self.rhs` from the factor in `self.work` (made at
+    /// damping `mu` from the curvature built at `params`), into `self.trial`.
+    fn apply_factor(&mut self, ctx: &EpochContext<'_>, params: &[f64], mu: f64, dual: bool) {
+        let s = ctx.shape;
+        let nu = mu + self.params.weight_decay;
+        let dim = if dual {
+            let ws = self.dual.as_mut().expect("built");
             // δ = (b − Jᵀu) / ν with (G + (ν/f)·I)·u = J·b.
-            let ws = self.dual.as_mut().expect("built this epoch");
+            self.jb.resize(ws.dim(), 0.0);
+            ws.jvp(&self.rhs, &mut self.jb, ctx.par);
             self.trial.clone_from(&self.jb);
-            llt::solve::solve_in_place(
-                factor,
-                MatMut::from_column_major_slice_mut(&mut self.trial, dim, 1),
-                ctx.par,
-                MemStack::new(stack),
-            );
+            ws.dim()
+        } else {
+            self.trial.clone_from(&self.rhs);
+            s.n_params()
+        };
+        llt::solve::solve_in_place(
+            MatRef::from_column_major_slice(&self.work, dim, dim),
+            MatMut::from_column_major_slice_mut(&mut self.trial, dim, 1),
+            ctx.par,
+            MemStack::new(scratch(&mut self.stack, ctx, dim)),
+        );
+        if dual {
+            let ws = self.dual.as_mut().expect("built");
             self.back.resize(s.n_params(), 0.0);
             ws.vjp(params, &self.trial, &mut self.back, ctx.par);
             self.trial.clear();
             self.trial
                 .extend(self.rhs.iter().zip(&self.back).map(|(b, jt)| (b - jt) / nu));
-        } else {
-            self.trial.clone_from(&self.rhs);
-            llt::solve::solve_in_place(
-                factor,
-                MatMut::from_column_major_slice_mut(&mut self.trial, dim, 1),
-                ctx.par,
-                MemStack::new(stack),
-            );
         }
-        true
     }
+
+    /// `self.rhs = −(Jᵀe + λ·w)` from `self.grad`.
+    fn set_rhs(&mut self, params: &[f64]) {
+        let decay = self.params.weight_decay;
+        self.rhs.clear();
+        self.rhs
+            .extend(self.grad.iter().zip(params).map(|(g, w)| -(g + decay * w)));
+    }
+}
+
+/// Factorisation and solve scratch for a system of size `dim`, kept between epochs.
+fn scratch<'a>(
+    slot: &'a mut Option<(usize, MemBuffer)>,
+    ctx: &EpochContext<'_>,
+    dim: usize,
+) -> &'a mut MemBuffer {
+    if slot.as_ref().is_none_or(|(d, _)| *d != dim) {
+        let req = llt::factor::cholesky_in_place_scratch::<f64>(dim, ctx.par, Default::default())
+            .or(llt::solve::solve_in_place_scratch::<f64>(dim, 1, ctx.par));
+        *slot = Some((dim, MemBuffer::new(req)));
+    }
+    &mut slot.as_mut().expect("just made").1
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn sq_norm(a: &[f64]) -> f64 {
+    dot(a, a)
 }
 
 /// Whether a subset of `m` signals is solved in the dual form: when its Jacobian has fewer rows
@@ -329,7 +354,7 @@ impl Trainer for Lm {
         let decay = self.params.weight_decay;
         let penalty = |w: &[f64]| decay * w.iter().map(|x| x * x).sum::<f64>() / m;
         let objective = perf + penalty(params);
-        let gnorm = 2.0 * self.grad.iter().map(|g| g * g).sum::<f64>().sqrt() / m;
+        let gnorm = 2.0 * sq_norm(&self.grad).sqrt() / m;
         let mut out = EpochOutcome {
             stepped: false,
             train_mse: perf,
@@ -346,25 +371,15 @@ impl Trainer for Lm {
             out.stop = Some(StopReason::MinGrad);
             return Ok(out);
         }
-        // The right-hand side −(Jᵀe + λ·w), and for the dual form J·b, once per epoch.
-        self.rhs.clear();
-        self.rhs.extend(
-            self.grad
-                .iter()
-                .zip(params.iter())
-                .map(|(g, w)| -(g + decay * w)),
-        );
-        if dual {
-            let ws = self.dual.as_mut().expect("built this epoch");
-            self.jb.resize(ws.dim(), 0.0);
-            ws.jvp(&self.rhs, &mut self.jb, ctx.par);
-        }
+        self.set_rhs(params);
         while state.mu <= self.params.mu_max {
             self.last_trials += 1;
-            if !self.solve(ctx, params, state.mu, dual) {
+            let mu = state.mu;
+            if !self.factorize(ctx, mu, dual) {
                 state.mu *= self.params.mu_inc;
                 continue;
             }
+            self.apply_factor(ctx, params, mu, dual);
             for (t, x) in self.trial.iter_mut().zip(params.iter()) {
                 *t += x;
             }

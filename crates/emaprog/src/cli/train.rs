@@ -85,8 +85,9 @@ pub struct Args {
     /// LM only: L2 penalty λ on the weights (minimises SSE + λ‖w‖²); 0 is plain trainlm.
     #[arg(long, default_value_t = 0.0)]
     weight_decay: f64,
-    /// LM only: how JᵀJ is accumulated.
-    #[arg(long, value_enum, default_value = "structured")]
+    /// LM only: how JᵀJ is accumulated (adaptive: f32 only where the damping swamps its
+    /// rounding, so it never stalls; structured: all f64).
+    #[arg(long, value_enum, default_value = "adaptive")]
     jtj: JtjArg,
     /// LM only: build JᵀJ each epoch from this many randomly drawn training signals (the
     /// gradient and the step's acceptance still use all) [default: all, plain trainlm].
@@ -127,10 +128,14 @@ pub fn run(args: Args) -> Result<()> {
             other if !matches!(args.jtj, JtjArg::Structured) => {
                 bail!("--jtj applies to --method lm only, not {}", other.name())
             }
-            other if args.curvature_samples.is_some() => bail!(
+            other
+                if args.curvature_samples.is_some() =>
+            {
+                bail!(
                 "--curvature-samples applies to --method lm only, not {}",
                 other.name()
-            ),
+            )
+            }
             other => other,
         },
         ..defaults
