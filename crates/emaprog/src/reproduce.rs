@@ -981,8 +981,24 @@ mod tests {
         assert_eq!(mixed, [true, true, true, false, true]);
         let keys: Vec<String> = plans.iter().map(|n| n.database.key()).collect();
         assert_eq!(keys, ["point", "point", "point", "window", "point-topup"]);
+        assert!(plans.iter().all(|n| n.curvature_samples.is_none()));
         let topped = plans[4].database.design(&c.design().unwrap()).unwrap();
         assert_eq!(topped.len(), 6_125 + 16_384);
+    }
+
+    #[test]
+    fn curvature_samples_is_a_count_or_all_and_sections_inherit_it() {
+        let text = DEFAULT_CONFIG
+            .replace("[window]\n", "[window]\ncurvature_samples = \"all\"\n")
+            .replace("jtj = \"structured_mixed\"", "curvature_samples = 2048");
+        let c = ReproduceConfig::from_toml(&text, "t").unwrap();
+        let m: Vec<Option<usize>> = c.networks().iter().map(|n| n.curvature_samples).collect();
+        assert_eq!(m, [Some(2048), Some(2048), Some(2048), None, Some(2048)]);
+        let Method::Lm(lm) = c.train_config(&c.networks()[0]).method else {
+            panic!("lm")
+        };
+        assert_eq!(lm.curvature_samples, Some(2048));
+        assert!(trainer_words(&c.train_config(&c.networks()[0])).contains("2048 random signals"));
     }
 
     /// The error that `toml` is refused with.
@@ -1014,6 +1030,14 @@ mod tests {
         assert!(refusal(&bad).contains("jtj applies to method = \"lm\" only"));
         let bad = DEFAULT_CONFIG.replace("max_epochs = 25", "max_epochs = 0");
         assert!(refusal(&bad).contains("topup.max_epochs"));
+        let bad = DEFAULT_CONFIG.replace("[topup]\n", "[topup]\ncurvature_samples = 0\n");
+        assert!(refusal(&bad).contains("topup.curvature_samples = 0"));
+        let bad = DEFAULT_CONFIG
+            .replace("method = \"lm\"", "method = \"adam\"")
+            .replace("weight_decay = 3e-3", "weight_decay = 0.0")
+            .replace("jtj = \"structured_mixed\"", "curvature_samples = 512")
+            .replace("jtj = \"structured\"", "");
+        assert!(refusal(&bad).contains("training.curvature_samples applies to method"));
         let bad = DEFAULT_CONFIG.replace("tests = 100", "tests = 100\ntypo = 1");
         assert!(refusal(&bad).contains("typo"));
     }

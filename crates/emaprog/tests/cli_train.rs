@@ -31,6 +31,16 @@ fn lm_options_are_refused_for_other_methods() {
     );
     let err = refusal(&["--method", "lbfgs", "--jtj", "structured-mixed"]);
     assert!(err.contains("--jtj applies to --method lm only"), "{err}");
+    let err = refusal(&["--method", "adam", "--curvature-samples", "100"]);
+    assert!(
+        err.contains("--curvature-samples applies to --method lm only"),
+        "{err}"
+    );
+    let err = refusal(&["--curvature-samples", "0"]);
+    assert!(
+        err.contains("--curvature-samples must be at least 1"),
+        "{err}"
+    );
 }
 
 #[test]

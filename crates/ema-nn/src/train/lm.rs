@@ -524,9 +524,6 @@ mod tests {
             .map(|(g, w)| -(g + 1e-3 * w))
             .collect();
         dual.rhs.clone_from(&b);
-        let ws = dual.dual.as_mut().unwrap();
-        dual.jb.resize(ws.dim(), 0.0);
-        ws.jvp(&b, &mut dual.jb, ctx.par);
         // The same subset through the primal JᵀJ.
         let mut primal = Lm::new(params);
         let mut jtj = JtjWorkspace::new(shape, JtjForm::Structured, 64);
@@ -540,8 +537,10 @@ mod tests {
         primal.primal = Some(jtj);
         primal.rhs = b;
         for mu in [1e-3, 1e-1, 10.0] {
-            assert!(dual.solve(&ctx, net.params(), mu, true));
-            assert!(primal.solve(&ctx, net.params(), mu, false));
+            assert!(dual.factorize(&ctx, mu, true));
+            dual.apply_factor(&ctx, net.params(), mu, true);
+            assert!(primal.factorize(&ctx, mu, false));
+            primal.apply_factor(&ctx, net.params(), mu, false);
             let norm = primal.trial.iter().map(|x| x * x).sum::<f64>().sqrt();
             let diff = dual
                 .trial

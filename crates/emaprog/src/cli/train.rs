@@ -86,9 +86,9 @@ pub struct Args {
     #[arg(long, default_value_t = 0.0)]
     weight_decay: f64,
     /// LM only: how JᵀJ is accumulated (adaptive: f32 only where the damping swamps its
-    /// rounding, so it never stalls; structured: all f64).
-    #[arg(long, value_enum, default_value = "adaptive")]
-    jtj: JtjArg,
+    /// rounding, so it never stalls; structured: all f64) [default: adaptive].
+    #[arg(long, value_enum)]
+    jtj: Option<JtjArg>,
     /// LM only: build JᵀJ each epoch from this many randomly drawn training signals (the
     /// gradient and the step's acceptance still use all) [default: all, plain trainlm].
     #[arg(long, value_name = "M")]
@@ -117,7 +117,7 @@ pub fn run(args: Args) -> Result<()> {
         method: match args.method.method() {
             Method::Lm(lm) => Method::Lm(LmParams {
                 weight_decay: args.weight_decay,
-                jtj: args.jtj.form(),
+                jtj: args.jtj.unwrap_or(JtjArg::Adaptive).form(),
                 curvature_samples: args.curvature_samples,
                 ..lm
             }),
@@ -125,16 +125,14 @@ pub fn run(args: Args) -> Result<()> {
                 "--weight-decay applies to --method lm only, not {}",
                 other.name()
             ),
-            other if !matches!(args.jtj, JtjArg::Structured) => {
+            other if args.jtj.is_some() => {
                 bail!("--jtj applies to --method lm only, not {}", other.name())
             }
-            other
-                if args.curvature_samples.is_some() =>
-            {
+            other if args.curvature_samples.is_some() => {
                 bail!(
-                "--curvature-samples applies to --method lm only, not {}",
-                other.name()
-            )
+                    "--curvature-samples applies to --method lm only, not {}",
+                    other.name()
+                )
             }
             other => other,
         },
