@@ -115,33 +115,67 @@ pub fn synthetic_dataset(
     Dataset::new(x, t, n_inputs, n_outputs)
 }
 
+/// A benchmark's synthetic data, initial network and parallelism.
+struct Problem {
+    shape: Shape,
+    data: Dataset,
+    init: Network,
+    par: faer::Par,
+    chunk: usize,
+    seed: u64,
+}
+
+impl Problem {
+    /// `[samples, inputs, outputs, hidden]`, checked.
+    fn new(sizes: [usize; 4], chunk: usize, threads: usize, seed: u64) -> Result<Self> {
+        let [n_samples, n_inputs, n_outputs, hidden] = sizes;
+        if n_samples == 0 {
+            return Err(invalid("n_samples", n_samples, "at least 1"));
+        }
+        if chunk == 0 {
+            return Err(invalid("chunk_size", chunk, "at least 1"));
+        }
+        let shape = Shape::new(n_inputs, hidden, n_outputs)?;
+        Ok(Self {
+            shape,
+            data: synthetic_dataset(n_samples, n_inputs, n_outputs, seed)?,
+            init: Network::nguyen_widrow(shape, seed)?,
+            par: par(threads),
+            chunk,
+            seed,
+        })
+    }
+
+    /// The context of a first epoch on all of the data.
+    fn context(&self) -> EpochContext<'_> {
+        EpochContext {
+            shape: self.shape,
+            train: &self.data,
+            epoch: 0,
+            max_epochs: 1,
+            seed: self.seed,
+            par: self.par,
+            chunk: self.chunk,
+        }
+    }
+}
+
 /// Times one LM epoch on synthetic data with the structured and (optionally) the textbook JᵀJ,
 /// from the same initial weights.
 pub fn lm_epoch_bench(config: &BenchConfig) -> Result<BenchReport> {
-    if config.n_samples == 0 {
-        return Err(invalid("n_samples", config.n_samples, "at least 1"));
-    }
-    if config.chunk_size == 0 {
-        return Err(invalid("chunk_size", config.chunk_size, "at least 1"));
-    }
-    let shape = Shape::new(config.n_inputs, config.hidden, config.n_outputs)?;
-    let data = synthetic_dataset(
-        config.n_samples,
-        config.n_inputs,
-        config.n_outputs,
+    let problem = Problem::new(
+        [
+            config.n_samples,
+            config.n_inputs,
+            config.n_outputs,
+            config.hidden,
+        ],
+        config.chunk_size,
+        config.threads,
         config.seed,
     )?;
-    let init = Network::nguyen_widrow(shape, config.seed)?;
-    let par = par(config.threads);
-    let ctx = EpochContext {
-        shape,
-        train: &data,
-        epoch: 0,
-        max_epochs: 1,
-        seed: config.seed,
-        par,
-        chunk: config.chunk_size,
-    };
+    let (shape, init, par) = (problem.shape, &problem.init, problem.par);
+    let ctx = problem.context();
     let run = |form: JtjForm| -> Result<(f64, f64, f64, usize, Vec<f64>)> {
         let mut lm = Lm::new(LmParams {
             jtj: form,
@@ -292,9 +326,6 @@ pub fn peak_rss_mb() -> f64 {
 /// Times one sub-sampled LM epoch and one full gradient pass on synthetic data of the complete
 /// case's shape.
 pub fn complete_epoch_bench(config: &CompleteBenchConfig) -> Result<CompleteBenchReport> {
-    if config.n_samples == 0 {
-        return Err(invalid("n_samples", config.n_samples, "at least 1"));
-    }
     if config.curvature_samples == 0 {
         return Err(invalid(
             "curvature_samples",
@@ -302,33 +333,25 @@ pub fn complete_epoch_bench(config: &CompleteBenchConfig) -> Result<CompleteBenc
             "at least 1",
         ));
     }
-    if config.chunk_size == 0 {
-        return Err(invalid("chunk_size", config.chunk_size, "at least 1"));
-    }
-    let shape = Shape::new(config.n_inputs, config.hidden, config.n_outputs)?;
-    let data = synthetic_dataset(
-        config.n_samples,
-        config.n_inputs,
-        config.n_outputs,
+    let problem = Problem::new(
+        [
+            config.n_samples,
+            config.n_inputs,
+            config.n_outputs,
+            config.hidden,
+        ],
+        config.chunk_size,
+        config.threads,
         config.seed,
     )?;
-    let init = Network::nguyen_widrow(shape, config.seed)?;
-    let par = par(config.threads);
-    let ctx = EpochContext {
-        shape,
-        train: &data,
-        epoch: 0,
-        max_epochs: 1,
-        seed: config.seed,
-        par,
-        chunk: config.chunk_size,
-    };
+    let (shape, init, par, data) = (problem.shape, &problem.init, problem.par, &problem.data);
+    let ctx = problem.context();
     let mut grad = vec![0.0; shape.n_params()];
     let t0 = Instant::now();
     sse_grad(
         shape,
         init.params(),
-        &data,
+        data,
         Rows::All,
         config.chunk_size,
         par,
