@@ -18,8 +18,8 @@ use crate::gram::GramWorkspace;
 use crate::kernels::{JtjForm, JtjStats, JtjWorkspace, Rows, mse, sse_grad};
 use crate::train::config::LmParams;
 
-/// LM's checkpointed state: the damping, and the scale of JᵀJ that the adaptive precision rule
-/// reads (JᵀJ itself is rebuilt from the parameters each epoch).
+/// LM's checkpointed state: the damping, and the rounding estimate the adaptive precision rule
+/// reads (JᵀJ itself is rebuilt from the parameters each epoch, its subset from the epoch).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LmState {
     /// Current damping mu.
