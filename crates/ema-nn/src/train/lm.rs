@@ -187,8 +187,8 @@ impl Lm {
                     sse,
                     flops,
                     seconds: t0.elapsed().as_secs_f64(),
-                    // The dual form is all f64; the adaptive rule keeps its last estimate.
-                    f32_rounding: state.f32_rounding.unwrap_or(f64::INFINITY),
+                    // All f64, no JᵀJ to estimate: the adaptive rule keeps its last estimate.
+                    f32_rounding: 0.0,
                 };
                 (stats, JtjForm::Structured)
             }
@@ -251,12 +251,9 @@ impl Lm {
         let s = ctx.shape;
         let nu = mu + self.params.weight_decay;
         let dim = if dual {
-            let ws = self.dual.as_mut().expect("built");
             // δ = (b − Jᵀu) / ν with (G + (ν/f)·I)·u = J·b.
-            self.jb.resize(ws.dim(), 0.0);
-            ws.jvp(&self.rhs, &mut self.jb, ctx.par);
             self.trial.clone_from(&self.jb);
-            ws.dim()
+            self.jb.len()
         } else {
             self.trial.clone_from(&self.rhs);
             s.n_params()
@@ -277,12 +274,18 @@ impl Lm {
         }
     }
 
-    /// `self.rhs = −(Jᵀe + λ·w)` from `self.grad`.
-    fn set_rhs(&mut self, params: &[f64]) {
+    /// The epoch's right-hand side `self.rhs = −(Jᵀe + λ·w)` from `self.grad`, and for the
+    /// dual form `self.jb = J·b` (both independent of mu).
+    fn set_rhs(&mut self, ctx: &EpochContext<'_>, params: &[f64], dual: bool) {
         let decay = self.params.weight_decay;
         self.rhs.clear();
         self.rhs
             .extend(self.grad.iter().zip(params).map(|(g, w)| -(g + decay * w)));
+        if dual {
+            let ws = self.dual.as_mut().expect("built this epoch");
+            self.jb.resize(ws.dim(), 0.0);
+            ws.jvp(&self.rhs, &mut self.jb, ctx.par);
+        }
     }
 }
 
@@ -300,12 +303,8 @@ fn scratch<'a>(
     &mut slot.as_mut().expect("just made").1
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
 fn sq_norm(a: &[f64]) -> f64 {
-    dot(a, a)
+    a.iter().map(|x| x * x).sum()
 }
 
 /// Whether a subset of `m` signals is solved in the dual form: when its Jacobian has fewer rows
@@ -345,7 +344,7 @@ impl Trainer for Lm {
         self.last_jtj = Some(stats);
         self.last_form = Some(form);
         self.last_dual = dual;
-        if stats.f32_rounding.is_finite() {
+        if !dual {
             state.f32_rounding = Some(stats.f32_rounding);
         }
         let m = (n * s.n_out) as f64;
@@ -371,7 +370,7 @@ impl Trainer for Lm {
             out.stop = Some(StopReason::MinGrad);
             return Ok(out);
         }
-        self.set_rhs(params);
+        self.set_rhs(ctx, params, dual);
         while state.mu <= self.params.mu_max {
             self.last_trials += 1;
             let mu = state.mu;
@@ -523,7 +522,8 @@ mod tests {
             .zip(net.params())
             .map(|(g, w)| -(g + 1e-3 * w))
             .collect();
-        dual.rhs.clone_from(&b);
+        dual.set_rhs(&ctx, net.params(), true);
+        assert_eq!(bits(&dual.rhs), bits(&b));
         // The same subset through the primal JᵀJ.
         let mut primal = Lm::new(params);
         let mut jtj = JtjWorkspace::new(shape, JtjForm::Structured, 64);
