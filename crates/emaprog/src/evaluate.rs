@@ -4,7 +4,7 @@
 //! a refined network — goes through the same code.
 
 use crate::doe::{Design, Part};
-use crate::stats::{ErrorStats, Spread, per_output_stats};
+use crate::stats::{ErrorStats, PHASE_INDEX, Spread, fault_error, per_output_stats};
 use ema_sim::{FaultVector, FineTrace, K_NAMES, Simulator, add_measurement_noise, rms};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -174,6 +174,37 @@ pub struct Evaluation {
     pub resimulation: Resimulation,
     /// Latency of one estimate on one thread, µs.
     pub latency_us: Spread,
+    /// How well the phase k7 is read, by eccentricity modulus k6: when both are estimated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phase: Option<PhaseReading>,
+}
+
+/// The modulus above which the phase k7 is reported separately.
+pub const PHASE_MODULUS_THRESHOLD: f64 = 0.5;
+
+/// The phase k7's error (wrapped) where the eccentricity is large, and as it depends on k6: the
+/// phase of a small eccentricity barely changes the signal, so its error grows as k6 falls.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PhaseReading {
+    /// k6 at or above which `tests` and `heldout` count a case.
+    pub k6_at_least: f64,
+    /// k7's error over the test signals with k6 ≥ `k6_at_least` (`None`: no such test).
+    pub tests: Option<ErrorStats>,
+    /// The same over the held-out signals.
+    pub heldout: Option<ErrorStats>,
+    /// k7's held-out error in equal bins of the true k6 over the test box.
+    pub heldout_by_k6: Vec<PhaseBin>,
+}
+
+/// k7's error over the held-out cases whose true k6 lies in [`from`, `to`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PhaseBin {
+    /// Lower edge of the k6 bin.
+    pub from: f64,
+    /// Upper edge (the last bin includes it).
+    pub to: f64,
+    /// k7's error statistics there (`None`: no case).
+    pub stats: Option<ErrorStats>,
 }
 
 /// A worst-case re-simulation with its traces, for plotting.
@@ -222,7 +253,7 @@ fn names(indices: &[usize]) -> Vec<String> {
 fn per_k(estimator: &dyn Estimator, set: &TestSet) -> (PerK, Vec<f64>) {
     let indices = estimator.fault_indices();
     let estimates = estimator.estimate_batch(&set.signals, set.samples);
-    let stats = per_output_stats(&set.truth, &estimates, indices.len());
+    let stats = per_output_stats(&set.truth, &estimates, indices);
     let map = names(indices)
         .into_iter()
         .zip(stats)
@@ -277,7 +308,7 @@ pub fn evaluate(
 ) -> (Evaluation, ResimulationTraces) {
     let indices = estimator.fault_indices();
     let (test_stats, estimates) = per_k(estimator, tests);
-    let (heldout_stats, _) = if heldout.is_empty() {
+    let (heldout_stats, heldout_estimates) = if heldout.is_empty() {
         (PerK::new(), Vec::new())
     } else {
         per_k(estimator, heldout)
@@ -303,8 +334,66 @@ pub fn evaluate(
         robustness,
         resimulation,
         latency_us: latency(estimator, tests, config.latency_repeats),
+        phase: phase_reading(
+            indices,
+            config,
+            (tests, &estimates),
+            (heldout, &heldout_estimates),
+        ),
     };
     (evaluation, traces)
+}
+
+/// Bins of k6 in [`phase_reading`]'s table.
+const PHASE_BINS: usize = 5;
+
+/// k7's errors at large k6 and by k6, when the estimator estimates both.
+fn phase_reading(
+    indices: &[usize],
+    config: &EvalConfig,
+    tests: (&TestSet, &[f64]),
+    heldout: (&TestSet, &[f64]),
+) -> Option<PhaseReading> {
+    const MODULUS: usize = PHASE_INDEX - 1;
+    let phase = indices.iter().position(|&i| i == PHASE_INDEX)?;
+    let modulus = indices.iter().position(|&i| i == MODULUS)?;
+    let outputs = indices.len();
+    // The phase errors of the cases whose true modulus passes `keep`.
+    let errors = |(set, estimates): (&TestSet, &[f64]), keep: &dyn Fn(f64) -> bool| {
+        let errors: Vec<f64> = set
+            .truth
+            .chunks(outputs)
+            .zip(estimates.chunks(outputs))
+            .filter(|(t, _)| keep(t[modulus]))
+            .map(|(t, e)| fault_error(PHASE_INDEX, e[phase], t[phase]))
+            .collect();
+        ErrorStats::of(&errors)
+    };
+    let large = |k6: f64| k6 >= PHASE_MODULUS_THRESHOLD;
+    let width = (config.hi - config.lo) / PHASE_BINS as f64;
+    let heldout_by_k6 = (0..PHASE_BINS)
+        .map(|b| {
+            let from = config.lo + b as f64 * width;
+            let to = if b + 1 == PHASE_BINS {
+                config.hi
+            } else {
+                from + width
+            };
+            let last = b + 1 == PHASE_BINS;
+            let inside = |k6: f64| k6 >= from && (k6 < to || (last && k6 <= to));
+            PhaseBin {
+                from,
+                to,
+                stats: errors(heldout, &inside),
+            }
+        })
+        .collect();
+    Some(PhaseReading {
+        k6_at_least: PHASE_MODULUS_THRESHOLD,
+        tests: errors(tests, &large),
+        heldout: errors(heldout, &large),
+        heldout_by_k6,
+    })
 }
 
 /// Simulates the shared test and held-out sets of `config` for the faults at `indices`.
@@ -332,8 +421,10 @@ fn resimulate(
     estimates: &[f64],
 ) -> (Resimulation, ResimulationTraces) {
     let outputs = indices.len();
-    let error =
-        |case: usize, o: usize| estimates[case * outputs + o] - tests.truth[case * outputs + o];
+    let error = |case: usize, o: usize| {
+        let at = case * outputs + o;
+        fault_error(indices[o], estimates[at], tests.truth[at])
+    };
     let (case, output) = (0..tests.len())
         .flat_map(|case| (0..outputs).map(move |o| (case, o)))
         .max_by(|&(a, i), &(b, j)| error(a, i).abs().total_cmp(&error(b, j).abs()))
@@ -449,6 +540,50 @@ mod tests {
         assert!(evaluation.resimulation.rms_difference_coarse > 0.0);
         assert_eq!(traces.coarse.0.len(), 100);
         assert!(evaluation.latency_us.median > 0.0);
+    }
+
+    #[test]
+    fn the_phase_is_read_where_the_eccentricity_is_large_and_by_k6() {
+        let sim = Simulator::nominal();
+        let indices = vec![5, PHASE_INDEX];
+        let set = TestSet::simulate(&sim, uniform_faults(&indices, 0.25, 0.75, 40, 2), &indices);
+        let lookup = Lookup {
+            indices: indices.clone(),
+            set: set.clone(),
+            offset: 0.02,
+        };
+        let config = EvalConfig {
+            tests: 40,
+            heldout: 40,
+            noise_percent: vec![],
+            latency_repeats: 1,
+            ..EvalConfig::default()
+        };
+        let (evaluation, _) = evaluate(&lookup, &sim, &config, &set, &set);
+        let phase = evaluation.phase.expect("k6 and k7 are both estimated");
+        let large = set.faults.iter().filter(|k| k.values()[5] >= 0.5).count();
+        assert!(large > 0 && large < 40);
+        let tests = phase.tests.unwrap();
+        assert_eq!(tests.count, large);
+        assert!((tests.mean - 0.02).abs() < 1e-12 && (tests.max_abs - 0.02).abs() < 1e-12);
+        assert_eq!(phase.heldout_by_k6.len(), PHASE_BINS);
+        let binned: usize = phase
+            .heldout_by_k6
+            .iter()
+            .map(|b| b.stats.map_or(0, |s| s.count))
+            .sum();
+        assert_eq!(binned, 40, "every held-out case falls in one bin");
+        assert_eq!(phase.heldout_by_k6[0].from, 0.25);
+        assert_eq!(phase.heldout_by_k6[PHASE_BINS - 1].to, 0.75);
+        // Without k6 there is nothing to read k7 against.
+        let only_phase = Lookup {
+            indices: vec![PHASE_INDEX],
+            set: TestSet::simulate(&sim, set.faults.clone(), &[PHASE_INDEX]),
+            offset: 0.0,
+        };
+        let (evaluation, _) =
+            evaluate(&only_phase, &sim, &config, &only_phase.set, &only_phase.set);
+        assert!(evaluation.phase.is_none());
     }
 
     #[test]

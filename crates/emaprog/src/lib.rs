@@ -6,6 +6,7 @@ pub mod document;
 pub mod doe;
 pub mod evaluate;
 pub mod health;
+pub mod identifiability;
 pub mod model_based;
 pub mod network;
 pub mod plot;

@@ -648,7 +648,7 @@ fn descend(
 }
 
 /// Solves the small symmetric positive definite system A x = b by Cholesky; `None` if A is not SPD.
-fn solve_spd(a: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
+pub(crate) fn solve_spd(a: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
     let mut l = vec![0.0; n * n];
     for i in 0..n {
         for j in 0..=i {
@@ -1046,7 +1046,7 @@ pub fn compare(
         .map(|&i| ema_sim::K_NAMES[i].to_string())
         .collect();
     let summarise = |method: String, estimates: &[f64], simulations: usize, seconds: f64| {
-        let stats = crate::stats::per_output_stats(truth, estimates, outputs);
+        let stats = crate::stats::per_output_stats(truth, estimates, &estimator.indices);
         let per_k = names
             .iter()
             .cloned()

@@ -2,8 +2,9 @@
 //! report of `emaprog reproduce`.
 
 use crate::document::Document;
-use crate::evaluate::{Evaluation, PerK, ResimulationTraces};
+use crate::evaluate::{Evaluation, PerK, PhaseBin, PhaseReading, ResimulationTraces};
 use crate::plot::{Chart, Mark, PlotError, Series};
+use crate::stats::ErrorStats;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -242,6 +243,9 @@ pub fn write_evaluation(
         let (header, rows) = table1(&evaluation.heldout);
         doc.table(header, rows);
     }
+    if let Some(phase) = &evaluation.phase {
+        phase_reading(doc, phase);
+    }
     let r = &evaluation.resimulation;
     doc.paragraph(format!(
         "Re-simulation of the worst case (test {}, {} error {:+.5}): RMS difference of the signals {:.4} A sampled \
@@ -307,10 +311,79 @@ pub fn write_evaluation(
     Ok(())
 }
 
+/// How to read k7: its wrapped error where the eccentricity is large, and by k6.
+fn phase_reading(doc: &mut Document, phase: &PhaseReading) {
+    let stats = |s: &Option<ErrorStats>| {
+        s.map_or("no such signal".to_string(), |s| {
+            format!(
+                "max |error| {}, RMSE {} over {} signals",
+                num(s.max_abs),
+                num(s.rmse),
+                s.count
+            )
+        })
+    };
+    doc.paragraph(format!(
+        "k7, the eccentricity phase, is an angle: its errors above are the shortest way round the \
+         circle (k7 = 0 and 1 are the same machine). Where the eccentricity is large (k6 ≥ {}): \
+         tests {}; held-out {}.",
+        phase.k6_at_least,
+        stats(&phase.tests),
+        stats(&phase.heldout)
+    ));
+    let rows = phase
+        .heldout_by_k6
+        .iter()
+        .map(|bin| {
+            let (count, rmse, max_abs) = bin.stats.map_or(
+                ("0".to_string(), "–".to_string(), "–".to_string()),
+                |s| (s.count.to_string(), num(s.rmse), num(s.max_abs)),
+            );
+            vec![
+                format!("[{:.2}, {:.2}]", bin.from, bin.to),
+                count,
+                rmse,
+                max_abs,
+            ]
+        })
+        .collect();
+    doc.table(
+        ["true k6", "held-out signals", "k7 RMSE", "k7 max |error|"]
+            .map(String::from)
+            .to_vec(),
+        rows,
+    );
+    let rmse = |bin: Option<&PhaseBin>| bin.and_then(|b| b.stats).map_or(f64::NAN, |s| s.rmse);
+    let (small, large) = (
+        rmse(phase.heldout_by_k6.first()),
+        rmse(phase.heldout_by_k6.last()),
+    );
+    let trend = if small > large {
+        format!(
+            "so its error grows as k6 falls: RMSE {} in the lowest k6 bin against {} in the \
+             highest ({:.1}×)",
+            num(small),
+            num(large),
+            small / large
+        )
+    } else {
+        format!(
+            "yet over this box its error does not grow as k6 falls (RMSE {} in the lowest k6 bin, \
+             {} in the highest)",
+            num(small),
+            num(large)
+        )
+    };
+    doc.paragraph(format!(
+        "Reading k7: the phase of a small eccentricity changes the current little, {trend}. \
+         Read k7 together with k6 and trust it where k6 is large; as k6 goes to 0 the phase \
+         stops meaning anything and its estimate says nothing about the machine."
+    ));
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::stats::ErrorStats;
 
     #[test]
     fn tables_and_csv_hold_every_k() {

@@ -8,6 +8,7 @@ use crate::dataset::{
 use crate::document::Document;
 use crate::doe::{Design, DesignError, DesignFile};
 use crate::evaluate::{Estimator, EvalConfig, Evaluation, TestSet, draw_sets, evaluate};
+use crate::identifiability::{self, Identifiability, IdentifiabilityError};
 use crate::network::{NetError, Network};
 use crate::provenance::{CODE_VERSION, cpu_model};
 use crate::report::{ReportError, num, write_atomic, write_evaluation};
@@ -25,6 +26,8 @@ use std::time::Instant;
 
 /// The embedded default configuration (the paper's simple case).
 pub const DEFAULT_CONFIG: &str = include_str!("../configs/reproduce-simple.toml");
+/// The embedded configuration of `--case complete` (the paper's Table 2).
+pub const COMPLETE_CONFIG: &str = include_str!("../configs/reproduce-complete.toml");
 
 /// Which study.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -159,6 +162,13 @@ pub struct EvaluationSection {
     pub noise_percent: Vec<f64>,
     /// Latency repetitions per test signal.
     pub latency_repeats: usize,
+    /// Random fault vectors of the Cramér–Rao analysis per sampling (0: no analysis).
+    #[serde(default = "default_bound_points")]
+    pub bound_points: usize,
+}
+
+fn default_bound_points() -> usize {
+    BOUND_POINTS
 }
 
 /// A whole study.
@@ -212,6 +222,9 @@ pub enum ReproduceError {
     /// The report could not be written.
     #[error(transparent)]
     Report(#[from] ReportError),
+    /// The identifiability analysis refused its settings.
+    #[error(transparent)]
+    Identifiability(#[from] IdentifiabilityError),
     /// The run was interrupted before a database was complete.
     #[error("database generation was interrupted; run the same command again to continue")]
     Interrupted,
@@ -231,6 +244,12 @@ impl ReproduceConfig {
     /// The embedded default.
     pub fn embedded() -> Self {
         Self::from_toml(DEFAULT_CONFIG, "embedded default")
+            .expect("the embedded configuration is valid")
+    }
+
+    /// The embedded configuration of the complete case.
+    pub fn embedded_complete() -> Self {
+        Self::from_toml(COMPLETE_CONFIG, "embedded complete case")
             .expect("the embedded configuration is valid")
     }
 
@@ -485,6 +504,11 @@ impl Reporter for Silent {
     fn epoch(&mut self, _: &str, _: &EpochRecord, _: usize) {}
 }
 
+/// The noise of the identifiability analysis, % of the signal's RMS.
+pub const BOUND_NOISE_PERCENT: f64 = 1.0;
+/// Its random fault vectors unless `[evaluation] bound_points` says otherwise.
+pub const BOUND_POINTS: usize = 200;
+
 /// A database of the study.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct DatabaseRecord {
@@ -534,6 +558,10 @@ pub struct StudyResults {
     pub databases: BTreeMap<String, DatabaseRecord>,
     /// Networks by label (`"40"`, `"80-window"`, ...).
     pub networks: BTreeMap<String, NetworkRecord>,
+    /// The Cramér–Rao bound of each k by sampling, at [`BOUND_NOISE_PERCENT`] (it scales with
+    /// the noise), over `[evaluation] bound_points` points of the test box.
+    #[serde(default)]
+    pub identifiability: BTreeMap<String, Identifiability>,
     /// Wall time of this run, s.
     pub seconds: f64,
 }
@@ -712,6 +740,7 @@ pub fn reproduce(
         latency_repeats: e.latency_repeats,
     };
     let mut sets: BTreeMap<&str, (TestSet, TestSet)> = BTreeMap::new();
+    let mut bounds = BTreeMap::new();
     let mut records = BTreeMap::new();
     let mut doc = Document::default();
     let mut sections = Document::default();
@@ -727,6 +756,24 @@ pub fn reproduce(
                 sampling.as_str(),
                 draw_sets(&sim, net.fault_indices(), &eval_config),
             );
+            if e.bound_points > 0 {
+                reporter.stage(&format!(
+                    "identifiability: Cramér–Rao bounds at {} points ({sampling})",
+                    e.bound_points
+                ));
+                let settings = identifiability::Settings {
+                    noise_percent: BOUND_NOISE_PERCENT,
+                    points: e.bound_points,
+                    seed: e.seed,
+                    lo,
+                    hi,
+                    ..identifiability::Settings::new(net.fault_indices().to_vec(), sampling)
+                };
+                bounds.insert(
+                    sampling.as_str().to_string(),
+                    identifiability::analyse(&sim, &settings)?,
+                );
+            }
         }
         let (tests, heldout) = &sets[sampling.as_str()];
         reporter.stage(&format!("evaluating N = {label}"));
@@ -769,6 +816,7 @@ pub fn reproduce(
         provenance,
         databases,
         networks: records,
+        identifiability: bounds,
         seconds: clock.elapsed().as_secs_f64(),
     };
 
@@ -819,6 +867,43 @@ const PAPER_TABLE1: [(usize, [f64; 5]); 3] = [
     (60, [0.0042, 0.0226, 0.0026, 0.0037, 0.0041]),
     (80, [0.0039, 0.0116, 0.0019, 0.0037, 0.0063]),
 ];
+
+/// The paper's Table 2 (complete case), max |error| per k over its 100 tests.
+const PAPER_TABLE2: [(usize, [f64; 8]); 3] = [
+    (
+        50,
+        [
+            0.0082, 0.0236, 0.0084, 0.0092, 0.0103, 0.0210, 0.0146, 0.0222,
+        ],
+    ),
+    (
+        70,
+        [
+            0.0069, 0.0178, 0.0064, 0.0072, 0.0117, 0.0165, 0.0108, 0.0139,
+        ],
+    ),
+    (
+        90,
+        [
+            0.0079, 0.0195, 0.0063, 0.0074, 0.0079, 0.0174, 0.0108, 0.0089,
+        ],
+    ),
+];
+
+/// The paper's row for a network of this study, if it has one.
+fn paper_row(case: Case, hidden: usize) -> Option<&'static [f64]> {
+    match case {
+        Case::Simple => PAPER_TABLE1
+            .iter()
+            .find(|(h, _)| *h == hidden)
+            .map(|(_, row)| &row[..]),
+        Case::Complete => PAPER_TABLE2
+            .iter()
+            .find(|(h, _)| *h == hidden)
+            .map(|(_, row)| &row[..]),
+        Case::Custom => None,
+    }
+}
 
 fn summary_section(doc: &mut Document, results: &StudyResults) {
     let c = &results.config;
@@ -877,9 +962,8 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
                 .map_or("–".into(), |s| num(s.max_abs))
         }));
         rows.push(row);
-        if c.case == Case::Simple
-            && net.database == DatabasePlan::of(c.sampling).key()
-            && let Some((_, paper)) = PAPER_TABLE1.iter().find(|(h, _)| *h == net.hidden)
+        if net.database == DatabasePlan::of(c.sampling).key()
+            && let Some(paper) = paper_row(c.case, net.hidden)
         {
             let mut row = vec![format!("paper N = {}", net.hidden)];
             row.extend(paper.iter().map(|v| num(*v)));
@@ -887,6 +971,7 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
         }
     }
     doc.table(header, rows);
+    bound_section(doc, results);
     doc.heading(2, "Computational cost");
     let mut rows: Vec<Vec<String>> = results
         .databases
@@ -932,6 +1017,76 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
     ]);
     doc.table(vec!["step".into(), "time".into(), "this run".into()], rows);
     doc.heading(2, "Networks");
+}
+
+/// Each network's error next to the Cramér–Rao bound at the robustness noise levels.
+fn bound_section(doc: &mut Document, results: &StudyResults) {
+    let Some(first) = results.identifiability.values().next() else {
+        return;
+    };
+    doc.heading(2, "Error against what the signal allows (Cramér–Rao bound)");
+    let steps = |b: &Identifiability| {
+        let (first, last) = (b.step_study.first(), b.step_study.last());
+        let (ratio, k) = b.step_sensitivity().unwrap_or((f64::NAN, "–".into()));
+        format!(
+            "{} sampling: between steps {} and {} the median bound of every k stays within a \
+             factor {ratio:.2} (largest for {k})",
+            b.settings.sampling,
+            first.map_or(f64::NAN, |s| s.step),
+            last.map_or(f64::NAN, |s| s.step),
+        )
+    };
+    doc.paragraph(format!(
+        "At {} random fault vectors in the test box, the sensitivity of the sampled current to \
+         each k (central differences, step {}), the Fisher information under white noise whose \
+         std is the stated % of each signal's RMS, and the bound on the standard deviation of \
+         any unbiased estimate of each k (median over the points; `run.json` holds the 90th \
+         percentiles). The signal jumps where stick/slip and commutation instants cross sample \
+         times, so the step is a resolution, not a limit to 0: {}. Each cell: the network's \
+         error std over the test signals at that noise / the bound (ratio). Near 1×, the error \
+         is the signal's limit; far above, the network's shortfall. Without noise the bound is \
+         0 and the error is the network's alone.",
+        first.settings.points,
+        first.settings.step,
+        results
+            .identifiability
+            .values()
+            .map(steps)
+            .collect::<Vec<_>>()
+            .join("; "),
+    ));
+    for (label, net) in &results.networks {
+        let Some(bound) = results.identifiability.get(net.sampling.as_str()) else {
+            continue;
+        };
+        let levels: Vec<_> = net
+            .evaluation
+            .robustness
+            .iter()
+            .filter(|l| l.percent_of_rms > 0.0)
+            .collect();
+        let mut header = vec![format!("N = {label}")];
+        header.extend(
+            levels
+                .iter()
+                .map(|l| format!("{} % noise", l.percent_of_rms)),
+        );
+        let rows = net
+            .evaluation
+            .k_names
+            .iter()
+            .map(|k| {
+                let mut row = vec![k.clone()];
+                row.extend(levels.iter().map(|l| {
+                    let std = l.per_k.get(k).map_or(f64::NAN, |s| s.std);
+                    let crb = bound.crb_median_at(l.percent_of_rms, k).unwrap_or(f64::NAN);
+                    format!("{} / {} ({:.1}×)", num(std), num(crb), std / crb)
+                }));
+                row
+            })
+            .collect();
+        doc.table(header, rows);
+    }
 }
 
 fn provenance_section(doc: &mut Document, results: &StudyResults, config_text: &str) {

@@ -50,28 +50,56 @@ impl ErrorStats {
     }
 }
 
-/// Per-output statistics of predicted − true over a set of cases.
-/// `truth` and `predicted` are row-major (cases × outputs).
+/// 0-based index of k7, the static eccentricity phase φ = 2π·(k7 − 0.5): a point on a circle,
+/// k7 = 0 and k7 = 1 being the same machine (ema-model.md §3).
+pub const PHASE_INDEX: usize = 6;
+
+/// The error (estimated − true) of fault `index`: the plain difference, except for the phase k7,
+/// whose error is the signed shortest way round its circle of period 1, in [−0.5, 0.5).
+pub fn fault_error(index: usize, estimated: f64, truth: f64) -> f64 {
+    let error = estimated - truth;
+    if index == PHASE_INDEX {
+        (error + 0.5).rem_euclid(1.0) - 0.5
+    } else {
+        error
+    }
+}
+
+/// Per-output statistics of the [`fault_error`]s over a set of cases, output `o` estimating the
+/// fault at `indices[o]`. `truth` and `predicted` are row-major (cases × outputs).
 pub fn per_output_stats(
     truth: &[f64],
     predicted: &[f64],
-    outputs: usize,
+    indices: &[usize],
 ) -> Vec<Option<ErrorStats>> {
     assert_eq!(
         truth.len(),
         predicted.len(),
         "truth and predictions must have the same shape"
     );
-    (0..outputs)
-        .map(|o| {
+    let outputs = indices.len();
+    indices
+        .iter()
+        .enumerate()
+        .map(|(o, &index)| {
             let errors: Vec<f64> = truth
                 .chunks(outputs)
                 .zip(predicted.chunks(outputs))
-                .map(|(t, p)| p[o] - t[o])
+                .map(|(t, p)| fault_error(index, p[o], t[o]))
                 .collect();
             ErrorStats::of(&errors)
         })
         .collect()
+}
+
+/// The `q`-quantile (0 ≤ q ≤ 1) of ascending `sorted` values by nearest rank: the smallest value
+/// with at least a fraction q of the values at or below it. NaN when empty.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let rank = (q * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
 }
 
 /// Median and maximum of a set of durations or latencies.
@@ -132,12 +160,40 @@ mod tests {
     fn per_output_uses_columns() {
         let truth = [0.3, 0.5, 0.4, 0.6];
         let predicted = [0.31, 0.5, 0.38, 0.7];
-        let stats = per_output_stats(&truth, &predicted, 2);
+        let stats = per_output_stats(&truth, &predicted, &[0, 1]);
         let k1 = stats[0].unwrap();
         assert!((k1.mean - (-0.005)).abs() < 1e-12);
         assert!((k1.max_abs - 0.02).abs() < 1e-12);
         let k2 = stats[1].unwrap();
         assert!((k2.max - 0.1).abs() < 1e-12 && k2.min.abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_phase_error_is_the_shortest_way_round_the_circle() {
+        // Inside the paper's box the phase does not wrap: the plain difference.
+        assert!((fault_error(PHASE_INDEX, 0.7, 0.3) - 0.4).abs() < 1e-12);
+        assert!((fault_error(PHASE_INDEX, 0.3, 0.7) + 0.4).abs() < 1e-12);
+        // 0.95 and 0.05 are 0.1 apart round the circle, not 0.9.
+        assert!((fault_error(PHASE_INDEX, 0.95, 0.05) + 0.1).abs() < 1e-12);
+        assert!((fault_error(PHASE_INDEX, 0.05, 0.95) - 0.1).abs() < 1e-12);
+        assert!((fault_error(PHASE_INDEX, 1.0, 0.0)).abs() < 1e-12);
+        // Every other k is a plain difference, however large.
+        assert!((fault_error(5, 0.95, 0.05) - 0.9).abs() < 1e-12);
+        let truth = [0.3, 0.02, 0.4, 0.98];
+        let predicted = [0.3, 0.97, 0.4, 0.01];
+        let stats = per_output_stats(&truth, &predicted, &[5, PHASE_INDEX]);
+        let k7 = stats[1].unwrap();
+        assert!((k7.min + 0.05).abs() < 1e-12 && (k7.max - 0.03).abs() < 1e-12);
+    }
+
+    #[test]
+    fn quantiles_by_nearest_rank() {
+        let v: Vec<f64> = (1..=10).map(f64::from).collect();
+        assert_eq!(quantile(&v, 0.5), 5.0);
+        assert_eq!(quantile(&v, 0.9), 9.0);
+        assert_eq!(quantile(&v, 0.0), 1.0);
+        assert_eq!(quantile(&v, 1.0), 10.0);
+        assert!(quantile(&[], 0.5).is_nan());
     }
 
     #[test]

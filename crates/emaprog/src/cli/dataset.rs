@@ -43,6 +43,15 @@ pub enum SamplingArg {
     Window,
 }
 
+impl From<SamplingArg> for Sampling {
+    fn from(arg: SamplingArg) -> Self {
+        match arg {
+            SamplingArg::Point => Sampling::Point,
+            SamplingArg::Window => Sampling::Window,
+        }
+    }
+}
+
 /// `--command` choices.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum CommandArg {
@@ -176,10 +185,7 @@ fn spec(args: &GenerateArgs) -> Result<DatasetSpec> {
         spec.seed = seed;
     }
     if let Some(s) = args.sampling {
-        spec.sampling = match s {
-            SamplingArg::Point => Sampling::Point,
-            SamplingArg::Window => Sampling::Window,
-        };
+        spec.sampling = s.into();
     }
     if let Some(c) = args.command {
         spec.command = match c {

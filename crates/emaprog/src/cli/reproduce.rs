@@ -5,7 +5,7 @@ use crate::cli::train::EpochDisplay;
 use anyhow::{Context, Result};
 use ema_nn::EpochRecord;
 use emaprog::dataset::Progress;
-use emaprog::reproduce::{Case, Reporter, ReproduceConfig, reproduce};
+use emaprog::reproduce::{COMPLETE_CONFIG, DEFAULT_CONFIG, Reporter, ReproduceConfig, reproduce};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -13,17 +13,16 @@ use std::sync::atomic::{AtomicBool, Ordering};
 /// Arguments of `emaprog reproduce`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The study: the embedded default is the paper's simple case; `complete` switches the design
-    /// to k1..k8 (790,625 simulations) and the hidden sizes to 50, 70, 90.
-    #[arg(long, value_enum)]
-    case: Option<CaseArg>,
-    /// A configuration file (the embedded default is printed by --print-config).
+    /// Which embedded study: the paper's simple case (the default) or its complete case.
+    #[arg(long, value_enum, default_value = "simple", conflicts_with = "config")]
+    case: CaseArg,
+    /// A configuration file instead of an embedded study (print one with --print-config).
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
     /// Results folder; re-running into the same folder reuses its databases and models.
     #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
-    /// Print the embedded default configuration and exit.
+    /// Print the embedded configuration of --case and exit.
     #[arg(long)]
     print_config: bool,
 }
@@ -33,8 +32,17 @@ pub struct Args {
 pub enum CaseArg {
     /// k1..k5, 6,125 simulations, N = 40, 60, 80.
     Simple,
-    /// k1..k8, 790,625 simulations, N = 50, 70, 90.
+    /// k1..k8, 790,625 simulations, N = 50, 70, 90 (point) and 90 (window means).
     Complete,
+}
+
+impl CaseArg {
+    fn embedded(self) -> (&'static str, ReproduceConfig) {
+        match self {
+            CaseArg::Simple => (DEFAULT_CONFIG, ReproduceConfig::embedded()),
+            CaseArg::Complete => (COMPLETE_CONFIG, ReproduceConfig::embedded_complete()),
+        }
+    }
 }
 
 struct Terminal {
@@ -73,25 +81,19 @@ impl Reporter for Terminal {
 
 /// Runs `emaprog reproduce`.
 pub fn run(args: Args) -> Result<()> {
+    let (text, embedded) = args.case.embedded();
     if args.print_config {
-        print!("{}", emaprog::reproduce::DEFAULT_CONFIG);
+        print!("{text}");
         return Ok(());
     }
-    let mut config = match &args.config {
+    let config = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading {}", path.display()))?;
             ReproduceConfig::from_toml(&text, &path.display().to_string())?
         }
-        None => ReproduceConfig::embedded(),
+        None => embedded,
     };
-    if let Some(CaseArg::Complete) = args.case {
-        config.case = Case::Complete;
-        config.training.hidden = vec![50, 70, 90];
-        config.window.hidden = vec![90];
-    } else if let Some(CaseArg::Simple) = args.case {
-        config.case = Case::Simple;
-    }
     let mut terminal = Terminal { display: None };
     let results = reproduce(&config, &args.out, &mut terminal)?;
     terminal.stage(&format!("done in {:.1} s", results.seconds));

@@ -1,0 +1,105 @@
+//! `emaprog identifiability`: the Cramér–Rao bound of each k, so an error can be read against
+//! what the signal allows.
+
+use crate::cli::dataset::SamplingArg;
+use anyhow::{Context, Result};
+use ema_sim::{Command, K_NAMES, Params, Simulator, fault_index};
+use emaprog::identifiability::{DEFAULT_STEP, Identifiability, Settings, analyse};
+use emaprog::report::num;
+
+/// Arguments of `emaprog identifiability`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The faults considered, comma-separated (the rest stay nominal).
+    #[arg(
+        long,
+        value_name = "k1,k2,...",
+        default_value = "k1,k2,k3,k4,k5,k6,k7,k8"
+    )]
+    faults: String,
+    /// Sampling of the 100-sample signal.
+    #[arg(long, value_enum, default_value = "point")]
+    sampling: SamplingArg,
+    /// Measurement noise, standard deviation in % of each signal's RMS.
+    #[arg(long, value_name = "PERCENT", default_value_t = 1.0)]
+    noise: f64,
+    /// Random fault vectors, uniform in the box.
+    #[arg(long, default_value_t = 200)]
+    points: usize,
+    /// Seed of the fault vectors.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Central difference step in k (the analysis also reports 1/4..4 times it).
+    #[arg(long, default_value_t = DEFAULT_STEP)]
+    step: f64,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `emaprog identifiability`.
+pub fn run(args: Args) -> Result<()> {
+    let faults = args
+        .faults
+        .split(',')
+        .map(fault_index)
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(|| format!("--faults {:?}: allowed are k1..k8", args.faults))?;
+    let sampling = args.sampling.into();
+    let settings = Settings {
+        noise_percent: args.noise,
+        points: args.points,
+        seed: args.seed,
+        step: args.step,
+        ..Settings::new(faults, sampling)
+    };
+    let sim = Simulator::new(Params::default(), Command::step(), sampling)?;
+    let result = analyse(&sim, &settings)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        print_table(&result);
+    }
+    Ok(())
+}
+
+fn print_table(result: &Identifiability) {
+    let s = &result.settings;
+    println!(
+        "Cramér–Rao bound on the std of each k: {} points in [{}, {}]^{}, {} sampling, noise {} % of RMS, step {}",
+        s.points,
+        s.lo,
+        s.hi,
+        s.faults.len(),
+        s.sampling,
+        s.noise_percent,
+        s.step
+    );
+    print!(
+        "{:<4} {:>10} {:>10} {:>12}",
+        "k", "median", "p90", "∂i/∂k [A]"
+    );
+    for step in &result.step_study {
+        print!(" {:>10}", format!("h={}", step.step));
+    }
+    println!();
+    for &i in &s.faults {
+        let k = K_NAMES[i];
+        print!(
+            "{k:<4} {:>10} {:>10} {:>12}",
+            num(result.crb_median[k]),
+            num(result.crb_p90[k]),
+            num(result.sensitivity_median[k])
+        );
+        for step in &result.step_study {
+            print!(" {:>10}", num(step.crb_median[k]));
+        }
+        println!();
+    }
+    if result.singular_points > 0 {
+        println!(
+            "{} of {} points have a singular Fisher information (unbounded there).",
+            result.singular_points, s.points
+        );
+    }
+}

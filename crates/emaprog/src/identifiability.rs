@@ -1,0 +1,473 @@
+//! Identifiability: how precisely the sampled current can determine each k at all, whatever the
+//! estimator. At random fault vectors in the box, the signal's sensitivity to each k (central
+//! finite differences), the Fisher information under white Gaussian noise of a given % of the
+//! signal's RMS, and the Cramér–Rao lower bound on the standard deviation of an unbiased estimate
+//! of each k. A network's error near its bound is the signal's limit; far above it, the network's
+//! shortfall.
+//!
+//! The signal is not smooth in k: stick/slip and commutation instants move across sample times,
+//! so a very small difference step sees those jumps or nothing at all. The step is therefore a
+//! resolution, chosen at the scale of the errors that matter (0.01, the paper's error level), and
+//! every analysis also reports the bound at a range of steps around it so its stability is shown.
+
+use crate::evaluate::uniform_faults;
+use crate::model_based::solve_spd;
+use crate::stats::quantile;
+use ema_sim::{FaultVector, K_NAMES, Sampling, Simulator, rms};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The default difference step, in units of k.
+pub const DEFAULT_STEP: f64 = 0.01;
+/// The steps of the stability study, as multiples of the chosen step.
+pub const STEP_MULTIPLES: [f64; 5] = [0.25, 0.5, 1.0, 2.0, 4.0];
+/// The largest step allowed (a quarter of the unit interval).
+pub const MAX_STEP: f64 = 0.25;
+
+/// What to analyse.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Settings {
+    /// 0-based indices of the faults considered (the rest stay nominal).
+    pub faults: Vec<usize>,
+    /// Sampling of the signal (for the record; the model decides).
+    pub sampling: Sampling,
+    /// Noise standard deviation, % of each signal's RMS.
+    pub noise_percent: f64,
+    /// Random fault vectors.
+    pub points: usize,
+    /// Seed of the fault vectors.
+    pub seed: u64,
+    /// The box the fault vectors are drawn from.
+    pub lo: f64,
+    /// Upper edge of the box.
+    pub hi: f64,
+    /// Central difference step in k.
+    pub step: f64,
+}
+
+impl Settings {
+    /// The paper's box at 1 % noise, 200 points, seed 0, the default step.
+    pub fn new(faults: Vec<usize>, sampling: Sampling) -> Self {
+        Self {
+            faults,
+            sampling,
+            noise_percent: 1.0,
+            points: 200,
+            seed: 0,
+            lo: 0.25,
+            hi: 0.75,
+            step: DEFAULT_STEP,
+        }
+    }
+
+    fn validate(&self) -> Result<(), IdentifiabilityError> {
+        let bad = |what: &str, value: String, allowed: &str| {
+            Err(IdentifiabilityError::Setting {
+                what: what.into(),
+                value,
+                allowed: allowed.into(),
+            })
+        };
+        let mut sorted = self.faults.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if self.faults.is_empty() || sorted.len() != self.faults.len() {
+            return bad(
+                "faults",
+                format!("{:?}", self.names()),
+                "one or more distinct faults of k1..k8",
+            );
+        }
+        if let Some(&i) = self.faults.iter().find(|&&i| i >= K_NAMES.len()) {
+            return bad("faults", format!("index {i}"), "k1..k8");
+        }
+        if !(self.noise_percent.is_finite() && self.noise_percent > 0.0) {
+            return bad(
+                "noise",
+                self.noise_percent.to_string(),
+                "a finite percentage > 0",
+            );
+        }
+        if self.points == 0 {
+            return bad("points", "0".into(), "at least 1");
+        }
+        if !(0.0 <= self.lo && self.lo < self.hi && self.hi <= 1.0) {
+            return bad(
+                "box",
+                format!("[{}, {}]", self.lo, self.hi),
+                "0 <= lo < hi <= 1",
+            );
+        }
+        if !(self.step > 0.0 && self.step <= MAX_STEP) {
+            return bad("step", self.step.to_string(), "0 < step <= 0.25");
+        }
+        Ok(())
+    }
+
+    fn names(&self) -> Vec<String> {
+        self.faults
+            .iter()
+            .map(|&i| K_NAMES.get(i).map_or(format!("#{i}"), |n| n.to_string()))
+            .collect()
+    }
+}
+
+/// Why an analysis could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum IdentifiabilityError {
+    /// A setting is out of range.
+    #[error("identifiability: {what} = {value} is not allowed: {allowed}")]
+    Setting {
+        /// The setting.
+        what: String,
+        /// Its value.
+        value: String,
+        /// What is allowed.
+        allowed: String,
+    },
+}
+
+/// Anything that turns fault vectors into sampled signals (the simulator; a toy model in tests).
+pub trait SignalModel: Sync {
+    /// Samples per signal.
+    fn samples(&self) -> usize;
+    /// The signals of `faults`, row-major (faults × samples).
+    fn signals(&self, faults: &[FaultVector]) -> Vec<f64>;
+}
+
+impl SignalModel for Simulator {
+    fn samples(&self) -> usize {
+        self.n_samples()
+    }
+
+    fn signals(&self, faults: &[FaultVector]) -> Vec<f64> {
+        let mut out = vec![0.0; faults.len() * self.n_samples()];
+        self.run_batch_into(faults, &mut out);
+        out
+    }
+}
+
+/// The bound at one difference step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepBound {
+    /// The difference step.
+    pub step: f64,
+    /// Median over the points of the bound per k (`null`: not identifiable at most points).
+    pub crb_median: BTreeMap<String, f64>,
+}
+
+/// The result (`emaprog identifiability --json` prints it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Identifiability {
+    /// The settings.
+    pub settings: Settings,
+    /// Median over the points of the Cramér–Rao bound on the standard deviation of each k.
+    pub crb_median: BTreeMap<String, f64>,
+    /// Its 90th percentile over the points.
+    pub crb_p90: BTreeMap<String, f64>,
+    /// Median over the points of the signal's sensitivity to each k: the RMS over the samples of
+    /// ∂current/∂k, A per unit of k.
+    pub sensitivity_median: BTreeMap<String, f64>,
+    /// Points where the Fisher information is singular (some k leaves the signal unchanged, or
+    /// two move it alike): their bound is unbounded and counts as +∞ in the quantiles.
+    pub singular_points: usize,
+    /// The median bound at [`STEP_MULTIPLES`] of the step, to show it does not hang on the step.
+    pub step_study: Vec<StepBound>,
+}
+
+impl Identifiability {
+    /// Over the step study, the largest ratio of a k's highest median bound to its lowest, and
+    /// that k: how much the bound hangs on the difference step.
+    pub fn step_sensitivity(&self) -> Option<(f64, String)> {
+        self.crb_median
+            .keys()
+            .map(|k| {
+                let bounds = self.step_study.iter().map(|s| s.crb_median[k]);
+                let (lo, hi) = bounds.fold((f64::INFINITY, 0.0f64), |(lo, hi), b| {
+                    (lo.min(b), hi.max(b))
+                });
+                (hi / lo, k.clone())
+            })
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+    }
+
+    /// The bound at another noise level: the bound is proportional to the noise.
+    pub fn crb_median_at(&self, noise_percent: f64, k: &str) -> Option<f64> {
+        let scale = noise_percent / self.settings.noise_percent;
+        self.crb_median.get(k).map(|b| b * scale)
+    }
+}
+
+/// Runs the analysis on `model`.
+pub fn analyse(
+    model: &dyn SignalModel,
+    settings: &Settings,
+) -> Result<Identifiability, IdentifiabilityError> {
+    settings.validate()?;
+    let points = uniform_faults(
+        &settings.faults,
+        settings.lo,
+        settings.hi,
+        settings.points,
+        settings.seed,
+    );
+    let steps: Vec<f64> = STEP_MULTIPLES
+        .iter()
+        .map(|m| (m * settings.step).min(MAX_STEP))
+        .collect();
+    // Per step, per point: the bound and the sensitivity RMS of each fault.
+    let per_step: Vec<Vec<PointBound>> = steps
+        .iter()
+        .map(|&h| point_bounds(model, settings, &points, h))
+        .collect();
+    let names = settings.names();
+    let column = |bounds: &[PointBound], j: usize, of: fn(&PointBound) -> &[f64]| {
+        let mut values: Vec<f64> = bounds.iter().map(|b| of(b)[j]).collect();
+        values.sort_by(f64::total_cmp);
+        values
+    };
+    let by_k = |bounds: &[PointBound], q: f64, of: fn(&PointBound) -> &[f64]| {
+        names
+            .iter()
+            .enumerate()
+            .map(|(j, name)| (name.clone(), quantile(&column(bounds, j, of), q)))
+            .collect::<BTreeMap<_, _>>()
+    };
+    let chosen = &per_step[STEP_MULTIPLES
+        .iter()
+        .position(|&m| m == 1.0)
+        .expect("1 is listed")];
+    Ok(Identifiability {
+        settings: settings.clone(),
+        crb_median: by_k(chosen, 0.5, |b| &b.crb),
+        crb_p90: by_k(chosen, 0.9, |b| &b.crb),
+        sensitivity_median: by_k(chosen, 0.5, |b| &b.sensitivity_rms),
+        singular_points: chosen.iter().filter(|b| b.crb[0].is_infinite()).count(),
+        step_study: steps
+            .iter()
+            .zip(&per_step)
+            .map(|(&step, bounds)| StepBound {
+                step,
+                crb_median: by_k(bounds, 0.5, |b| &b.crb),
+            })
+            .collect(),
+    })
+}
+
+/// One point's bound and sensitivities, per considered fault.
+struct PointBound {
+    crb: Vec<f64>,
+    sensitivity_rms: Vec<f64>,
+}
+
+/// Bounds at every point with difference step `h`, the points simulated in one batch.
+fn point_bounds(
+    model: &dyn SignalModel,
+    settings: &Settings,
+    points: &[FaultVector],
+    h: f64,
+) -> Vec<PointBound> {
+    let d = settings.faults.len();
+    let per_point = 1 + 2 * d;
+    let mut faults = Vec::with_capacity(points.len() * per_point);
+    let mut spans = Vec::with_capacity(points.len() * d);
+    for point in points {
+        faults.push(*point);
+        for &index in &settings.faults {
+            let k = point.values()[index];
+            // Central where the box allows; one-sided against k = 0 or 1.
+            let (down, up) = ((k - h).max(0.0), (k + h).min(1.0));
+            faults.push(with_fault(point, index, down));
+            faults.push(with_fault(point, index, up));
+            spans.push(up - down);
+        }
+    }
+    let n = model.samples();
+    let signals = model.signals(&faults);
+    signals
+        .chunks(per_point * n)
+        .zip(spans.chunks(d))
+        .map(|(block, spans)| {
+            let base = &block[..n];
+            let sigma = settings.noise_percent / 100.0 * rms(base);
+            let sensitivity: Vec<Vec<f64>> = (0..d)
+                .map(|j| {
+                    let down = &block[(1 + 2 * j) * n..(2 + 2 * j) * n];
+                    let up = &block[(2 + 2 * j) * n..(3 + 2 * j) * n];
+                    up.iter()
+                        .zip(down)
+                        .map(|(u, w)| (u - w) / spans[j])
+                        .collect()
+                })
+                .collect();
+            PointBound {
+                crb: cramer_rao(&sensitivity, sigma),
+                sensitivity_rms: sensitivity.iter().map(|s| rms(s)).collect(),
+            }
+        })
+        .collect()
+}
+
+fn with_fault(point: &FaultVector, index: usize, value: f64) -> FaultVector {
+    let mut values = *point.values();
+    values[index] = value;
+    FaultVector::new(values).expect("kept inside [0, 1]")
+}
+
+/// The Cramér–Rao bound on each parameter's standard deviation, √diag(F⁻¹) with Fisher
+/// information F = SᵀS / σ² for signal sensitivities S (one column per parameter) under white
+/// Gaussian noise σ. +∞ for every parameter when F is singular (or σ = 0 makes it infinite).
+pub fn cramer_rao(sensitivity: &[Vec<f64>], sigma: f64) -> Vec<f64> {
+    let d = sensitivity.len();
+    let mut fisher = vec![0.0; d * d];
+    for a in 0..d {
+        for b in 0..d {
+            let dot: f64 = sensitivity[a]
+                .iter()
+                .zip(&sensitivity[b])
+                .map(|(x, y)| x * y)
+                .sum();
+            fisher[a * d + b] = dot / (sigma * sigma);
+        }
+    }
+    (0..d)
+        .map(|j| {
+            let unit: Vec<f64> = (0..d).map(|i| f64::from(u8::from(i == j))).collect();
+            // A singular F (or a zero σ making it infinite) fails the Cholesky.
+            solve_spd(&fisher, &unit, d)
+                .map(|column| column[j])
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .map_or(f64::INFINITY, f64::sqrt)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// y = A·k over the considered faults, plus an offset so the signal's RMS is known.
+    struct Linear {
+        faults: Vec<usize>,
+        a: Vec<Vec<f64>>,
+        offset: f64,
+    }
+
+    impl SignalModel for Linear {
+        fn samples(&self) -> usize {
+            self.a[0].len()
+        }
+        fn signals(&self, faults: &[FaultVector]) -> Vec<f64> {
+            faults
+                .iter()
+                .flat_map(|k| {
+                    (0..self.samples()).map(move |t| {
+                        self.offset
+                            + self
+                                .faults
+                                .iter()
+                                .zip(&self.a)
+                                .map(|(&i, col)| col[t] * k.values()[i])
+                                .sum::<f64>()
+                    })
+                })
+                .collect()
+        }
+    }
+
+    #[test]
+    fn the_bound_of_a_linear_model_is_its_analytic_value() {
+        // Two columns, deliberately correlated, over 4 samples; the offset dominates the RMS so
+        // that σ is nearly the same at every point, but the exact σ per point is used below.
+        let a = vec![vec![1.0, 2.0, 0.0, 1.0], vec![1.0, 1.0, 1.0, 0.0]];
+        let model = Linear {
+            faults: vec![0, 3],
+            a: a.clone(),
+            offset: 10.0,
+        };
+        let settings = Settings {
+            points: 1,
+            ..Settings::new(vec![0, 3], Sampling::Point)
+        };
+        let result = analyse(&model, &settings).unwrap();
+        // Analytic: AᵀA = [[6, 3], [3, 3]], det 9, inverse [[3, −3], [−3, 6]] / 9.
+        let point = uniform_faults(&[0, 3], 0.25, 0.75, 1, 0)[0];
+        let base = model.signals(&[point]);
+        let sigma = 0.01 * rms(&base);
+        let expected = [sigma * (3.0f64 / 9.0).sqrt(), sigma * (6.0f64 / 9.0).sqrt()];
+        for (name, want) in ["k1", "k4"].iter().zip(expected) {
+            let got = result.crb_median[*name];
+            assert!((got - want).abs() < 1e-9 * want, "{name}: {got} vs {want}");
+            // A linear model's derivative does not depend on the step.
+            for s in &result.step_study {
+                assert!((s.crb_median[*name] - want).abs() < 1e-9 * want);
+            }
+        }
+        assert_eq!(result.singular_points, 0);
+        // The bound scales with the noise.
+        let at_2 = result.crb_median_at(2.0, "k1").unwrap();
+        assert!((at_2 - 2.0 * expected[0]).abs() < 1e-9 * expected[0]);
+    }
+
+    #[test]
+    fn a_fault_that_changes_nothing_is_unbounded() {
+        let model = Linear {
+            faults: vec![0, 1],
+            a: vec![vec![1.0, 2.0, 3.0], vec![0.0, 0.0, 0.0]],
+            offset: 1.0,
+        };
+        let settings = Settings {
+            points: 3,
+            ..Settings::new(vec![0, 1], Sampling::Point)
+        };
+        let result = analyse(&model, &settings).unwrap();
+        assert_eq!(result.singular_points, 3);
+        assert!(result.crb_median["k1"].is_infinite());
+    }
+
+    #[test]
+    fn bad_settings_are_named() {
+        let sim = Simulator::nominal();
+        let base = Settings::new(vec![0, 1], Sampling::Point);
+        for (settings, what) in [
+            (
+                Settings {
+                    noise_percent: 0.0,
+                    ..base.clone()
+                },
+                "noise",
+            ),
+            (
+                Settings {
+                    points: 0,
+                    ..base.clone()
+                },
+                "points",
+            ),
+            (
+                Settings {
+                    step: 0.5,
+                    ..base.clone()
+                },
+                "step",
+            ),
+            (
+                Settings {
+                    faults: vec![1, 1],
+                    ..base.clone()
+                },
+                "faults",
+            ),
+            (
+                Settings {
+                    lo: 0.8,
+                    ..base.clone()
+                },
+                "box",
+            ),
+        ] {
+            let message = analyse(&sim, &settings).unwrap_err().to_string();
+            assert!(message.contains(what), "{message}");
+        }
+    }
+}
