@@ -644,6 +644,7 @@ fn database(
 fn network(
     config: &ReproduceConfig,
     plan: &NetworkPlan,
+    position: &str,
     database: &DatabaseRecord,
     out: &Path,
     reporter: &mut dyn Reporter,
@@ -659,12 +660,15 @@ fn network(
         && info.config == train_config
         && net.identity.dataset_sha256 == database.sha256
     {
-        reporter.stage(&format!("network N = {label}: reusing {}", dir.display()));
+        reporter.stage(&format!(
+            "network {position} N = {label}: reusing {}",
+            dir.display()
+        ));
         let summary = info.summary.clone();
         return Ok((net, summary, true, dir));
     }
     reporter.stage(&format!(
-        "network N = {label}: training {} ({} epochs at most)",
+        "network {position} N = {label}: training {} ({} epochs at most)",
         train_config.method.name(),
         train_config.max_epochs
     ));
@@ -716,9 +720,10 @@ pub fn reproduce(
     }
 
     let mut trained = Vec::new();
-    for plan in &networks {
+    for (i, plan) in networks.iter().enumerate() {
         let db = &databases[&plan.database.key()];
-        trained.push((plan, network(config, plan, db, out, reporter)?));
+        let position = format!("{}/{}", i + 1, networks.len());
+        trained.push((plan, network(config, plan, &position, db, out, reporter)?));
     }
 
     let (lo, hi) = (
@@ -1139,6 +1144,26 @@ mod tests {
         assert!(plans.iter().all(|n| n.curvature_samples.is_none()));
         let topped = plans[4].database.design(&c.design().unwrap()).unwrap();
         assert_eq!(topped.len(), 6_125 + 16_384);
+    }
+
+    #[test]
+    fn the_embedded_complete_configuration_is_the_papers_table2_study() {
+        let c = ReproduceConfig::embedded_complete();
+        assert_eq!(c.case, Case::Complete);
+        assert_eq!(c.design().unwrap().len(), 790_625);
+        assert_eq!(c.design().unwrap().faults(), [0, 1, 2, 3, 4, 5, 6, 7]);
+        let plans = c.networks();
+        let labels: Vec<&str> = plans.iter().map(|n| n.label.as_str()).collect();
+        assert_eq!(labels, ["50", "70", "90", "90-window"]);
+        let keys: Vec<String> = plans.iter().map(|n| n.database.key()).collect();
+        assert_eq!(keys, ["point", "point", "point", "window"]);
+        // Sub-sampled curvature and adaptive precision everywhere, no penalty: plain trainlm's
+        // loop on a random 16,384 of the 751,094 training signals' curvature.
+        assert!(plans.iter().all(|n| n.curvature_samples == Some(16_384)
+            && n.jtj == JtjForm::Adaptive
+            && n.weight_decay == 0.0));
+        assert_eq!(c.evaluation.tests, 100);
+        assert!(paper_row(Case::Complete, 90).is_some_and(|row| row.len() == 8));
     }
 
     #[test]

@@ -48,13 +48,21 @@ latency_repeats = 1
 bound_points = 10
 "#;
 
-fn start(config: &Path, out: &Path) -> (Child, mpsc::Receiver<String>) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_emaprog"))
+/// `emaprog reproduce --config CONFIG --out OUT`, its output discarded.
+fn reproduce(config: &Path, out: &Path) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_emaprog"));
+    command
         .args(["reproduce", "--config"])
         .arg(config)
         .arg("--out")
         .arg(out)
         .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    command
+}
+
+fn start(config: &Path, out: &Path) -> (Child, mpsc::Receiver<String>) {
+    let mut child = reproduce(config, out)
         .stderr(Stdio::piped())
         .spawn()
         .expect("emaprog starts");
@@ -104,15 +112,7 @@ fn kill_when(config: &Path, out: &Path, moment: &dyn Fn(&str) -> bool) -> bool {
 }
 
 fn run_to_end(config: &Path, out: &Path) {
-    let status = Command::new(env!("CARGO_BIN_EXE_emaprog"))
-        .args(["reproduce", "--config"])
-        .arg(config)
-        .arg("--out")
-        .arg(out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .expect("emaprog runs");
+    let status = reproduce(config, out).status().expect("emaprog runs");
     assert!(status.success());
 }
 

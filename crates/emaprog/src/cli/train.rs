@@ -172,6 +172,9 @@ pub fn run(args: Args) -> Result<()> {
 pub struct EpochDisplay {
     bar: Option<indicatif::ProgressBar>,
     last_line: Instant,
+    max_epochs: usize,
+    /// Seconds and count of the epochs shown, for the estimate of the time left.
+    seen: (f64, usize),
 }
 
 impl EpochDisplay {
@@ -190,13 +193,31 @@ impl EpochDisplay {
         Self {
             bar,
             last_line: Instant::now(),
+            max_epochs,
+            seen: (0.0, 0),
         }
+    }
+
+    /// The time the remaining epochs take at the mean pace so far: an upper bound, since
+    /// validation may stop the run sooner.
+    fn time_left(&mut self, r: &EpochRecord) -> String {
+        self.seen = (self.seen.0 + r.seconds, self.seen.1 + 1);
+        let left =
+            self.max_epochs.saturating_sub(r.epoch) as f64 * self.seen.0 / self.seen.1 as f64;
+        let whole = left.round() as u64;
+        format!(
+            "at most {}h{:02}m{:02}s left",
+            whole / 3600,
+            whole / 60 % 60,
+            whole % 60
+        )
     }
 
     /// Shows one epoch; never stops the run.
     pub fn update(&mut self, r: &EpochRecord) -> ControlFlow<()> {
+        let left = self.time_left(r);
         let message = format!(
-            "train {:.3e} val {} mu {} |g| {:.2e} {:.2} s/epoch{}{}",
+            "train {:.3e} val {} mu {} |g| {:.2e} {:.2} s/epoch{}{}, {left}",
             r.train_mse,
             r.val_mse.map_or("-".into(), |v| format!("{v:.3e}")),
             r.mu.map_or("-".into(), |m| format!("{m:.0e}")),
