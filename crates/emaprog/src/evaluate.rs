@@ -4,7 +4,7 @@
 //! a refined network — goes through the same code.
 
 use crate::doe::{Design, Part};
-use crate::stats::{ErrorStats, PHASE_INDEX, Spread, fault_error, per_output_stats};
+use crate::stats::{ErrorStats, MODULUS_INDEX, PHASE_INDEX, Spread, fault_error, per_output_stats};
 use ema_sim::{FaultVector, FineTrace, K_NAMES, Simulator, add_measurement_noise, rms};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -354,9 +354,8 @@ fn phase_reading(
     tests: (&TestSet, &[f64]),
     heldout: (&TestSet, &[f64]),
 ) -> Option<PhaseReading> {
-    const MODULUS: usize = PHASE_INDEX - 1;
     let phase = indices.iter().position(|&i| i == PHASE_INDEX)?;
-    let modulus = indices.iter().position(|&i| i == MODULUS)?;
+    let modulus = indices.iter().position(|&i| i == MODULUS_INDEX)?;
     let outputs = indices.len();
     // The phase errors of the cases whose true modulus passes `keep`.
     let errors = |(set, estimates): (&TestSet, &[f64]), keep: &dyn Fn(f64) -> bool| {
@@ -373,13 +372,9 @@ fn phase_reading(
     let width = (config.hi - config.lo) / PHASE_BINS as f64;
     let heldout_by_k6 = (0..PHASE_BINS)
         .map(|b| {
-            let from = config.lo + b as f64 * width;
-            let to = if b + 1 == PHASE_BINS {
-                config.hi
-            } else {
-                from + width
-            };
             let last = b + 1 == PHASE_BINS;
+            let from = config.lo + b as f64 * width;
+            let to = if last { config.hi } else { from + width };
             let inside = |k6: f64| k6 >= from && (k6 < to || (last && k6 <= to));
             PhaseBin {
                 from,
@@ -545,7 +540,7 @@ mod tests {
     #[test]
     fn the_phase_is_read_where_the_eccentricity_is_large_and_by_k6() {
         let sim = Simulator::nominal();
-        let indices = vec![5, PHASE_INDEX];
+        let indices = vec![MODULUS_INDEX, PHASE_INDEX];
         let set = TestSet::simulate(&sim, uniform_faults(&indices, 0.25, 0.75, 40, 2), &indices);
         let lookup = Lookup {
             indices: indices.clone(),
@@ -561,7 +556,11 @@ mod tests {
         };
         let (evaluation, _) = evaluate(&lookup, &sim, &config, &set, &set);
         let phase = evaluation.phase.expect("k6 and k7 are both estimated");
-        let large = set.faults.iter().filter(|k| k.values()[5] >= 0.5).count();
+        let large = set
+            .faults
+            .iter()
+            .filter(|k| k.values()[MODULUS_INDEX] >= PHASE_MODULUS_THRESHOLD)
+            .count();
         assert!(large > 0 && large < 40);
         let tests = phase.tests.unwrap();
         assert_eq!(tests.count, large);

@@ -897,15 +897,18 @@ const PAPER_TABLE2: [(usize, [f64; 8]); 3] = [
 
 /// The paper's row for a network of this study, if it has one.
 fn paper_row(case: Case, hidden: usize) -> Option<&'static [f64]> {
+    fn row<const K: usize>(
+        table: &'static [(usize, [f64; K])],
+        hidden: usize,
+    ) -> Option<&'static [f64]> {
+        table
+            .iter()
+            .find(|(h, _)| *h == hidden)
+            .map(|(_, row)| &row[..])
+    }
     match case {
-        Case::Simple => PAPER_TABLE1
-            .iter()
-            .find(|(h, _)| *h == hidden)
-            .map(|(_, row)| &row[..]),
-        Case::Complete => PAPER_TABLE2
-            .iter()
-            .find(|(h, _)| *h == hidden)
-            .map(|(_, row)| &row[..]),
+        Case::Simple => row(&PAPER_TABLE1, hidden),
+        Case::Complete => row(&PAPER_TABLE2, hidden),
         Case::Custom => None,
     }
 }

@@ -53,6 +53,8 @@ impl ErrorStats {
 /// 0-based index of k7, the static eccentricity phase φ = 2π·(k7 − 0.5): a point on a circle,
 /// k7 = 0 and k7 = 1 being the same machine (ema-model.md §3).
 pub const PHASE_INDEX: usize = 6;
+/// 0-based index of k6, the eccentricity modulus that makes the phase observable.
+pub const MODULUS_INDEX: usize = 5;
 
 /// The error (estimated − true) of fault `index`: the plain difference, except for the phase k7,
 /// whose error is the signed shortest way round its circle of period 1, in [−0.5, 0.5).
