@@ -190,21 +190,13 @@ fn lm(json: bool, hidden: usize, textbook: bool) -> Result<()> {
         );
     }
     let report = ema_nn::bench::lm_epoch_bench(&config)?;
-    let mut value = serde_json::to_value(&report)?;
-    value["benchmark"] = "lm".into();
+    let mut value = lm_json(&report, "lm")?;
     let jtj_speedup = report.textbook_jtj_s.map(|t| t / report.structured_jtj_s);
     value["jtj_speedup"] = jtj_speedup.into();
-    value["cpu"] = cpu_model().into();
-    value["code_version"] = CODE_VERSION.into();
     if json {
         println!("{value}");
     } else {
-        println!(
-            "LM epoch on {} ({} threads), P = {} parameters",
-            cpu_model(),
-            report.threads,
-            report.n_params
-        );
+        print_lm_header(report.threads, report.n_params);
         println!(
             "  structured: {:.2} s/epoch (JtJ {:.2} s, {:.1} GFLOP/s, {} solves)",
             report.structured_epoch_s,
@@ -230,6 +222,22 @@ fn lm(json: bool, hidden: usize, textbook: bool) -> Result<()> {
     Ok(())
 }
 
+/// A benchmark report as JSON, tagged with its name, the CPU and the code version.
+fn lm_json(report: &impl serde::Serialize, benchmark: &str) -> Result<serde_json::Value> {
+    let mut value = serde_json::to_value(report)?;
+    value["benchmark"] = benchmark.into();
+    value["cpu"] = cpu_model().into();
+    value["code_version"] = CODE_VERSION.into();
+    Ok(value)
+}
+
+fn print_lm_header(threads: usize, n_params: usize) {
+    println!(
+        "LM epoch on {} ({threads} threads), P = {n_params} parameters",
+        cpu_model()
+    );
+}
+
 fn lm_complete(json: bool, hidden: usize, curvature_samples: usize) -> Result<()> {
     let config = ema_nn::bench::CompleteBenchConfig {
         hidden,
@@ -244,19 +252,11 @@ fn lm_complete(json: bool, hidden: usize, curvature_samples: usize) -> Result<()
         );
     }
     let report = ema_nn::bench::complete_epoch_bench(&config)?;
-    let mut value = serde_json::to_value(&report)?;
-    value["benchmark"] = "lm-complete".into();
-    value["cpu"] = cpu_model().into();
-    value["code_version"] = CODE_VERSION.into();
+    let value = lm_json(&report, "lm-complete")?;
     if json {
         println!("{value}");
     } else {
-        println!(
-            "LM epoch on {} ({} threads), P = {} parameters",
-            cpu_model(),
-            report.threads,
-            report.n_params
-        );
+        print_lm_header(report.threads, report.n_params);
         println!(
             "  sub-sampled epoch: {:.1} s (curvature from {} signals + gradient on all: {:.1} s, \
              JtJ {:.0} GFLOP/s in {}, {} solves)",
