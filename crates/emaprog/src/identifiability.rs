@@ -242,7 +242,10 @@ pub fn analyse(
         crb_median: by_k(chosen, 0.5, |b| &b.crb),
         crb_p90: by_k(chosen, 0.9, |b| &b.crb),
         sensitivity_median: by_k(chosen, 0.5, |b| &b.sensitivity_rms),
-        singular_points: chosen.iter().filter(|b| b.crb[0].is_infinite()).count(),
+        singular_points: chosen
+            .iter()
+            .filter(|b| b.crb.iter().any(|v| v.is_infinite()))
+            .count(),
         step_study: steps
             .iter()
             .zip(&per_step)
