@@ -27,7 +27,8 @@ pub const MAX_STEP: f64 = 0.25;
 /// What to analyse.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Settings {
-    /// 0-based indices of the faults considered (the rest stay nominal).
+    /// 0-based indices of the faults considered (the rest stay nominal); names (`"k1"`…) in JSON.
+    #[serde(with = "fault_names")]
     pub faults: Vec<usize>,
     /// Sampling of the signal (for the record; the model decides).
     pub sampling: Sampling,
@@ -108,6 +109,28 @@ impl Settings {
         self.faults
             .iter()
             .map(|&i| K_NAMES.get(i).map_or(format!("#{i}"), |n| n.to_string()))
+            .collect()
+    }
+}
+
+/// `faults` as the names k1..k8 in files, as indices in code.
+mod fault_names {
+    use ema_sim::{K_NAMES, fault_index};
+    use serde::{Deserialize, Deserializer, Serializer, de::Error};
+
+    pub fn serialize<S: Serializer>(faults: &[usize], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(
+            faults
+                .iter()
+                .map(|&i| K_NAMES.get(i).copied().unwrap_or("?")),
+        )
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<usize>, D::Error> {
+        let names = Vec::<String>::deserialize(d)?;
+        names
+            .iter()
+            .map(|n| fault_index(n).map_err(D::Error::custom))
             .collect()
     }
 }
@@ -407,6 +430,11 @@ mod tests {
             }
         }
         assert_eq!(result.singular_points, 0);
+        // Files name the faults; reading them back gives the same settings.
+        let json = serde_json::to_value(&result.settings).unwrap();
+        assert_eq!(json["faults"], serde_json::json!(["k1", "k4"]));
+        let back: Settings = serde_json::from_value(json).unwrap();
+        assert_eq!(back, result.settings);
         // The bound scales with the noise.
         let at_2 = result.crb_median_at(2.0, "k1").unwrap();
         assert!((at_2 - 2.0 * expected[0]).abs() < 1e-9 * expected[0]);

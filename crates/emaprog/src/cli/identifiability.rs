@@ -44,7 +44,7 @@ pub fn run(args: Args) -> Result<()> {
         .split(',')
         .map(fault_index)
         .collect::<Result<Vec<_>, _>>()
-        .with_context(|| format!("--faults {:?}: allowed are k1..k8", args.faults))?;
+        .with_context(|| format!("--faults {:?}", args.faults))?;
     let sampling = args.sampling.into();
     let settings = Settings {
         noise_percent: args.noise,
