@@ -26,8 +26,8 @@ pub use model::{Model, ModelMeta, PredictScratch, SubsetStream, TrainingInfo, pr
 pub use network::{Network, Shape};
 pub use scaler::MinMaxScaler;
 pub use train::{
-    AdamParams, EpochRecord, HistorySummary, LbfgsParams, LmParams, LrSchedule, Method, RunOptions,
-    StopReason, TrainConfig, TrainOutput, train,
+    AdamParams, EpochRecord, HistorySummary, LbfgsParams, LmParams, LmSolve, LrSchedule, Method,
+    RunOptions, StopReason, TrainConfig, TrainOutput, train,
 };
 
 /// ChaCha8 stream of the weight initialisation.

@@ -5,8 +5,8 @@ mod common;
 use std::ops::ControlFlow;
 
 use ema_nn::{
-    AdamParams, EpochRecord, LbfgsParams, LmParams, Method, ModelMeta, RunOptions, StopReason,
-    TrainConfig, train,
+    AdamParams, EpochRecord, LbfgsParams, LmParams, LmSolve, Method, ModelMeta, RunOptions,
+    StopReason, TrainConfig, train,
 };
 
 #[test]
@@ -21,10 +21,19 @@ fn resumed_run_matches_uninterrupted_run() {
             ..LmParams::default()
         })
     };
+    let conjugate_gradients = |m| {
+        Method::Lm(LmParams {
+            curvature_samples: m,
+            solve: LmSolve::PCG,
+            ..LmParams::default()
+        })
+    };
     for method in [
         Method::Lm(LmParams::default()),
         subsampled(40),
         subsampled(15),
+        conjugate_gradients(None),
+        conjugate_gradients(Some(40)),
         Method::Adam(AdamParams::default()),
         Method::Lbfgs(LbfgsParams::default()),
     ] {

@@ -7,8 +7,8 @@ use std::ops::ControlFlow;
 use ema_nn::kernels::par;
 use ema_nn::train::{Lm, LoopSetup, run_loop};
 use ema_nn::{
-    AdamParams, Dataset, LbfgsParams, LmParams, Method, ModelMeta, Network, RunOptions, Shape,
-    StopReason, TrainConfig, train,
+    AdamParams, Dataset, LbfgsParams, LmParams, LmSolve, Method, ModelMeta, Network, RunOptions,
+    Shape, StopReason, TrainConfig, train,
 };
 
 fn lm_config(hidden: usize, epochs: usize) -> TrainConfig {
@@ -110,6 +110,64 @@ fn subsampled_lm_learns_in_both_forms_and_logs_its_subset() {
             );
         }
     }
+}
+
+#[test]
+fn conjugate_gradients_with_a_fresh_exact_factor_follow_trainlm() {
+    // Refreshed every epoch from every signal, the preconditioner is the first trial's exact
+    // factor; the later trials converge to 1e-10. The trajectory is trainlm's up to rounding.
+    let data = common::latent_dataset(300, 20, 1);
+    let plain = go(&lm_config(6, 10), &data);
+    let mut c = lm_config(6, 10);
+    c.method = Method::Lm(LmParams {
+        solve: LmSolve::Pcg {
+            tolerance: 1e-10,
+            max_iterations: 200,
+        },
+        ..LmParams::default()
+    });
+    let cg = go(&c, &data);
+    assert_eq!(cg.history.len(), plain.history.len());
+    for (a, b) in cg.history.iter().zip(&plain.history) {
+        assert_eq!(a.mu, b.mu, "epoch {}", a.epoch);
+        let gap = (a.train_mse - b.train_mse).abs() / b.train_mse;
+        assert!(
+            gap < 1e-7,
+            "epoch {}: {} vs {}",
+            a.epoch,
+            a.train_mse,
+            b.train_mse
+        );
+        assert!(a.cg_iterations.is_some_and(|n| n >= 1));
+    }
+    assert!(plain.history.iter().all(|r| r.cg_iterations.is_none()));
+}
+
+#[test]
+fn a_loose_tolerance_still_learns_with_one_factorisation_per_epoch() {
+    let data = common::latent_dataset(600, 20, 1);
+    let mut c = lm_config(6, 20);
+    c.method = Method::Lm(LmParams {
+        solve: LmSolve::Pcg {
+            tolerance: 1e-2,
+            max_iterations: 60,
+        },
+        ..LmParams::default()
+    });
+    let out = go(&c, &data);
+    for w in out.history.windows(2) {
+        assert!(w[1].train_mse < w[0].train_mse);
+    }
+    let first = out.history[0].train_mse;
+    let last = out.history.last().unwrap().train_mse;
+    assert!(last < 0.1 * first, "{first} -> {last}");
+    let plain = go(&lm_config(6, 20), &data);
+    assert!(last < 2.0 * plain.history.last().unwrap().train_mse);
+    assert!(
+        out.history
+            .iter()
+            .all(|r| r.cg_iterations.is_some_and(|n| n >= 1))
+    );
 }
 
 #[test]
@@ -359,6 +417,29 @@ fn invalid_hyperparameters_are_rejected_with_names() {
     )
     .unwrap_err();
     assert!(err.to_string().contains("mu_inc"), "{err}");
+    for (solve, name) in [
+        (
+            LmSolve::Pcg {
+                tolerance: 0.0,
+                max_iterations: 10,
+            },
+            "solve.tolerance",
+        ),
+        (
+            LmSolve::Pcg {
+                tolerance: 1e-2,
+                max_iterations: 0,
+            },
+            "solve.max_iterations",
+        ),
+    ] {
+        let mut c = lm_config(3, 5);
+        c.method = Method::Lm(LmParams {
+            solve,
+            ..LmParams::default()
+        });
+        assert!(go_err(&c, &data).contains(name), "{name}");
+    }
     let mut c = lm_config(0, 5);
     c.val_fraction = 0.05;
     assert!(go_err(&c, &data).contains("hidden"));

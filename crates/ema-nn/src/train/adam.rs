@@ -114,6 +114,7 @@ impl Trainer for Adam {
             jtj_gflops: None,
             jtj_f32: None,
             curvature_samples: None,
+            cg_iterations: None,
             step: Some(lr),
             stop: (gnorm < hp.min_grad).then_some(StopReason::MinGrad),
         })

@@ -94,6 +94,44 @@ pub struct LmParams {
     /// `None` (the default) or at least the training-set size is plain trainlm.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curvature_samples: Option<usize>,
+    /// How each damped step is solved: a Cholesky per damping trial (trainlm, the default) or
+    /// one per epoch, reused by conjugate gradients for the further trials.
+    #[serde(default, skip_serializing_if = "LmSolve::is_cholesky")]
+    pub solve: LmSolve,
+}
+
+/// How LM solves its damped step `(JᵀJ + (mu + λ)·I)·δ = −(Jᵀe + λ·w)`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum LmSolve {
+    /// One Cholesky factorisation of the epoch's JᵀJ per damping trial, as trainlm.
+    #[default]
+    Cholesky,
+    /// Conjugate gradients on the exact Gauss–Newton system over every training signal,
+    /// preconditioned by the epoch's first (and usually only) Cholesky factor: the first
+    /// trial's step is trainlm's, the further trials (mu·10, …) cost a few Gauss–Newton
+    /// products each instead of a factorisation. A solve that misses the tolerance within
+    /// `max_iterations` products is redone with a factorisation at its own damping.
+    Pcg {
+        /// Relative residual (in the preconditioner's inverse norm) at which a solve stops,
+        /// in (0, 1).
+        tolerance: f64,
+        /// Products per solve at most (≥ 1).
+        max_iterations: usize,
+    },
+}
+
+impl LmSolve {
+    /// The conjugate-gradient solve with its default settings.
+    pub const PCG: LmSolve = LmSolve::Pcg {
+        tolerance: 1e-4,
+        max_iterations: 40,
+    };
+
+    /// Whether this is trainlm's per-trial Cholesky.
+    pub fn is_cholesky(&self) -> bool {
+        *self == LmSolve::Cholesky
+    }
 }
 
 impl Default for LmParams {
@@ -107,6 +145,7 @@ impl Default for LmParams {
             jtj: JtjForm::Structured,
             weight_decay: 0.0,
             curvature_samples: None,
+            solve: LmSolve::Cholesky,
         }
     }
 }
@@ -270,6 +309,19 @@ impl TrainConfig {
                 nonneg("weight_decay", p.weight_decay)?;
                 if p.curvature_samples == Some(0) {
                     return Err(invalid("curvature_samples", 0, "at least 1 signal"));
+                }
+                if let LmSolve::Pcg {
+                    tolerance,
+                    max_iterations,
+                    ..
+                } = p.solve
+                {
+                    if !(tolerance > 0.0 && tolerance < 1.0) {
+                        return Err(invalid("solve.tolerance", tolerance, "a value in (0, 1)"));
+                    }
+                    if max_iterations == 0 {
+                        return Err(invalid("solve.max_iterations", 0, "at least 1"));
+                    }
                 }
             }
             Method::Adam(p) => {

@@ -84,6 +84,7 @@ impl Trainer for Lbfgs {
             jtj_gflops: None,
             jtj_f32: None,
             curvature_samples: None,
+            cg_iterations: None,
             step: None,
             stop: None,
         };

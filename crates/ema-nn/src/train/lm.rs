@@ -16,7 +16,8 @@ use crate::STREAM_CURVATURE_BASE;
 use crate::error::Result;
 use crate::gram::GramWorkspace;
 use crate::kernels::{JtjForm, JtjStats, JtjWorkspace, Rows, mse, sse_grad};
-use crate::train::config::LmParams;
+use crate::train::config::{LmParams, LmSolve};
+use crate::train::pcg::{CgVectors, GaussNewton, conjugate_gradients};
 
 /// LM's checkpointed state: the damping, and the rounding estimate the adaptive precision rule
 /// reads (JᵀJ itself is rebuilt from the parameters each epoch, its subset from the epoch).
@@ -111,6 +112,9 @@ pub struct Lm {
     back: Vec<f64>,
     trial: Vec<f64>,
     stack: Option<(usize, MemBuffer)>,
+    /// Conjugate-gradient solve: the exact Gauss–Newton products and the CG vectors.
+    gauss_newton: Option<GaussNewton>,
+    cg: CgVectors,
     /// Timing of the last JᵀJ build.
     pub last_jtj: Option<JtjStats>,
     /// Number of mu trials (Cholesky solves) in the last epoch.
@@ -147,6 +151,8 @@ impl Lm {
             back: Vec::new(),
             trial: Vec::new(),
             stack: None,
+            gauss_newton: None,
+            cg: CgVectors::default(),
             last_jtj: None,
             last_trials: 0,
             last_form: None,
@@ -193,20 +199,24 @@ impl Lm {
                 (stats, JtjForm::Structured)
             }
             _ => {
-                let configured = self.params.jtj;
-                let chunk = match configured {
-                    JtjForm::Textbook => (ctx.chunk / s.n_out).max(1),
-                    _ => ctx.chunk,
-                };
-                let ws = self
-                    .primal
-                    .get_or_insert_with(|| JtjWorkspace::new(s, configured, chunk));
-                let form = epoch_form(configured, state.mu, state.f32_rounding);
-                let stats = build_curvature(ws, form, params, ctx, subset);
+                let form = epoch_form(self.params.jtj, state.mu, state.f32_rounding);
+                let stats = build_curvature(self.primal_workspace(ctx), form, params, ctx, subset);
+                let ws = self.primal.as_ref().expect("made just now");
                 self.grad.copy_from_slice(&ws.grad);
                 (stats, form)
             }
         }
+    }
+
+    /// The primal JᵀJ workspace, made on first use.
+    fn primal_workspace(&mut self, ctx: &EpochContext<'_>) -> &mut JtjWorkspace {
+        let configured = self.params.jtj;
+        let chunk = match configured {
+            JtjForm::Textbook => (ctx.chunk / ctx.shape.n_out).max(1),
+            _ => ctx.chunk,
+        };
+        self.primal
+            .get_or_insert_with(|| JtjWorkspace::new(ctx.shape, configured, chunk))
     }
 
     /// Factorises the damped system for `mu` (the epoch's JᵀJ or Gram matrix + shift·I) into
@@ -303,6 +313,167 @@ fn scratch<'a>(
     &mut slot.as_mut().expect("just made").1
 }
 
+/// The conjugate-gradient solve's settings ([`LmSolve::Pcg`]).
+#[derive(Clone, Copy, Debug)]
+struct CgSettings {
+    tolerance: f64,
+    max_iterations: usize,
+}
+
+impl Lm {
+    /// One epoch with the conjugate-gradient solve: trainlm's JᵀJ, damping trials and
+    /// acceptance, but only the first trial pays for a Cholesky factorisation. Every trial's step
+    /// is solved by CG on the exact Gauss–Newton system over every training signal,
+    /// preconditioned by that factor: at the factor's own damping (and with JᵀJ from every
+    /// signal) CG ends after one product with trainlm's step; at mu·10 the preconditioned
+    /// system's eigenvalues lie in [1, 10] and CG needs a few. A solve that misses the tolerance
+    /// gets a factorisation of its own, trainlm's cost.
+    fn next_epoch_pcg(
+        &mut self,
+        ctx: &EpochContext<'_>,
+        params: &mut [f64],
+        state: &mut LmState,
+        cg: CgSettings,
+    ) -> EpochOutcome {
+        let s = ctx.shape;
+        let n = ctx.train.n_samples();
+        let form = epoch_form(self.params.jtj, state.mu, state.f32_rounding);
+        let subset = self
+            .params
+            .curvature_samples
+            .and_then(|m| curvature_rows(n, m, ctx.seed, ctx.epoch));
+        let stats = build_curvature(
+            self.primal_workspace(ctx),
+            form,
+            params,
+            ctx,
+            subset.as_deref(),
+        );
+        state.f32_rounding = Some(stats.f32_rounding);
+        self.last_jtj = Some(stats);
+        self.last_form = Some(form);
+        self.last_dual = false;
+        self.last_trials = 0;
+        self.grad.resize(s.n_params(), 0.0);
+        let gn = self
+            .gauss_newton
+            .get_or_insert_with(|| GaussNewton::new(s, n, ctx.chunk));
+        let sse = gn.linearize(params, ctx.train, ctx.par, &mut self.grad);
+        let m = (n * s.n_out) as f64;
+        let perf = sse / m;
+        let decay = self.params.weight_decay;
+        let penalty = |w: &[f64]| decay * w.iter().map(|x| x * x).sum::<f64>() / m;
+        let objective = perf + penalty(params);
+        let gnorm = 2.0 * sq_norm(&self.grad).sqrt() / m;
+        let mut out = EpochOutcome {
+            stepped: false,
+            train_mse: perf,
+            grad_norm: gnorm,
+            mu: Some(state.mu),
+            jtj_gflops: Some(stats.gflops()),
+            jtj_f32: Some(form.is_f32()),
+            curvature_samples: Some(subset.as_ref().map_or(n, Vec::len)),
+            cg_iterations: Some(0),
+            step: None,
+            stop: None,
+        };
+        if gnorm < self.params.min_grad {
+            out.stop = Some(StopReason::MinGrad);
+            return out;
+        }
+        self.set_rhs(ctx, params, false);
+        // The damping the factor in `work` was made at; `None` before the first factorisation.
+        let mut factor_mu = None;
+        let mut products = 0;
+        while state.mu <= self.params.mu_max {
+            self.last_trials += 1;
+            let mu = state.mu;
+            if factor_mu.is_none() {
+                if !self.factorize(ctx, mu, false) {
+                    state.mu *= self.params.mu_inc;
+                    continue;
+                }
+                factor_mu = Some(mu);
+            }
+            let mut report = self.solve_cg(ctx, params, mu, cg);
+            products += report.iterations;
+            if report.relative_residual > cg.tolerance && factor_mu != Some(mu) {
+                // A factorisation at this damping makes the solve exact.
+                if !self.factorize(ctx, mu, false) {
+                    factor_mu = None;
+                    state.mu *= self.params.mu_inc;
+                    continue;
+                }
+                factor_mu = Some(mu);
+                report = self.solve_cg(ctx, params, mu, cg);
+                products += report.iterations;
+            }
+            out.cg_iterations = Some(products);
+            for (t, x) in self.trial.iter_mut().zip(params.iter()) {
+                *t += x;
+            }
+            let perf2 = mse(s, &self.trial, ctx.train, ctx.chunk, ctx.par);
+            if perf2 + penalty(&self.trial) < objective {
+                params.copy_from_slice(&self.trial);
+                state.mu = (state.mu * self.params.mu_dec).max(1e-20);
+                out.stepped = true;
+                out.train_mse = perf2;
+                out.mu = Some(state.mu);
+                return out;
+            }
+            state.mu *= self.params.mu_inc;
+        }
+        out.mu = Some(state.mu);
+        out.stop = Some(StopReason::MuMax);
+        out
+    }
+
+    /// The step for damping `mu` into `self.trial`, by CG from the right-hand side `self.rhs`.
+    fn solve_cg(
+        &mut self,
+        ctx: &EpochContext<'_>,
+        params: &[f64],
+        mu: f64,
+        cg: CgSettings,
+    ) -> crate::train::pcg::CgReport {
+        let nu = mu + self.params.weight_decay;
+        let p = ctx.shape.n_params();
+        let Lm {
+            gauss_newton,
+            work,
+            stack,
+            cg: vectors,
+            rhs,
+            trial,
+            ..
+        } = self;
+        let gn = gauss_newton.as_mut().expect("linearised this epoch");
+        let apply = |v: &[f64], out: &mut [f64]| {
+            gn.apply(params, v, out, ctx.par);
+            for (o, v) in out.iter_mut().zip(v) {
+                *o += nu * v;
+            }
+        };
+        let precondition = |z: &mut [f64]| {
+            llt::solve::solve_in_place(
+                MatRef::from_column_major_slice(work, p, p),
+                MatMut::from_column_major_slice_mut(z, p, 1),
+                ctx.par,
+                MemStack::new(scratch(stack, ctx, p)),
+            );
+        };
+        conjugate_gradients(
+            apply,
+            precondition,
+            rhs,
+            trial,
+            cg.tolerance,
+            cg.max_iterations,
+            vectors,
+        )
+    }
+}
+
 fn sq_norm(a: &[f64]) -> f64 {
     a.iter().map(|x| x * x).sum()
 }
@@ -333,6 +504,17 @@ impl Trainer for Lm {
         params: &mut [f64],
         state: &mut LmState,
     ) -> Result<EpochOutcome> {
+        if let LmSolve::Pcg {
+            tolerance,
+            max_iterations,
+        } = self.params.solve
+        {
+            let cg = CgSettings {
+                tolerance,
+                max_iterations,
+            };
+            return Ok(self.next_epoch_pcg(ctx, params, state, cg));
+        }
         let s = ctx.shape;
         let n = ctx.train.n_samples();
         let subset = self
@@ -362,6 +544,7 @@ impl Trainer for Lm {
             jtj_gflops: Some(stats.gflops()),
             jtj_f32: Some(form.is_f32()),
             curvature_samples: Some(subset.as_ref().map_or(n, Vec::len)),
+            cg_iterations: None,
             step: None,
             stop: None,
         };

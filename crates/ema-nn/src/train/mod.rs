@@ -9,6 +9,7 @@ mod adam;
 mod config;
 mod lbfgs;
 mod lm;
+mod pcg;
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
@@ -21,7 +22,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 pub use adam::{Adam, AdamState};
-pub use config::{AdamParams, LbfgsParams, LmParams, LrSchedule, Method, TrainConfig};
+pub use config::{AdamParams, LbfgsParams, LmParams, LmSolve, LrSchedule, Method, TrainConfig};
 pub use lbfgs::{Lbfgs, LbfgsState};
 pub use lm::{F32_SAFETY, Lm, LmState, curvature_rows, epoch_form};
 
@@ -68,8 +69,12 @@ pub struct EpochOutcome {
     pub jtj_gflops: Option<f64>,
     /// Whether JᵀJ's big block was accumulated in f32 (LM).
     pub jtj_f32: Option<bool>,
-    /// Training signals JᵀJ was built from (LM; all of them without sub-sampling).
+    /// Training signals JᵀJ was built from (LM; all of them without sub-sampling; `None` for
+    /// an epoch of the conjugate-gradient solve that built no JᵀJ).
     pub curvature_samples: Option<usize>,
+    /// Gauss–Newton products of the epoch's conjugate-gradient solves, all trials together (LM
+    /// with `solve = pcg`).
+    pub cg_iterations: Option<usize>,
     /// Learning rate used (Adam) or accepted step length (L-BFGS).
     pub step: Option<f64>,
     /// A trainer-specific stopping rule that fired.
@@ -138,6 +143,9 @@ pub struct EpochRecord {
     /// `STREAM_CURVATURE_BASE + epoch − 1` of the run's seed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curvature_samples: Option<usize>,
+    /// Gauss–Newton products of the epoch's conjugate-gradient solves (LM with `solve = pcg`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cg_iterations: Option<usize>,
     /// Learning rate (Adam) or step length (L-BFGS).
     pub step: Option<f64>,
     /// Consecutive validation failures after this epoch.
@@ -467,6 +475,7 @@ pub fn run_loop<T: Trainer>(
             jtj_gflops: out.jtj_gflops,
             jtj_f32: out.jtj_f32,
             curvature_samples: out.curvature_samples,
+            cg_iterations: out.cg_iterations,
             step: out.step,
             val_fail,
             best: is_best,

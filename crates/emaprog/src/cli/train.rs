@@ -1,7 +1,9 @@
 //! `emaprog train`: a network on a database file.
 
 use anyhow::{Context, Result, bail};
-use ema_nn::{AdamParams, EpochRecord, JtjForm, LbfgsParams, LmParams, Method, TrainConfig};
+use ema_nn::{
+    AdamParams, EpochRecord, JtjForm, LbfgsParams, LmParams, LmSolve, Method, TrainConfig,
+};
 use emaprog::training::train_on_file;
 use std::io::IsTerminal;
 use std::ops::ControlFlow;
@@ -52,6 +54,16 @@ impl JtjArg {
     }
 }
 
+/// How LM solves each damped step (`--solve`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SolveArg {
+    /// A Cholesky factorisation per damping trial, as trainlm.
+    Cholesky,
+    /// One Cholesky per epoch; the further damping trials by conjugate gradients on the
+    /// exact Gauss–Newton system, preconditioned by it.
+    Pcg,
+}
+
 /// Arguments of `emaprog train`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -93,9 +105,41 @@ pub struct Args {
     /// gradient and the step's acceptance still use all) [default: all, plain trainlm].
     #[arg(long, value_name = "M")]
     curvature_samples: Option<usize>,
+    /// LM only: how each damped step is solved [default: cholesky, plain trainlm].
+    #[arg(long, value_enum)]
+    solve: Option<SolveArg>,
+    /// With --solve pcg: relative residual that ends a solve.
+    #[arg(long, requires = "solve")]
+    cg_tolerance: Option<f64>,
+    /// With --solve pcg: products per solve at most.
+    #[arg(long, requires = "solve")]
+    cg_max_iterations: Option<usize>,
     /// Continue an interrupted run from its checkpoint.
     #[arg(long)]
     resume: bool,
+}
+
+/// The LM solve `--solve` and its `--cg-*` settings ask for.
+fn solve(args: &Args) -> Result<LmSolve> {
+    let LmSolve::Pcg {
+        tolerance,
+        max_iterations,
+    } = LmSolve::PCG
+    else {
+        unreachable!("LmSolve::PCG is the CG solve")
+    };
+    match args.solve {
+        None | Some(SolveArg::Cholesky) => {
+            if args.cg_tolerance.is_some() || args.cg_max_iterations.is_some() {
+                bail!("--cg-tolerance and --cg-max-iterations need --solve pcg");
+            }
+            Ok(LmSolve::Cholesky)
+        }
+        Some(SolveArg::Pcg) => Ok(LmSolve::Pcg {
+            tolerance: args.cg_tolerance.unwrap_or(tolerance),
+            max_iterations: args.cg_max_iterations.unwrap_or(max_iterations),
+        }),
+    }
 }
 
 /// Runs `emaprog train`.
@@ -119,6 +163,7 @@ pub fn run(args: Args) -> Result<()> {
                 weight_decay: args.weight_decay,
                 jtj: args.jtj.unwrap_or(JtjArg::Adaptive).form(),
                 curvature_samples: args.curvature_samples,
+                solve: solve(&args)?,
                 ..lm
             }),
             other if args.weight_decay != 0.0 => bail!(
@@ -127,6 +172,9 @@ pub fn run(args: Args) -> Result<()> {
             ),
             other if args.jtj.is_some() => {
                 bail!("--jtj applies to --method lm only, not {}", other.name())
+            }
+            other if args.solve.is_some() => {
+                bail!("--solve applies to --method lm only, not {}", other.name())
             }
             other if args.curvature_samples.is_some() => {
                 bail!(
@@ -217,7 +265,7 @@ impl EpochDisplay {
     pub fn update(&mut self, r: &EpochRecord) -> ControlFlow<()> {
         let left = self.time_left(r);
         let message = format!(
-            "train {:.3e} val {} mu {} |g| {:.2e} {:.2} s/epoch{}{}, {left}",
+            "train {:.3e} val {} mu {} |g| {:.2e} {:.2} s/epoch{}{}{}, {left}",
             r.train_mse,
             r.val_mse.map_or("-".into(), |v| format!("{v:.3e}")),
             r.mu.map_or("-".into(), |m| format!("{m:.0e}")),
@@ -229,7 +277,9 @@ impl EpochDisplay {
                 Some(true) => " f32",
                 Some(false) => " f64",
                 None => "",
-            }
+            },
+            r.cg_iterations
+                .map_or(String::new(), |n| format!(" CG {n}"))
         );
         if let Some(bar) = &self.bar {
             bar.set_position(r.epoch as u64);
