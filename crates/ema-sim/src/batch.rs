@@ -54,6 +54,14 @@ pub(crate) fn run_chunk(sim: &Simulator, ks: &[FaultVector], out: &mut [f64]) ->
         "a chunk holds 1..={LANES} fault vectors"
     );
     assert_eq!(out.len(), ks.len() * sim.n_samples(), "output buffer size");
+    if sim.sampling() == Sampling::WindowRms {
+        // Not lane-batched: the scalar path, run by run (the same values).
+        let n = sim.n_samples();
+        return from_fn(|l| match ks.get(l) {
+            Some(k) => sim.run_into(k, &mut out[l * n..(l + 1) * n]),
+            None => 0.0,
+        });
+    }
     let lane_k: [FaultVector; LANES] = from_fn(|l| ks[l.min(ks.len() - 1)]);
     // The options that are the same for every lane become compile-time constants, so that the
     // hot loop carries no uniform branches.

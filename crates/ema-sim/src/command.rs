@@ -187,6 +187,8 @@ pub enum Sampling {
     Point,
     /// The mean of `i` over each sampling window (anti-aliased).
     Window,
+    /// The root mean square over each sampling window, as a true-RMS sensor reports it.
+    WindowRms,
 }
 
 impl Sampling {
@@ -195,6 +197,7 @@ impl Sampling {
         match self {
             Sampling::Point => "point",
             Sampling::Window => "window",
+            Sampling::WindowRms => "window_rms",
         }
     }
 }
@@ -211,8 +214,9 @@ impl std::str::FromStr for Sampling {
         match s {
             "point" => Ok(Sampling::Point),
             "window" => Ok(Sampling::Window),
+            "window_rms" => Ok(Sampling::WindowRms),
             other => Err(format!(
-                "unknown sampling {other:?}: allowed are point, window"
+                "unknown sampling {other:?}: allowed are point, window, window_rms"
             )),
         }
     }

@@ -10,12 +10,14 @@
 //! ```
 
 mod batch;
+mod channel;
 mod command;
 mod fault;
 mod model;
 mod noise;
 mod params;
 
+pub use channel::{Channel, ChannelError};
 pub use command::{Command, CommandError, Sampling};
 pub use fault::{FaultError, FaultVector, K_MEANINGS, K_NAMES, K_NOMINAL, N_FAULTS, fault_index};
 pub use model::{FineTrace, Signal, SimError, Simulator};

@@ -1,6 +1,7 @@
 //! The monitoring model's fixed-step integrator (ema-model.md, section 2) and its batch driver.
 
 use crate::batch;
+use crate::channel::{Channel, ChannelState, Readout};
 use crate::command::{Command, CommandError, Sampling};
 use crate::fault::FaultVector;
 use crate::params::{ParamError, Params};
@@ -8,7 +9,7 @@ use rayon::prelude::*;
 use std::f64::consts::PI;
 
 /// Conducting phase pair (p, n) for each of the six commutation sectors, A = 0, B = 1, C = 2.
-const PAIRS: [(usize, usize); 6] = [(0, 1), (0, 2), (1, 2), (1, 0), (2, 0), (2, 1)];
+pub(crate) const PAIRS: [(usize, usize); 6] = [(0, 1), (0, 2), (1, 2), (1, 0), (2, 0), (2, 1)];
 
 /// Mechanical angle offsets of the three phases for the eccentricity modulation, rad.
 const PHASE_OFFSETS: [f64; 3] = [0.0, 2.0 * PI / 3.0, 4.0 * PI / 3.0];
@@ -76,6 +77,18 @@ struct NoObserver;
 impl Observer for NoObserver {
     #[inline(always)]
     fn record(&mut self, _: StepRecord) {}
+}
+
+impl Observer for Readout<'_> {
+    #[inline(always)]
+    fn record(&mut self, r: StepRecord) {
+        self.take(&ChannelState {
+            i: r.i,
+            theta_m: r.theta_m,
+            omega_m: r.omega_m,
+            theta_u: r.theta_u,
+        });
+    }
 }
 
 impl Observer for FineTrace {
@@ -262,6 +275,43 @@ impl Simulator {
         self.integrate(k, out, &mut NoObserver)
     }
 
+    /// Simulates one fault vector and samples `channels` (§2.7) into `out`, channel-major
+    /// (`channels.len()` × n_samples, each channel's samples in time order); returns θ_U at
+    /// the end. The `i` channel is bit-identical to [`Self::run_into`].
+    ///
+    /// # Panics
+    /// If `out` has the wrong length (a programming error, not user input).
+    pub fn run_channels_into(&self, k: &FaultVector, channels: &[Channel], out: &mut [f64]) -> f64 {
+        let mut current = vec![0.0; self.n_samples()];
+        let mut readout = Readout::new(&self.params, channels, self.sampling, out);
+        self.integrate(k, &mut current, &mut readout)
+    }
+
+    /// [`Self::run_channels_into`] for many fault vectors on all cores, row-major: row r holds
+    /// fault vector r's channels one after another. Identical whatever the thread count.
+    ///
+    /// # Panics
+    /// If `out.len() != ks.len() * channels.len() * n_samples` (a programming error).
+    pub fn run_channels_batch_into(
+        &self,
+        ks: &[FaultVector],
+        channels: &[Channel],
+        out: &mut [f64],
+    ) {
+        if channels == [Channel::I] {
+            // The lane-batched integrator gives the same bits, twice as fast.
+            return self.run_batch_into(ks, out);
+        }
+        let row = channels.len() * self.n_samples();
+        assert_eq!(out.len(), ks.len() * row, "output buffer size");
+        if row == 0 {
+            return;
+        }
+        out.par_chunks_mut(row).zip(ks).for_each(|(out, k)| {
+            self.run_channels_into(k, channels, out);
+        });
+    }
+
     /// Simulates many fault vectors on all cores of the current rayon pool. The result is in
     /// input order and identical whatever the thread count (each run is independent).
     ///
@@ -331,6 +381,7 @@ impl Simulator {
         let sector_shift = p.theta_e0 - PI / 6.0;
         let steps_per_sample = p.steps_per_sample();
         let window = self.sampling == Sampling::Window;
+        let rms = self.sampling == Sampling::WindowRms;
         let inv_window = 1.0 / steps_per_sample as f64;
 
         let (mut i, mut x_i, mut x_p) = (0.0f64, 0.0f64, 0.0f64);
@@ -340,7 +391,7 @@ impl Simulator {
         let mut rotor = RotorAngle::at(-plant.phi);
         let mut step = 0usize;
         for sample in out.iter_mut() {
-            let mut window_sum = 0.0;
+            let (mut window_sum, mut window_squares) = (0.0, 0.0);
             for _ in 0..steps_per_sample {
                 // 2.2 controller
                 let e = demand(step) - theta_u;
@@ -407,6 +458,9 @@ impl Simulator {
                 theta_u += omega_u * dt;
                 i += di * dt;
                 window_sum += i;
+                if rms {
+                    window_squares += i * i;
+                }
                 step += 1;
                 observer.record(StepRecord {
                     i,
@@ -418,7 +472,13 @@ impl Simulator {
                     omega_u,
                 });
             }
-            *sample = if window { window_sum * inv_window } else { i };
+            *sample = if window {
+                window_sum * inv_window
+            } else if rms {
+                (window_squares * inv_window).sqrt()
+            } else {
+                i
+            };
             // Re-anchor the rotated sin/cos on the exact angle so that rounding cannot drift.
             rotor = RotorAngle::at(theta_m - plant.phi);
         }

@@ -295,7 +295,7 @@ impl RawSignal {
             Sampling::Point => samples
                 .map(|tn| interpolate(t, &self.current, tn))
                 .collect(),
-            Sampling::Window => samples
+            Sampling::Window | Sampling::WindowRms => samples
                 .map(|tn| {
                     let (from, to) = (tn - spec.period + tolerance, tn + tolerance);
                     let window: Vec<f64> = t
@@ -304,10 +304,13 @@ impl RawSignal {
                         .filter(|&(&ti, _)| ti > from && ti <= to)
                         .map(|(_, &i)| i)
                         .collect();
-                    if window.is_empty() {
-                        interpolate(t, &self.current, tn)
-                    } else {
-                        window.iter().sum::<f64>() / window.len() as f64
+                    let n = window.len() as f64;
+                    match spec.sampling {
+                        _ if window.is_empty() => interpolate(t, &self.current, tn),
+                        Sampling::WindowRms => {
+                            (window.iter().map(|i| i * i).sum::<f64>() / n).sqrt()
+                        }
+                        _ => window.iter().sum::<f64>() / n,
                     }
                 })
                 .collect(),

@@ -41,6 +41,8 @@ pub enum SamplingArg {
     Point,
     /// The mean current over each 5 ms window (anti-aliased).
     Window,
+    /// The root mean square over each window, as a true-RMS sensor reports it.
+    WindowRms,
 }
 
 impl From<SamplingArg> for Sampling {
@@ -48,6 +50,7 @@ impl From<SamplingArg> for Sampling {
         match arg {
             SamplingArg::Point => Sampling::Point,
             SamplingArg::Window => Sampling::Window,
+            SamplingArg::WindowRms => Sampling::WindowRms,
         }
     }
 }

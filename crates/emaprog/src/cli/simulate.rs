@@ -1,7 +1,8 @@
 //! `emaprog simulate`: one fault vector through the monitoring model.
 
+use super::dataset::SamplingArg;
 use anyhow::{Context, Result, bail};
-use ema_sim::{Command, FaultVector, FineTrace, MODEL_VERSION, Params, Sampling, Simulator};
+use ema_sim::{Channel, Command, FaultVector, FineTrace, MODEL_VERSION, Params, Simulator};
 use emaprog::plot::{Chart, Mark, Series};
 use serde_json::json;
 use std::io::Write;
@@ -29,16 +30,24 @@ pub struct Args {
     /// A CSV of position demands (header `t,position`, s and rad) instead of --command.
     #[arg(long, value_name = "FILE.csv", conflicts_with = "command")]
     series: Option<PathBuf>,
-    /// Output resampling: point samples (the paper's) or 5 ms window means (anti-aliased).
+    /// Output resampling: point samples (the paper's), window means (anti-aliased) or window RMS.
     #[arg(long, value_enum, default_value = "point")]
     sampling: SamplingArg,
+    /// Output channels, comma-separated: i (the pair current), i_a, i_b, i_c (phase currents),
+    /// theta_u (output angle), omega_m (motor speed).
+    #[arg(long, default_value = "i", value_name = "CH,...")]
+    channels: String,
+    /// Sample period, s: a whole multiple of the 10 µs step that divides the 0.5 s horizon.
+    #[arg(long, value_name = "S")]
+    dt_sample: Option<f64>,
     /// Write the fine trace (every integration step) to this CSV file.
     #[arg(long, value_name = "FILE.csv")]
     fine: Option<PathBuf>,
     /// Draw the fine and the sampled current to this chart (.svg or .png).
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
-    /// Gaussian measurement noise added to the samples, standard deviation in A.
+    /// Gaussian measurement noise added to the samples of every current channel, standard
+    /// deviation in A.
     #[arg(long, default_value_t = 0.0)]
     noise: f64,
     /// Seed of the measurement noise.
@@ -47,24 +56,6 @@ pub struct Args {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
-}
-
-/// `--sampling` choices.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum SamplingArg {
-    /// The value at each 5 ms instant.
-    Point,
-    /// The mean over each 5 ms window.
-    Window,
-}
-
-impl From<SamplingArg> for Sampling {
-    fn from(s: SamplingArg) -> Self {
-        match s {
-            SamplingArg::Point => Sampling::Point,
-            SamplingArg::Window => Sampling::Window,
-        }
-    }
 }
 
 /// Parses `--k`: exactly eight comma-separated numbers, validated by [`FaultVector`].
@@ -143,7 +134,15 @@ pub fn run(args: Args) -> Result<()> {
             CommandKind::Sine => Command::sine(),
         },
     };
-    let sim = Simulator::new(Params::default(), command, args.sampling.into())?;
+    let channels = Channel::parse_list(&args.channels).context("--channels")?;
+    let params = Params {
+        dt_sample: args.dt_sample.unwrap_or(Params::default().dt_sample),
+        ..Params::default()
+    };
+    let sim = Simulator::new(params, command, args.sampling.into())?;
+    if channels != [Channel::I] {
+        return print_channels(&args, &sim, &k, &channels);
+    }
     let (mut signal, fine) = sim.run_fine(&k);
     ema_sim::add_measurement_noise(&mut signal.current, args.noise, args.seed, 0);
     let t = sim.sample_times();
@@ -178,6 +177,76 @@ pub fn run(args: Args) -> Result<()> {
         }
         println!("# theta_u(end) = {:.6} rad", signal.theta_u_final);
     }
+    Ok(())
+}
+
+/// `simulate` with channels other than `i` alone: a table with one column per channel, or JSON
+/// with one array per channel under `channels`.
+fn print_channels(
+    args: &Args,
+    sim: &Simulator,
+    k: &FaultVector,
+    channels: &[Channel],
+) -> Result<()> {
+    let n = sim.n_samples();
+    let mut samples = vec![0.0; channels.len() * n];
+    let theta_u_final = sim.run_channels_into(k, channels, &mut samples);
+    for (c, channel) in channels.iter().enumerate() {
+        if channel.unit() == "A" {
+            let stream = c as u64;
+            let values = &mut samples[c * n..(c + 1) * n];
+            ema_sim::add_measurement_noise(values, args.noise, args.seed, stream);
+        }
+    }
+    let t = sim.sample_times();
+    if args.fine.is_some() || args.plot.is_some() {
+        // The fine trace and the chart show the pair current, as without --channels.
+        let (signal, fine) = sim.run_fine(k);
+        if let Some(path) = &args.fine {
+            write_fine_csv(path, &fine)?;
+        }
+        if let Some(path) = &args.plot {
+            fine_and_coarse_chart(k, sim, &fine, &t, &signal.current).save(path)?;
+        }
+    }
+    let by_channel = |c: usize| &samples[c * n..(c + 1) * n];
+    if args.json {
+        let map: serde_json::Map<String, serde_json::Value> = channels
+            .iter()
+            .enumerate()
+            .map(|(c, ch)| (ch.name().to_string(), json!(by_channel(c))))
+            .collect();
+        let out = json!({
+            "model": MODEL_VERSION,
+            "params_hash": sim.params().hash(),
+            "command": sim.command().label(),
+            "sampling": sim.sampling().as_str(),
+            "dt_sample": sim.params().dt_sample,
+            "k": k.values(),
+            "t": t,
+            "channels": map,
+            "theta_u_final": theta_u_final,
+        });
+        println!("{out}");
+        return Ok(());
+    }
+    println!(
+        "# model {MODEL_VERSION}, command {}, sampling {}, k = [{k}]",
+        sim.command(),
+        sim.sampling()
+    );
+    let header: Vec<String> = channels
+        .iter()
+        .map(|c| format!("{:>14}", format!("{} [{}]", c.name(), c.unit())))
+        .collect();
+    println!("{:>8} {}", "t [s]", header.join(" "));
+    for (s, t) in t.iter().enumerate() {
+        let row: Vec<String> = (0..channels.len())
+            .map(|c| format!("{:>14.6}", by_channel(c)[s]))
+            .collect();
+        println!("{t:>8.3} {}", row.join(" "));
+    }
+    println!("# theta_u(end) = {theta_u_final:.6} rad");
     Ok(())
 }
 
