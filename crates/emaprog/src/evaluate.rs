@@ -5,7 +5,7 @@
 
 use crate::doe::{Design, Part};
 use crate::stats::{ErrorStats, MODULUS_INDEX, PHASE_INDEX, Spread, fault_error, per_output_stats};
-use ema_sim::{FaultVector, FineTrace, K_NAMES, Simulator, add_measurement_noise, rms};
+use ema_sim::{Channel, FaultVector, FineTrace, K_NAMES, Simulator, add_measurement_noise, rms};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -68,18 +68,25 @@ pub struct TestSet {
     pub faults: Vec<FaultVector>,
     /// The true levels of the considered faults, row-major (cases × fault indices).
     pub truth: Vec<f64>,
-    /// The simulated signals, row-major (cases × samples).
+    /// The simulated signals, row-major (cases × samples; each row channel after channel).
     pub signals: Vec<f64>,
-    /// Samples per signal.
+    /// Values per signal (all channels).
     pub samples: usize,
+    /// The channels of each signal, in order.
+    pub channels: Vec<Channel>,
 }
 
 impl TestSet {
-    /// Simulates `faults` and keeps the levels at `indices` as the truth.
-    pub fn simulate(sim: &Simulator, faults: Vec<FaultVector>, indices: &[usize]) -> Self {
-        let samples = sim.n_samples();
+    /// Simulates `faults` (sampling `channels`) and keeps the levels at `indices` as the truth.
+    pub fn simulate(
+        sim: &Simulator,
+        channels: &[Channel],
+        faults: Vec<FaultVector>,
+        indices: &[usize],
+    ) -> Self {
+        let samples = channels.len() * sim.n_samples();
         let mut signals = vec![0.0; faults.len() * samples];
-        sim.run_batch_into(&faults, &mut signals);
+        sim.run_channels_batch_into(&faults, channels, &mut signals);
         let truth = faults
             .iter()
             .flat_map(|k| indices.iter().map(|&i| k.values()[i]))
@@ -89,6 +96,7 @@ impl TestSet {
             truth,
             signals,
             samples,
+            channels: channels.to_vec(),
         }
     }
 
@@ -107,16 +115,18 @@ impl TestSet {
         &self.signals[i * self.samples..(i + 1) * self.samples]
     }
 
-    /// A copy with Gaussian noise of `percent` % of each signal's RMS, seeded per case.
+    /// A copy with Gaussian noise of `percent` % of each channel's RMS in each signal, seeded
+    /// per case and channel.
     pub fn with_noise(&self, percent: f64, seed: u64) -> Self {
         let mut noisy = self.clone();
+        let channels = self.channels.len().max(1);
         noisy
             .signals
-            .par_chunks_mut(self.samples)
+            .par_chunks_mut(self.samples / channels)
             .enumerate()
-            .for_each(|(i, signal)| {
-                let std = percent / 100.0 * rms(signal);
-                add_measurement_noise(signal, std, seed, i as u64);
+            .for_each(|(stream, channel)| {
+                let std = percent / 100.0 * rms(channel);
+                add_measurement_noise(channel, std, seed, stream as u64);
             });
         noisy
     }
@@ -391,8 +401,14 @@ fn phase_reading(
     })
 }
 
-/// Simulates the shared test and held-out sets of `config` for the faults at `indices`.
-pub fn draw_sets(sim: &Simulator, indices: &[usize], config: &EvalConfig) -> (TestSet, TestSet) {
+/// Simulates the shared test and held-out sets of `config` for the faults at `indices`, each
+/// signal sampling `channels`.
+pub fn draw_sets(
+    sim: &Simulator,
+    channels: &[Channel],
+    indices: &[usize],
+    config: &EvalConfig,
+) -> (TestSet, TestSet) {
     let tests = uniform_faults(indices, config.lo, config.hi, config.tests, config.seed);
     // A different seed stream keeps the held-out set disjoint in draws from the test set.
     let heldout = uniform_faults(
@@ -403,8 +419,8 @@ pub fn draw_sets(sim: &Simulator, indices: &[usize], config: &EvalConfig) -> (Te
         config.seed.wrapping_add(0x9e37_79b9),
     );
     (
-        TestSet::simulate(sim, tests, indices),
-        TestSet::simulate(sim, heldout, indices),
+        TestSet::simulate(sim, channels, tests, indices),
+        TestSet::simulate(sim, channels, heldout, indices),
     )
 }
 
@@ -500,7 +516,12 @@ mod tests {
     fn a_constant_offset_shows_in_every_statistic() {
         let sim = Simulator::nominal();
         let indices = vec![0, 1];
-        let set = TestSet::simulate(&sim, uniform_faults(&indices, 0.25, 0.75, 6, 3), &indices);
+        let set = TestSet::simulate(
+            &sim,
+            &[Channel::I],
+            uniform_faults(&indices, 0.25, 0.75, 6, 3),
+            &indices,
+        );
         let lookup = Lookup {
             indices,
             set: set.clone(),
@@ -518,6 +539,7 @@ mod tests {
             truth: vec![],
             signals: vec![],
             samples: 100,
+            channels: vec![Channel::I],
         };
         let (evaluation, traces) = evaluate(&lookup, &sim, &config, &set, &empty);
         assert_eq!(evaluation.k_names, ["k1", "k2"]);
@@ -541,7 +563,12 @@ mod tests {
     fn the_phase_is_read_where_the_eccentricity_is_large_and_by_k6() {
         let sim = Simulator::nominal();
         let indices = vec![MODULUS_INDEX, PHASE_INDEX];
-        let set = TestSet::simulate(&sim, uniform_faults(&indices, 0.25, 0.75, 40, 2), &indices);
+        let set = TestSet::simulate(
+            &sim,
+            &[Channel::I],
+            uniform_faults(&indices, 0.25, 0.75, 40, 2),
+            &indices,
+        );
         let lookup = Lookup {
             indices: indices.clone(),
             set: set.clone(),
@@ -577,7 +604,7 @@ mod tests {
         // Without k6 there is nothing to read k7 against.
         let only_phase = Lookup {
             indices: vec![PHASE_INDEX],
-            set: TestSet::simulate(&sim, set.faults.clone(), &[PHASE_INDEX]),
+            set: TestSet::simulate(&sim, &[Channel::I], set.faults.clone(), &[PHASE_INDEX]),
             offset: 0.0,
         };
         let (evaluation, _) =
@@ -588,7 +615,12 @@ mod tests {
     #[test]
     fn noise_scales_with_signal_rms_and_is_seeded() {
         let sim = Simulator::nominal();
-        let set = TestSet::simulate(&sim, uniform_faults(&[0], 0.25, 0.75, 3, 1), &[0]);
+        let set = TestSet::simulate(
+            &sim,
+            &[Channel::I],
+            uniform_faults(&[0], 0.25, 0.75, 3, 1),
+            &[0],
+        );
         let a = set.with_noise(1.0, 5);
         assert_eq!(a.signals, set.with_noise(1.0, 5).signals);
         assert_eq!(set.with_noise(0.0, 5).signals, set.signals);

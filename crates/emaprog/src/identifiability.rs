@@ -13,7 +13,7 @@
 use crate::evaluate::uniform_faults;
 use crate::model_based::solve_spd;
 use crate::stats::quantile;
-use ema_sim::{FaultVector, K_NAMES, Sampling, Simulator, rms};
+use ema_sim::{Channel, FaultVector, K_NAMES, Sampling, Simulator, rms};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -32,7 +32,10 @@ pub struct Settings {
     pub faults: Vec<usize>,
     /// Sampling of the signal (for the record; the model decides).
     pub sampling: Sampling,
-    /// Noise standard deviation, % of each signal's RMS.
+    /// The channels of the signal (for the record; the model decides).
+    #[serde(default = "current_only")]
+    pub channels: Vec<Channel>,
+    /// Noise standard deviation, % of each channel's RMS in each signal.
     pub noise_percent: f64,
     /// Random fault vectors.
     pub points: usize,
@@ -52,6 +55,7 @@ impl Settings {
         Self {
             faults,
             sampling,
+            channels: current_only(),
             noise_percent: 1.0,
             points: 200,
             seed: 0,
@@ -113,6 +117,10 @@ impl Settings {
     }
 }
 
+fn current_only() -> Vec<Channel> {
+    vec![Channel::I]
+}
+
 /// `faults` as the names k1..k8 in files, as indices in code.
 mod fault_names {
     use ema_sim::{K_NAMES, fault_index};
@@ -152,8 +160,13 @@ pub enum IdentifiabilityError {
 
 /// Anything that turns fault vectors into sampled signals (the simulator; a toy model in tests).
 pub trait SignalModel: Sync {
-    /// Samples per signal.
+    /// Values per signal (all channels).
     fn samples(&self) -> usize;
+    /// Channels per signal: each signal is that many equal segments, each with its own noise
+    /// level.
+    fn channels(&self) -> usize {
+        1
+    }
     /// The signals of `faults`, row-major (faults × samples).
     fn signals(&self, faults: &[FaultVector]) -> Vec<f64>;
 }
@@ -166,6 +179,31 @@ impl SignalModel for Simulator {
     fn signals(&self, faults: &[FaultVector]) -> Vec<f64> {
         let mut out = vec![0.0; faults.len() * self.n_samples()];
         self.run_batch_into(faults, &mut out);
+        out
+    }
+}
+
+/// The simulator sampling several channels (§2.7), one after another in each signal.
+pub struct Channels<'a> {
+    /// The simulator (parameters, command, sampling).
+    pub sim: &'a Simulator,
+    /// The channels, in order.
+    pub channels: &'a [Channel],
+}
+
+impl SignalModel for Channels<'_> {
+    fn samples(&self) -> usize {
+        self.channels.len() * self.sim.n_samples()
+    }
+
+    fn channels(&self) -> usize {
+        self.channels.len()
+    }
+
+    fn signals(&self, faults: &[FaultVector]) -> Vec<f64> {
+        let mut out = vec![0.0; faults.len() * self.samples()];
+        self.sim
+            .run_channels_batch_into(faults, self.channels, &mut out);
         out
     }
 }
@@ -309,13 +347,17 @@ fn point_bounds(
         }
     }
     let n = model.samples();
+    let segment = n / model.channels().max(1);
     let signals = model.signals(&faults);
     signals
         .chunks(per_point * n)
         .zip(spans.chunks(d))
         .map(|(block, spans)| {
-            let base = &block[..n];
-            let sigma = settings.noise_percent / 100.0 * rms(base);
+            // Each channel's noise: its share of the base signal's RMS in that channel.
+            let sigmas: Vec<f64> = block[..n]
+                .chunks(segment)
+                .map(|channel| settings.noise_percent / 100.0 * rms(channel))
+                .collect();
             let sensitivity: Vec<Vec<f64>> = (0..d)
                 .map(|j| {
                     let down = &block[(1 + 2 * j) * n..(2 + 2 * j) * n];
@@ -326,8 +368,18 @@ fn point_bounds(
                         .collect()
                 })
                 .collect();
+            // Whitened by each channel's noise, the Fisher information is SᵀS at unit noise.
+            let whitened: Vec<Vec<f64>> = sensitivity
+                .iter()
+                .map(|s| {
+                    s.iter()
+                        .enumerate()
+                        .map(|(i, v)| v / sigmas[i / segment])
+                        .collect()
+                })
+                .collect();
             PointBound {
-                crb: cramer_rao(&sensitivity, sigma),
+                crb: cramer_rao(&whitened, 1.0),
                 sensitivity_rms: sensitivity.iter().map(|s| rms(s)).collect(),
             }
         })

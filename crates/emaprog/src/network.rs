@@ -3,7 +3,7 @@
 
 use crate::evaluate::Estimator;
 use ema_nn::Model;
-use ema_sim::{Command, K_NAMES, MODEL_VERSION, Params, Sampling, Simulator, fault_index};
+use ema_sim::{Channel, Command, K_NAMES, MODEL_VERSION, Params, Sampling, Simulator, fault_index};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -20,6 +20,9 @@ pub struct DataIdentity {
     pub command: Command,
     /// How the fine traces were resampled.
     pub sampling: Sampling,
+    /// The channels of each input signal, in order (absent in model files: `i` alone).
+    #[serde(default = "current_only", skip_serializing_if = "is_current_only")]
+    pub channels: Vec<Channel>,
     /// The design of experiments (design-file JSON).
     pub design: serde_json::Value,
     /// Names of the faults the design varies (the network's outputs).
@@ -36,6 +39,14 @@ pub struct DataIdentity {
     pub dataset_sha256: String,
     /// Program that wrote the database.
     pub code_version: String,
+}
+
+fn current_only() -> Vec<Channel> {
+    vec![Channel::I]
+}
+
+fn is_current_only(channels: &[Channel]) -> bool {
+    channels == [Channel::I]
 }
 
 /// Why a model cannot be used.
@@ -140,6 +151,11 @@ impl Network {
         } else {
             (0.25, 0.75)
         }
+    }
+
+    /// The channels of the network's input signal, in order.
+    pub fn channels(&self) -> &[Channel] {
+        &self.identity.channels
     }
 
     /// Names of the estimated faults.

@@ -759,7 +759,7 @@ pub fn reproduce(
             ));
             sets.insert(
                 sampling.as_str(),
-                draw_sets(&sim, net.fault_indices(), &eval_config),
+                draw_sets(&sim, net.channels(), net.fault_indices(), &eval_config),
             );
             if e.bound_points > 0 {
                 reporter.stage(&format!(

@@ -1,8 +1,9 @@
-//! Measured current signals from files: CSV or Parquet, 100 samples at 5 ms or a fine trace that
-//! is resampled the way the network's training data was.
+//! Measured signals from files: CSV or Parquet, one column per channel (`current` or `i`, `i_a`,
+//! …), 100 samples at 5 ms or a fine trace that is resampled the way the network's training data
+//! was.
 
 use arrow_array::{Array, Float64Array, RecordBatchReader};
-use ema_sim::Sampling;
+use ema_sim::{Channel, Sampling};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -32,7 +33,7 @@ pub enum SignalError {
         /// The file.
         path: String,
         /// Column name.
-        column: &'static str,
+        column: String,
         /// 0-based sample index.
         index: usize,
         /// The value.
@@ -69,52 +70,81 @@ pub enum SignalError {
     },
 }
 
-/// A current signal as read from a file, before resampling.
+/// A signal as read from a file, before resampling.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RawSignal {
     /// Times, s (when the file has a `t` column).
     pub t: Option<Vec<f64>>,
-    /// Current, A.
-    pub current: Vec<f64>,
+    /// The channels asked for, in that order, each as its column holds it.
+    pub channels: Vec<(Channel, Vec<f64>)>,
     /// `key = value` declarations: CSV `# key = value` comment lines, Parquet key-value metadata.
     pub declared: BTreeMap<String, String>,
 }
 
-/// Reads a CSV (`current` column, optional `t`; `#` lines may declare `model`, `command`,
-/// `sampling`) or, by extension `.parquet`, a Parquet file with the same columns.
-pub fn read_signal(path: &Path) -> Result<RawSignal, SignalError> {
+/// The column names a channel may have in a file: its own name, and for `i` also `current`
+/// (`current_a`), the name single-channel files have always used.
+fn column_names(channel: Channel) -> &'static [&'static str] {
+    match channel {
+        Channel::I => &["current", "current_a", "i"],
+        Channel::IA => &["i_a"],
+        Channel::IB => &["i_b"],
+        Channel::IC => &["i_c"],
+        Channel::ThetaU => &["theta_u"],
+        Channel::OmegaM => &["omega_m"],
+    }
+}
+
+/// The message for a file that lacks a channel's column.
+fn missing(channel: Channel, channels: &[Channel], found: &str) -> String {
+    let wanted = match channel {
+        Channel::I => "`current` (or `i`)".to_string(),
+        other => format!("`{other}`"),
+    };
+    format!(
+        "no {wanted} column in {found}; the model reads the channels {}",
+        Channel::join(channels)
+    )
+}
+
+/// Reads a CSV (a column per channel in `channels`, optional `t`; `#` lines may declare
+/// `model`, `command`, `sampling`) or, by extension `.parquet`, a Parquet file with the same
+/// columns.
+pub fn read_signal(path: &Path, channels: &[Channel]) -> Result<RawSignal, SignalError> {
     let name = path.display().to_string();
     let is_parquet = path
         .extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
     let signal = if is_parquet {
-        read_parquet(path, &name)?
+        read_parquet(path, &name, channels)?
     } else {
-        read_csv(path, &name)?
+        read_csv(path, &name, channels)?
     };
-    for (column, values) in [("current", Some(&signal.current)), ("t", signal.t.as_ref())] {
-        if let Some(values) = values
-            && let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite())
-        {
+    let columns = signal
+        .channels
+        .iter()
+        .map(|(c, values)| (c.name(), values))
+        .chain(signal.t.iter().map(|t| ("t", t)));
+    for (column, values) in columns {
+        if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(SignalError::NotFinite {
                 path: name,
-                column,
+                column: column.to_string(),
                 index,
                 value,
             });
         }
-    }
-    if signal.current.is_empty() {
-        return Err(SignalError::Format {
-            path: name,
-            message: "the `current` column holds no samples".into(),
-        });
+        if values.is_empty() {
+            return Err(SignalError::Format {
+                path: name,
+                message: format!("the `{column}` column holds no samples"),
+            });
+        }
     }
     Ok(signal)
 }
 
-fn read_csv(path: &Path, name: &str) -> Result<RawSignal, SignalError> {
+fn read_csv(path: &Path, name: &str, channels: &[Channel]) -> Result<RawSignal, SignalError> {
     let text = std::fs::read_to_string(path).map_err(|source| SignalError::Io {
         path: name.into(),
         source,
@@ -137,7 +167,7 @@ fn read_csv(path: &Path, name: &str) -> Result<RawSignal, SignalError> {
     }
     let Some((header, data)) = rows.split_first() else {
         return Err(format(
-            "no header row: the first row must name the columns (`current`, optionally `t`)".into(),
+            "no header row: the first row must name the columns (`current` or the channels, optionally `t`)".into(),
         ));
     };
     let columns: Vec<String> = header
@@ -145,10 +175,15 @@ fn read_csv(path: &Path, name: &str) -> Result<RawSignal, SignalError> {
         .map(|c| c.trim().trim_matches('"').to_ascii_lowercase())
         .collect();
     let find = |wanted: &[&str]| columns.iter().position(|c| wanted.contains(&c.as_str()));
-    let current_col = find(&["current", "current_a"])
-        .ok_or_else(|| format(format!("no `current` column in the header {header:?}")))?;
+    let wanted = channels
+        .iter()
+        .map(|&c| {
+            find(column_names(c))
+                .ok_or_else(|| format(missing(c, channels, &format!("the header {header:?}"))))
+        })
+        .collect::<Result<Vec<usize>, _>>()?;
     let t_col = find(&["t", "t_s"]);
-    let mut current = Vec::with_capacity(data.len());
+    let mut values: Vec<Vec<f64>> = vec![Vec::with_capacity(data.len()); channels.len()];
     let mut t = t_col.map(|_| Vec::with_capacity(data.len()));
     for (row, line) in data.iter().enumerate() {
         let cells: Vec<&str> = line.split(',').map(str::trim).collect();
@@ -163,19 +198,21 @@ fn read_csv(path: &Path, name: &str) -> Result<RawSignal, SignalError> {
                 ))
             })
         };
-        current.push(cell(current_col, "current")?);
+        for ((&col, channel), column) in wanted.iter().zip(channels).zip(&mut values) {
+            column.push(cell(col, channel.name())?);
+        }
         if let (Some(col), Some(t)) = (t_col, t.as_mut()) {
             t.push(cell(col, "t")?);
         }
     }
     Ok(RawSignal {
         t,
-        current,
+        channels: channels.iter().copied().zip(values).collect(),
         declared,
     })
 }
 
-fn read_parquet(path: &Path, name: &str) -> Result<RawSignal, SignalError> {
+fn read_parquet(path: &Path, name: &str, channels: &[Channel]) -> Result<RawSignal, SignalError> {
     let format = |message: String| SignalError::Format {
         path: name.into(),
         message,
@@ -198,11 +235,18 @@ fn read_parquet(path: &Path, name: &str) -> Result<RawSignal, SignalError> {
         .unwrap_or_default();
     let reader = builder.build().map_err(|e| format(e.to_string()))?;
     let schema = reader.schema();
-    let current_col = schema
-        .index_of("current")
-        .map_err(|_| format("no `current` column (Float64, A)".into()))?;
+    let wanted = channels
+        .iter()
+        .map(|&c| {
+            column_names(c)
+                .iter()
+                .find_map(|n| schema.index_of(n).ok())
+                .ok_or_else(|| format(missing(c, channels, "the file (Float64 columns)")))
+        })
+        .collect::<Result<Vec<usize>, _>>()?;
     let t_col = schema.index_of("t").ok();
-    let (mut current, mut t) = (Vec::new(), t_col.map(|_| Vec::new()));
+    let mut values: Vec<Vec<f64>> = vec![Vec::new(); channels.len()];
+    let mut t = t_col.map(|_| Vec::new());
     for batch in reader {
         let batch = batch.map_err(|e| format(e.to_string()))?;
         let column = |index: usize, label: &str| -> Result<Vec<f64>, SignalError> {
@@ -216,14 +260,16 @@ fn read_parquet(path: &Path, name: &str) -> Result<RawSignal, SignalError> {
             }
             Ok(array.values().to_vec())
         };
-        current.extend(column(current_col, "current")?);
+        for ((&col, channel), values) in wanted.iter().zip(channels).zip(&mut values) {
+            values.extend(column(col, channel.name())?);
+        }
         if let (Some(col), Some(t)) = (t_col, t.as_mut()) {
             t.extend(column(col, "t")?);
         }
     }
     Ok(RawSignal {
         t,
-        current,
+        channels: channels.iter().copied().zip(values).collect(),
         declared,
     })
 }
@@ -231,7 +277,7 @@ fn read_parquet(path: &Path, name: &str) -> Result<RawSignal, SignalError> {
 /// What the network's inputs must look like.
 #[derive(Debug, Clone)]
 pub struct SignalSpec {
-    /// Samples per signal (100).
+    /// Samples per channel (100).
     pub samples: usize,
     /// Output sampling period, s (5e-3).
     pub period: f64,
@@ -243,9 +289,9 @@ pub struct SignalSpec {
 }
 
 impl RawSignal {
-    /// The network input: the file's samples as they are, or its fine trace resampled at
-    /// t_n = n · period (linear interpolation for point sampling, the mean over each window for
-    /// window sampling).
+    /// The network input: each channel's samples as they are, or its fine trace resampled at
+    /// t_n = n · period (linear interpolation for point sampling, the mean or the RMS over each
+    /// window for window sampling), channel after channel.
     pub fn resample(&self, spec: &SignalSpec, path: &Path) -> Result<Vec<f64>, SignalError> {
         let name = path.display().to_string();
         for (key, expected) in &spec.identity {
@@ -260,13 +306,27 @@ impl RawSignal {
                 });
             }
         }
+        let mut input = Vec::with_capacity(self.channels.len() * spec.samples);
+        for (_, values) in &self.channels {
+            input.extend(self.resample_one(values, spec, &name)?);
+        }
+        Ok(input)
+    }
+
+    fn resample_one(
+        &self,
+        values: &[f64],
+        spec: &SignalSpec,
+        name: &str,
+    ) -> Result<Vec<f64>, SignalError> {
+        let name = name.to_string();
         let Some(t) = &self.t else {
-            if self.current.len() == spec.samples {
-                return Ok(self.current.clone());
+            if values.len() == spec.samples {
+                return Ok(values.to_vec());
             }
             return Err(SignalError::WrongLength {
                 path: name,
-                got: self.current.len(),
+                got: values.len(),
                 samples: spec.samples,
                 period_ms: spec.period * 1e3,
             });
@@ -292,21 +352,19 @@ impl RawSignal {
         }
         let samples = (1..=spec.samples).map(|n| n as f64 * spec.period);
         Ok(match spec.sampling {
-            Sampling::Point => samples
-                .map(|tn| interpolate(t, &self.current, tn))
-                .collect(),
+            Sampling::Point => samples.map(|tn| interpolate(t, values, tn)).collect(),
             Sampling::Window | Sampling::WindowRms => samples
                 .map(|tn| {
                     let (from, to) = (tn - spec.period + tolerance, tn + tolerance);
                     let window: Vec<f64> = t
                         .iter()
-                        .zip(&self.current)
+                        .zip(values)
                         .filter(|&(&ti, _)| ti > from && ti <= to)
                         .map(|(_, &i)| i)
                         .collect();
                     let n = window.len() as f64;
                     match spec.sampling {
-                        _ if window.is_empty() => interpolate(t, &self.current, tn),
+                        _ if window.is_empty() => interpolate(t, values, tn),
                         Sampling::WindowRms => {
                             (window.iter().map(|i| i * i).sum::<f64>() / n).sqrt()
                         }
@@ -361,11 +419,29 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let body: String = (0..100).map(|i| format!("{}\n", i as f64 * 0.1)).collect();
         let path = write(&dir, "s.csv", &format!("# model = mm-1\ncurrent\n{body}"));
-        let raw = read_signal(&path).unwrap();
+        let raw = read_signal(&path, &[Channel::I]).unwrap();
         assert_eq!(raw.declared["model"], "mm-1");
         let x = raw.resample(&spec(Sampling::Point), &path).unwrap();
         assert_eq!(x.len(), 100);
         assert_eq!(x[99], 9.9);
+    }
+
+    #[test]
+    fn channels_are_read_by_name_in_the_models_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let body: String = (0..100)
+            .map(|i| format!("{},{},{}\n", i, -(i as f64), 2 * i))
+            .collect();
+        let path = write(&dir, "three.csv", &format!("i_b,I_A,current\n{body}"));
+        let channels = [Channel::IA, Channel::IB, Channel::I];
+        let raw = read_signal(&path, &channels).unwrap();
+        let x = raw.resample(&spec(Sampling::Point), &path).unwrap();
+        assert_eq!(x.len(), 300);
+        assert_eq!((x[1], x[101], x[201]), (-1.0, 1.0, 2.0));
+        let lacking = read_signal(&path, &[Channel::IA, Channel::IC]).unwrap_err();
+        let message = lacking.to_string();
+        assert!(message.contains("no `i_c` column"), "{message}");
+        assert!(message.contains("the channels i_a,i_c"), "{message}");
     }
 
     #[test]
@@ -376,7 +452,7 @@ mod tests {
             .map(|s| format!("{},{}\n", s as f64 * 1e-5, s as f64 * 1e-5))
             .collect();
         let path = write(&dir, "fine.csv", &format!("t,current\n{body}"));
-        let raw = read_signal(&path).unwrap();
+        let raw = read_signal(&path, &[Channel::I]).unwrap();
         let point = raw.resample(&spec(Sampling::Point), &path).unwrap();
         assert!((point[0] - 0.005).abs() < 1e-12 && (point[99] - 0.5).abs() < 1e-12);
         let window = raw.resample(&spec(Sampling::Window), &path).unwrap();
@@ -391,24 +467,24 @@ mod tests {
     fn bad_signals_are_refused() {
         let dir = tempfile::tempdir().unwrap();
         let short = write(&dir, "short.csv", "current\n1\n2\n");
-        let raw = read_signal(&short).unwrap();
+        let raw = read_signal(&short, &[Channel::I]).unwrap();
         assert!(matches!(
             raw.resample(&spec(Sampling::Point), &short),
             Err(SignalError::WrongLength { got: 2, .. })
         ));
         let nan = write(&dir, "nan.csv", "current\n1\nNaN\n");
         assert!(matches!(
-            read_signal(&nan),
+            read_signal(&nan, &[Channel::I]),
             Err(SignalError::NotFinite { index: 1, .. })
         ));
         let text = write(&dir, "text.csv", "current\n1\nabc\n");
         assert!(matches!(
-            read_signal(&text),
+            read_signal(&text, &[Channel::I]),
             Err(SignalError::Format { .. })
         ));
         let no_column = write(&dir, "col.csv", "voltage\n1\n");
         assert!(
-            read_signal(&no_column)
+            read_signal(&no_column, &[Channel::I])
                 .unwrap_err()
                 .to_string()
                 .contains("`current`")
@@ -419,13 +495,13 @@ mod tests {
             "other.csv",
             &format!("# model = mm-0\ncurrent\n{body}"),
         );
-        let raw = read_signal(&other).unwrap();
+        let raw = read_signal(&other, &[Channel::I]).unwrap();
         assert!(matches!(
             raw.resample(&spec(Sampling::Point), &other),
             Err(SignalError::Mismatch { .. })
         ));
         assert!(matches!(
-            read_signal(&dir.path().join("missing.csv")),
+            read_signal(&dir.path().join("missing.csv"), &[Channel::I]),
             Err(SignalError::Io { .. })
         ));
     }

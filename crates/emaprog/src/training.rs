@@ -42,6 +42,7 @@ pub fn data_identity(dataset: &Dataset, sha256: &str) -> DataIdentity {
         params: meta.params.clone(),
         command: meta.command.clone(),
         sampling: meta.sampling,
+        channels: meta.channels.clone(),
         design: serde_json::from_str(&meta.design.to_json()).unwrap_or(serde_json::Value::Null),
         faults: faults.iter().map(|&i| K_NAMES[i].to_string()).collect(),
         lo: meta.design.lo().to_vec(),
@@ -85,7 +86,7 @@ pub fn train_on_dataset(
     let data = ema_nn::Dataset::new(
         dataset.signals().to_vec(),
         dataset.k_chosen(),
-        dataset.n_samples(),
+        dataset.signal_width(),
         faults,
     )?;
     let meta = ModelMeta {

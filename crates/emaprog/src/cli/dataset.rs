@@ -1,7 +1,7 @@
 //! `emaprog dataset`: generate, merge, info, verify.
 
 use anyhow::{Context, Result, bail};
-use ema_sim::{Command, Sampling};
+use ema_sim::{Channel, Command, Sampling};
 use emaprog::dataset::{
     self, DatasetSpec, GenerateOptions, GenerateOutcome, Preset, Progress, Shard, read_info,
 };
@@ -84,6 +84,14 @@ pub struct GenerateArgs {
     /// Output sampling [default: the design file's, else point].
     #[arg(long, value_enum)]
     sampling: Option<SamplingArg>,
+    /// Output channels, comma-separated, in column order: i (the pair current), i_a, i_b, i_c
+    /// (phase currents), theta_u (output angle), omega_m (motor speed) [default: i].
+    #[arg(long, value_name = "CH,...")]
+    channels: Option<String>,
+    /// Sample period, s: a whole multiple of the 10 µs step that divides the 0.5 s horizon
+    /// [default: 0.005, 100 samples per channel].
+    #[arg(long, value_name = "S")]
+    dt_sample: Option<f64>,
     /// Position command [default: the design file's, else step].
     #[arg(long, value_enum)]
     command: Option<CommandArg>,
@@ -190,6 +198,12 @@ fn spec(args: &GenerateArgs) -> Result<DatasetSpec> {
     if let Some(s) = args.sampling {
         spec.sampling = s.into();
     }
+    if let Some(list) = &args.channels {
+        spec.channels = Channel::parse_list(list).context("--channels")?;
+    }
+    if let Some(dt_sample) = args.dt_sample {
+        spec.params.dt_sample = dt_sample;
+    }
     if let Some(c) = args.command {
         spec.command = match c {
             CommandArg::Step => Command::step(),
@@ -218,13 +232,15 @@ fn generate(args: GenerateArgs) -> Result<()> {
     };
     if !args.json {
         eprintln!(
-            "generate {} ({} points, shard {}) with {} threads, {}, {} sampling, seed {} -> {}",
+            "generate {} ({} points, shard {}) with {} threads, {}, channels {}, {} sampling every {} ms, seed {} -> {}",
             spec.design.name(),
             spec.design.len(),
             args.shard.unwrap_or(Shard::FULL),
             threads,
             spec.command.label(),
+            Channel::join(&spec.channels),
             spec.sampling,
+            spec.params.dt_sample * 1e3,
             spec.seed,
             args.out.display()
         );
@@ -376,10 +392,11 @@ fn info(args: InfoArgs) -> Result<()> {
     println!("design      {}", m(dataset::keys::DESIGN));
     println!("command     {}", m(dataset::keys::COMMAND));
     println!(
-        "sampling    {} ({} samples per row)",
+        "sampling    {} ({} samples per channel)",
         m(dataset::keys::SAMPLING),
         info.n_samples
     );
+    println!("channels    {}", info.channels.join(", "));
     println!("seed        {}", m(dataset::keys::SEED));
     println!(
         "model       {} (parameter hash {})",

@@ -2,6 +2,7 @@
 
 use crate::cli::identify::MethodArg;
 use anyhow::{Context, Result, bail};
+use ema_sim::Channel;
 use emaprog::document::Document;
 use emaprog::evaluate::{Estimator, EvalConfig, draw_sets, evaluate};
 use emaprog::model_based::{
@@ -81,7 +82,7 @@ pub fn run(args: Args) -> Result<()> {
             config.tests, config.heldout
         );
     }
-    let (tests, heldout) = draw_sets(&sim, network.fault_indices(), &config);
+    let (tests, heldout) = draw_sets(&sim, network.channels(), network.fault_indices(), &config);
     let (evaluation, traces) = evaluate(&network, &sim, &config, &tests, &heldout);
 
     let mut doc = Document::default();
@@ -95,6 +96,13 @@ pub fn run(args: Args) -> Result<()> {
         .filter(|m| *m != MethodArg::Net)
         .collect();
     let mut comparisons = Vec::new();
+    if !others.is_empty() && network.channels() != [Channel::I] {
+        bail!(
+            "--method {:?}: model-based identification fits the pair current i alone, and this network reads {}",
+            others,
+            Channel::join(network.channels())
+        );
+    }
     if !others.is_empty() {
         let estimators: Vec<ModelBasedEstimator> = others
             .iter()

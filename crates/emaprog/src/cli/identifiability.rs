@@ -3,8 +3,8 @@
 
 use crate::cli::dataset::SamplingArg;
 use anyhow::{Context, Result};
-use ema_sim::{Command, K_NAMES, Params, Simulator, fault_index};
-use emaprog::identifiability::{DEFAULT_STEP, Identifiability, Settings, analyse};
+use ema_sim::{Channel, Command, K_NAMES, Params, Simulator, fault_index};
+use emaprog::identifiability::{Channels, DEFAULT_STEP, Identifiability, Settings, analyse};
 use emaprog::report::num;
 
 /// Arguments of `emaprog identifiability`.
@@ -17,10 +17,16 @@ pub struct Args {
         default_value = "k1,k2,k3,k4,k5,k6,k7,k8"
     )]
     faults: String,
-    /// Sampling of the 100-sample signal.
+    /// Sampling of the signal.
     #[arg(long, value_enum, default_value = "point")]
     sampling: SamplingArg,
-    /// Measurement noise, standard deviation in % of each signal's RMS.
+    /// The channels of the signal, comma-separated: i, i_a, i_b, i_c, theta_u, omega_m.
+    #[arg(long, value_name = "CH,...", default_value = "i")]
+    channels: String,
+    /// Sample period, s (a whole multiple of the 10 µs step that divides the 0.5 s horizon).
+    #[arg(long, value_name = "S")]
+    dt_sample: Option<f64>,
+    /// Measurement noise, standard deviation in % of each channel's RMS in each signal.
     #[arg(long, value_name = "PERCENT", default_value_t = 1.0)]
     noise: f64,
     /// Random fault vectors, uniform in the box.
@@ -46,15 +52,25 @@ pub fn run(args: Args) -> Result<()> {
         .collect::<Result<Vec<_>, _>>()
         .with_context(|| format!("--faults {:?}", args.faults))?;
     let sampling = args.sampling.into();
+    let channels = Channel::parse_list(&args.channels).context("--channels")?;
     let settings = Settings {
         noise_percent: args.noise,
         points: args.points,
         seed: args.seed,
         step: args.step,
+        channels: channels.clone(),
         ..Settings::new(faults, sampling)
     };
-    let sim = Simulator::new(Params::default(), Command::step(), sampling)?;
-    let result = analyse(&sim, &settings)?;
+    let params = Params {
+        dt_sample: args.dt_sample.unwrap_or(Params::default().dt_sample),
+        ..Params::default()
+    };
+    let sim = Simulator::new(params, Command::step(), sampling)?;
+    let model = Channels {
+        sim: &sim,
+        channels: &channels,
+    };
+    let result = analyse(&model, &settings)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&result)?);
     } else {
@@ -66,18 +82,19 @@ pub fn run(args: Args) -> Result<()> {
 fn print_table(result: &Identifiability) {
     let s = &result.settings;
     println!(
-        "Cramér–Rao bound on the std of each k: {} points in [{}, {}]^{}, {} sampling, noise {} % of RMS, step {}",
+        "Cramér–Rao bound on the std of each k: {} points in [{}, {}]^{}, channels {}, {} sampling, noise {} % of each channel's RMS, step {}",
         s.points,
         s.lo,
         s.hi,
         s.faults.len(),
+        Channel::join(&s.channels),
         s.sampling,
         s.noise_percent,
         s.step
     );
     print!(
         "{:<4} {:>10} {:>10} {:>12}",
-        "k", "median", "p90", "∂i/∂k [A]"
+        "k", "median", "p90", "∂signal/∂k"
     );
     for step in &result.step_study {
         print!(" {:>10}", format!("h={}", step.step));

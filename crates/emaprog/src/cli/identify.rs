@@ -1,7 +1,7 @@
 //! `emaprog identify`: the real-time use — a measured current signal in, k and health zones out.
 
 use anyhow::{Context, Result, bail};
-use ema_sim::{K_NAMES, K_NOMINAL, MODEL_VERSION, Params, Simulator, fault_index};
+use ema_sim::{Channel, K_NAMES, K_NOMINAL, MODEL_VERSION, Simulator, fault_index};
 use emaprog::evaluate::{Estimator, call_times_us};
 use emaprog::health::Zone;
 use emaprog::model_based::{
@@ -36,7 +36,8 @@ pub struct Args {
     /// The trained network (folder written by `emaprog train` or `reproduce`).
     #[arg(long, value_name = "DIR")]
     model: Option<PathBuf>,
-    /// The measured signal: CSV with a `current` column (A) and optionally `t` (s), or Parquet.
+    /// The measured signal: CSV with a column per channel the model reads (`current` or `i`
+    /// for the pair current, `i_a`, `omega_m`, …) and optionally `t` (s), or Parquet.
     #[arg(long, value_name = "FILE")]
     signal: PathBuf,
     /// How to identify.
@@ -81,9 +82,10 @@ fn parse_box(text: &str) -> Result<(f64, f64)> {
 }
 
 /// The declarations a signal file may make, under the names CSV comments and Parquet metadata use.
-fn expected_declarations(sim: &Simulator) -> BTreeMap<String, String> {
+fn expected_declarations(sim: &Simulator, channels: &[Channel]) -> BTreeMap<String, String> {
     let mut identity = BTreeMap::new();
     for (keys, value) in [
+        (["channels", "emaprog.channels"], Channel::join(channels)),
         (
             ["model", "emaprog.model_version"],
             MODEL_VERSION.to_string(),
@@ -128,13 +130,21 @@ pub fn run(args: Args) -> Result<()> {
     if matches!(args.method, MethodArg::Net | MethodArg::NetRefine) && network.is_none() {
         bail!("--method {:?} needs --model DIR", args.method);
     }
+    let channels = network.as_ref().map_or(&[Channel::I][..], |n| n.channels());
+    if channels != [Channel::I] && !matches!(args.method, MethodArg::Net) {
+        bail!(
+            "--method {:?}: model-based identification fits the pair current i alone, and this network reads {}",
+            args.method,
+            Channel::join(channels)
+        );
+    }
     let spec = SignalSpec {
         samples: sim.n_samples(),
-        period: Params::default().dt_sample,
+        period: sim.params().dt_sample,
         sampling: sim.sampling(),
-        identity: expected_declarations(&sim),
+        identity: expected_declarations(&sim, channels),
     };
-    let raw = read_signal(&args.signal)?;
+    let raw = read_signal(&args.signal, channels)?;
     let signal = raw.resample(&spec, &args.signal)?;
 
     let start = Instant::now();

@@ -10,7 +10,7 @@
 use super::table::{TableWriter, hex};
 use super::verify::Manifest;
 use super::{DatasetError, DatasetSpec, Metadata, Shard};
-use ema_sim::{FaultVector, Simulator};
+use ema_sim::{Channel, FaultVector, Simulator};
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 use std::fs::File;
@@ -182,7 +182,7 @@ pub fn generate(
     let shard = options.shard.unwrap_or(Shard::FULL);
     let meta = spec.metadata(shard)?;
     let sim = spec.simulator()?;
-    let n = sim.n_samples();
+    let n = meta.signal_width();
     let identity =
         serde_json::to_string_pretty(&meta.to_map()).expect("metadata always serialises");
     let spool = spool_path(out);
@@ -270,7 +270,7 @@ pub fn generate(
                 spool,
             });
         }
-        let signals = simulate(&sim, &sampler, chunk, &pool, &progress)?;
+        let signals = simulate(&sim, &spec.channels, &sampler, chunk, &pool, &progress)?;
         let mut bytes = Vec::with_capacity(signals.len() * 8 + 32);
         for v in &signals {
             bytes.extend_from_slice(&v.to_le_bytes());
@@ -290,7 +290,14 @@ pub fn generate(
         let signals = match read_chunk(&path, ((chunk.end - chunk.start) as usize) * n) {
             Some(signals) => signals,
             // A chunk damaged on disk since it was written: simulate it again.
-            None => simulate(&sim, &sampler, chunk, &pool, &Progress::new())?,
+            None => simulate(
+                &sim,
+                &spec.channels,
+                &sampler,
+                chunk,
+                &pool,
+                &Progress::new(),
+            )?,
         };
         writer.push(chunk.start, &signals)?;
     }
@@ -315,12 +322,13 @@ fn file_len(path: &Path) -> Option<u64> {
 
 fn simulate(
     sim: &Simulator,
+    channels: &[Channel],
     sampler: &crate::doe::Sampler,
     chunk: &Chunk,
     pool: &rayon::ThreadPool,
     progress: &Progress,
 ) -> Result<Vec<f64>, DatasetError> {
-    let n = sim.n_samples();
+    let n = channels.len() * sim.n_samples();
     let ks = (chunk.start..chunk.end)
         .map(|i| sampler.point(i).map(|p| p.k))
         .collect::<Result<Vec<FaultVector>, _>>()?;
@@ -332,7 +340,7 @@ fn simulate(
             .par_chunks_mut(BATCH * n)
             .zip(ks.par_chunks(BATCH))
             .for_each(|(out, ks)| {
-                sim.run_batch_into(ks, out);
+                sim.run_channels_batch_into(ks, channels, out);
                 progress.done.fetch_add(ks.len() as u64, Ordering::Relaxed);
             });
     });

@@ -30,7 +30,7 @@ pub use verify::{Manifest, MergeReport, VerifyReport, manifest_path, merge, veri
 
 use crate::doe::{Design, DesignError};
 use crate::provenance::CODE_VERSION;
-use ema_sim::{Command, MODEL_VERSION, Params, Sampling, SimError, Simulator};
+use ema_sim::{Channel, Command, MODEL_VERSION, Params, Sampling, SimError, Simulator};
 use std::collections::BTreeMap;
 use std::fmt;
 use std::ops::Range;
@@ -262,6 +262,8 @@ pub struct DatasetSpec {
     pub command: Command,
     /// Output sampling.
     pub sampling: Sampling,
+    /// Output channels, in column order (default: `i` alone, the paper's current).
+    pub channels: Vec<Channel>,
     /// Simulator parameters (default: the `mm-1` set).
     pub params: Params,
     /// Rows per chunk and row group.
@@ -285,6 +287,7 @@ impl DatasetSpec {
             seed: 0,
             command: Command::step(),
             sampling: Sampling::Point,
+            channels: vec![Channel::I],
             params: Params::default(),
             chunk_rows: DEFAULT_CHUNK_ROWS,
         }
@@ -317,6 +320,11 @@ impl DatasetSpec {
             });
         }
         let sim = self.simulator()?;
+        check_channels(&self.channels).map_err(|message| DatasetError::Field {
+            field: "channels",
+            value: Channel::join(&self.channels),
+            allowed: message,
+        })?;
         let range = shard.range(self.design.len());
         if range.is_empty() {
             return Err(DatasetError::Shard {
@@ -331,6 +339,7 @@ impl DatasetSpec {
             params: self.params.clone(),
             command: self.command.clone(),
             sampling: self.sampling,
+            channels: self.channels.clone(),
             design: self.design.clone(),
             seed: self.seed,
             code_version: CODE_VERSION.to_string(),
@@ -356,8 +365,11 @@ pub struct Metadata {
     pub params: Params,
     /// `emaprog.command_json` (and the label in `emaprog.command`).
     pub command: Command,
-    /// `emaprog.sampling`: `point` or `window`.
+    /// `emaprog.sampling`: `point`, `window` or `window_rms`.
     pub sampling: Sampling,
+    /// `emaprog.channels`: the channels, in column order (absent for `i` alone, so that such
+    /// files are byte-identical to those written before channels existed).
+    pub channels: Vec<Channel>,
     /// `emaprog.design`: the design (JSON, the design-file schema).
     pub design: Design,
     /// `emaprog.seed`.
@@ -372,8 +384,22 @@ pub struct Metadata {
     pub index_start: u64,
     /// `emaprog.index_end`: one past the last design index.
     pub index_end: u64,
-    /// Sample times of the current columns, s (from the parameters).
+    /// Sample times of each channel's columns, s (from the parameters).
     pub sample_times: Vec<f64>,
+}
+
+/// A channel list a database can hold: at least one, each once.
+fn check_channels(channels: &[Channel]) -> Result<(), String> {
+    let allowed = || "one or more of i, i_a, i_b, i_c, theta_u, omega_m, each once".to_string();
+    if channels.is_empty() {
+        return Err(allowed());
+    }
+    for (n, c) in channels.iter().enumerate() {
+        if channels[..n].contains(c) {
+            return Err(allowed());
+        }
+    }
+    Ok(())
 }
 
 /// Metadata keys, in the order written.
@@ -392,6 +418,8 @@ pub mod keys {
     pub const COMMAND_JSON: &str = "emaprog.command_json";
     /// [`super::Metadata::sampling`].
     pub const SAMPLING: &str = "emaprog.sampling";
+    /// [`super::Metadata::channels`] (written only when they are not `i` alone).
+    pub const CHANNELS: &str = "emaprog.channels";
     /// [`super::Metadata::design`].
     pub const DESIGN: &str = "emaprog.design";
     /// Number of points in the whole design.
@@ -418,9 +446,14 @@ impl Metadata {
         self.index_end - self.index_start
     }
 
-    /// Current samples per row.
+    /// Samples per channel and row.
     pub fn n_samples(&self) -> usize {
         self.sample_times.len()
+    }
+
+    /// Signal values per row: every channel's samples, one channel after another.
+    pub fn signal_width(&self) -> usize {
+        self.channels.len() * self.n_samples()
     }
 
     /// The spec that produced the file (for re-simulation, merging or extension).
@@ -430,6 +463,7 @@ impl Metadata {
             seed: self.seed,
             command: self.command.clone(),
             sampling: self.sampling,
+            channels: self.channels.clone(),
             params: self.params.clone(),
             chunk_rows: self.chunk_rows,
         }
@@ -439,17 +473,34 @@ impl Metadata {
     pub fn to_key_values(&self) -> Vec<(String, String)> {
         let params = serde_json::to_string(&self.params).expect("parameters always serialise");
         let command = serde_json::to_string(&self.command).expect("a command always serialises");
-        let columns = format!(
-            "index: design point (uint64); part: grid|lhs|sobol|random; k1..k8: fault levels in [0,1] (unchosen at nominal); {}..{}: motor current in A at t = {}..{} ms",
-            signal_column_names(&self.sample_times)
-                .first()
-                .map_or("", |s| s.as_str()),
-            signal_column_names(&self.sample_times)
-                .last()
-                .map_or("", |s| s.as_str()),
+        let names = signal_column_names(&[Channel::I], &self.sample_times);
+        let (first, last) = (
+            names.first().map_or("", |s| s.as_str()),
+            names.last().map_or("", |s| s.as_str()),
+        );
+        let (t0, t1) = (
             self.sample_times.first().map_or(0.0, |t| t * 1e3),
             self.sample_times.last().map_or(0.0, |t| t * 1e3),
         );
+        let fixed = "index: design point (uint64); part: grid|lhs|sobol|random; k1..k8: fault levels in [0,1] (unchosen at nominal)";
+        let columns = if self.channels == [Channel::I] {
+            format!("{fixed}; {first}..{last}: motor current in A at t = {t0}..{t1} ms")
+        } else {
+            let described: Vec<String> = self
+                .channels
+                .iter()
+                .map(|c| format!("{c} [{}]", c.unit()))
+                .collect();
+            format!(
+                "{fixed}; then per channel ({}) its samples <channel>_{}..<channel>_{} at t = {t0}..{t1} ms ({} sampling)",
+                described.join(", "),
+                &first[2..],
+                &last[2..],
+                self.sampling
+            )
+        };
+        let channels = (self.channels != [Channel::I])
+            .then(|| (keys::CHANNELS, Channel::join(&self.channels)));
         [
             (keys::FORMAT, self.format.clone()),
             (keys::MODEL_VERSION, self.model_version.clone()),
@@ -458,6 +509,10 @@ impl Metadata {
             (keys::COMMAND, self.command.label()),
             (keys::COMMAND_JSON, command),
             (keys::SAMPLING, self.sampling.as_str().to_string()),
+        ]
+        .into_iter()
+        .chain(channels)
+        .chain([
             (keys::DESIGN, self.design.to_json()),
             (keys::DESIGN_ROWS, self.design.len().to_string()),
             (keys::SEED, self.seed.to_string()),
@@ -467,8 +522,7 @@ impl Metadata {
             (keys::INDEX_START, self.index_start.to_string()),
             (keys::INDEX_END, self.index_end.to_string()),
             (keys::COLUMNS, columns),
-        ]
-        .into_iter()
+        ])
         .map(|(k, v)| (k.to_string(), v))
         .collect()
     }
@@ -511,6 +565,20 @@ impl Metadata {
         let sampling: Sampling = get(keys::SAMPLING)?
             .parse()
             .map_err(|e: String| err(keys::SAMPLING, e))?;
+        let channels = match map.get(keys::CHANNELS) {
+            None => vec![Channel::I],
+            Some(list) => {
+                let channels =
+                    Channel::parse_list(list).map_err(|e| err(keys::CHANNELS, e.to_string()))?;
+                if channels == [Channel::I] {
+                    return Err(err(
+                        keys::CHANNELS,
+                        "written only for channels other than i alone".into(),
+                    ));
+                }
+                channels
+            }
+        };
         let design =
             Design::from_json(get(keys::DESIGN)?).map_err(|e| err(keys::DESIGN, e.to_string()))?;
         let shard: Shard = get(keys::SHARD)?
@@ -535,6 +603,7 @@ impl Metadata {
             params,
             command,
             sampling,
+            channels,
             design,
             seed: num(keys::SEED)?,
             code_version: get(keys::CODE_VERSION)?.clone(),

@@ -6,7 +6,7 @@ use arrow_array::cast::AsArray;
 use arrow_array::types::{Float64Type, UInt64Type};
 use arrow_array::{Array, ArrayRef, Float64Array, RecordBatch, StringArray, UInt64Array};
 use arrow_schema::{DataType, Field, Schema, SchemaRef};
-use ema_sim::{K_NAMES, N_FAULTS};
+use ema_sim::{Channel, K_NAMES, N_FAULTS};
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::Compression;
@@ -24,26 +24,29 @@ use std::sync::Arc;
 /// Columns before the current samples: `index`, `part`, `k1`..`k8`.
 pub(crate) const FIXED_COLUMNS: usize = 2 + N_FAULTS;
 
-/// Names of the current columns for these sample times (s): `i_005ms` … `i_500ms` for whole
-/// milliseconds, otherwise `i_{µs:06}us`.
-pub fn signal_column_names(sample_times: &[f64]) -> Vec<String> {
+/// Names of the signal columns, channel after channel, for these sample times (s):
+/// `<channel>_005ms` … `<channel>_500ms` (`i_005ms`, `i_a_005ms`, …) for whole milliseconds,
+/// otherwise `<channel>_{µs:06}us`.
+pub fn signal_column_names(channels: &[Channel], sample_times: &[f64]) -> Vec<String> {
     let whole_ms = sample_times
         .iter()
         .all(|t| ((t * 1e3) - (t * 1e3).round()).abs() < 1e-6);
-    sample_times
+    channels
         .iter()
-        .map(|t| {
-            if whole_ms {
-                format!("i_{:03}ms", (t * 1e3).round() as u64)
-            } else {
-                format!("i_{:06}us", (t * 1e6).round() as u64)
-            }
+        .flat_map(|c| {
+            sample_times.iter().map(move |t| {
+                if whole_ms {
+                    format!("{c}_{:03}ms", (t * 1e3).round() as u64)
+                } else {
+                    format!("{c}_{:06}us", (t * 1e6).round() as u64)
+                }
+            })
         })
         .collect()
 }
 
-/// The Arrow schema of a dataset with these sample times.
-pub(crate) fn schema(sample_times: &[f64]) -> SchemaRef {
+/// The Arrow schema of a dataset with these channels and sample times.
+pub(crate) fn schema(channels: &[Channel], sample_times: &[f64]) -> SchemaRef {
     let mut fields = vec![
         Field::new("index", DataType::UInt64, false),
         Field::new("part", DataType::Utf8, false),
@@ -54,7 +57,7 @@ pub(crate) fn schema(sample_times: &[f64]) -> SchemaRef {
             .map(|k| Field::new(*k, DataType::Float64, false)),
     );
     fields.extend(
-        signal_column_names(sample_times)
+        signal_column_names(channels, sample_times)
             .into_iter()
             .map(|name| Field::new(name, DataType::Float64, false)),
     );
@@ -107,7 +110,7 @@ impl TableWriter {
     pub(crate) fn create(path: &Path, meta: &Metadata) -> Result<Self, DatasetError> {
         let tmp = super::generate::sibling(path, ".tmp");
         let file = File::create(&tmp).map_err(|e| DatasetError::io(&tmp, e))?;
-        let schema = schema(&meta.sample_times);
+        let schema = schema(&meta.channels, &meta.sample_times);
         let mut props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
             .set_max_row_group_row_count(Some(meta.chunk_rows as usize))
@@ -138,7 +141,7 @@ impl TableWriter {
             schema,
             sampler: meta.design.sampler(meta.seed),
             meta: meta.clone(),
-            n: meta.n_samples(),
+            n: meta.signal_width(),
             buf_start: meta.index_start,
             buf: Vec::new(),
             tmp,
@@ -299,7 +302,7 @@ pub(crate) fn for_each_batch(
         path,
         builder.metadata().file_metadata().key_value_metadata(),
     )?;
-    let expected = schema(&meta.sample_times);
+    let expected = schema(&meta.channels, &meta.sample_times);
     let found = builder.schema();
     let names = |s: &Schema| {
         s.fields()
@@ -340,7 +343,7 @@ pub(crate) fn for_each_batch(
         .with_batch_size(meta.chunk_rows as usize)
         .build()
         .map_err(|e| parquet_err(path, e))?;
-    let n = meta.n_samples();
+    let n = meta.signal_width();
     let mut next = meta.index_start;
     for batch in reader {
         let batch = batch.map_err(|e| parquet_err(path, e))?;
@@ -434,7 +437,7 @@ impl Dataset {
                 index.reserve_exact(rows);
                 parts.reserve_exact(rows);
                 k.reserve_exact(rows * N_FAULTS);
-                signals.reserve_exact(rows * meta.n_samples());
+                signals.reserve_exact(rows * meta.signal_width());
             }
             for (r, part) in batch.parts.iter().enumerate() {
                 let Some(part) = part else {
@@ -471,12 +474,22 @@ impl Dataset {
         self.index.len()
     }
 
-    /// Current samples per row (100 for the default parameters).
+    /// Samples per channel and row (100 for the default parameters).
     pub fn n_samples(&self) -> usize {
         self.meta.n_samples()
     }
 
-    /// Sample times of the current columns, s.
+    /// The channels, in column order.
+    pub fn channels(&self) -> &[Channel] {
+        &self.meta.channels
+    }
+
+    /// Signal values per row: every channel's samples (the trainer's input size).
+    pub fn signal_width(&self) -> usize {
+        self.meta.signal_width()
+    }
+
+    /// Sample times of each channel's columns, s.
     pub fn sample_times(&self) -> &[f64] {
         &self.meta.sample_times
     }
@@ -510,14 +523,15 @@ impl Dataset {
             .collect()
     }
 
-    /// The currents, row-major (rows × n_samples), A: the trainer's inputs.
+    /// The signals, row-major (rows × signal width; each row channel after channel): the
+    /// trainer's inputs.
     pub fn signals(&self) -> &[f64] {
         &self.signals
     }
 
-    /// Row `r`'s currents.
+    /// Row `r`'s signals.
     pub fn signal(&self, r: usize) -> &[f64] {
-        let n = self.n_samples();
+        let n = self.signal_width();
         &self.signals[r * n..(r + 1) * n]
     }
 }
@@ -533,8 +547,10 @@ pub struct DatasetInfo {
     pub rows: u64,
     /// Row groups.
     pub row_groups: usize,
-    /// Number of current columns.
+    /// Samples per channel.
     pub n_samples: usize,
+    /// The channels, in column order.
+    pub channels: Vec<String>,
     /// The `emaprog.*` metadata, by key.
     pub metadata: BTreeMap<String, String>,
     /// Points per design part, in order: (kind, count).
@@ -562,6 +578,7 @@ pub fn read_info(path: &Path) -> Result<DatasetInfo, DatasetError> {
         rows: pq.file_metadata().num_rows() as u64,
         row_groups: pq.num_row_groups(),
         n_samples: meta.n_samples(),
+        channels: meta.channels.iter().map(|c| c.name().to_string()).collect(),
         parts: meta
             .design
             .parts()

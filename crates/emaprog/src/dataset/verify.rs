@@ -124,7 +124,7 @@ pub fn verify(path: &Path) -> Result<VerifyReport, DatasetError> {
     let mut sampler = None;
     let meta = for_each_batch(path, |meta, batch| {
         let sampler = sampler.get_or_insert_with(|| meta.design.sampler(meta.seed));
-        let n = meta.n_samples();
+        let n = meta.signal_width();
         let mut expected = [0.0; N_FAULTS];
         for r in 0..batch.index.len() {
             let index = batch.start + r as u64;
@@ -156,7 +156,7 @@ pub fn verify(path: &Path) -> Result<VerifyReport, DatasetError> {
                 .iter()
                 .position(|v| !v.is_finite())
             {
-                return Err(row_err(format!("current sample {} is not finite", c + 1)));
+                return Err(row_err(format!("signal value {} is not finite", c + 1)));
             }
         }
         Ok(())
