@@ -8,6 +8,19 @@
 //! let signal = sim.run(&FaultVector::NOMINAL);
 //! assert_eq!(signal.current.len(), 100);
 //! ```
+//!
+//! Besides the pair current, [`Channel`]s read the phase currents, the output angle and the motor
+//! speed off the same run (§2.7):
+//!
+//! ```
+//! use ema_sim::{Channel, FaultVector, Simulator};
+//! let sim = Simulator::nominal();
+//! let channels = [Channel::IA, Channel::IB, Channel::IC];
+//! let mut phases = vec![0.0; channels.len() * sim.n_samples()];
+//! sim.run_channels_into(&FaultVector::NOMINAL, &channels, &mut phases);
+//! let n = sim.n_samples();
+//! assert!((0..n).all(|s| phases[s] + phases[n + s] + phases[2 * n + s] == 0.0));
+//! ```
 
 mod batch;
 mod channel;

@@ -227,7 +227,7 @@ pub struct Identifiability {
     /// Its 90th percentile over the points.
     pub crb_p90: BTreeMap<String, f64>,
     /// Median over the points of the signal's sensitivity to each k: the RMS over the samples of
-    /// ∂current/∂k, A per unit of k.
+    /// ∂signal/∂k, in the channels' units (A for the currents) per unit of k.
     pub sensitivity_median: BTreeMap<String, f64>,
     /// Points where the Fisher information is singular (some k leaves the signal unchanged, or
     /// two move it alike): their bound is unbounded and counts as +∞ in the quantiles.

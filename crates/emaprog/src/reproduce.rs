@@ -13,7 +13,9 @@ use crate::network::{NetError, Network};
 use crate::provenance::{CODE_VERSION, cpu_model};
 use crate::report::{ReportError, num, write_atomic, write_evaluation};
 use crate::training::{TrainError, train_on_dataset};
-use ema_nn::{EpochRecord, HistorySummary, JtjForm, LbfgsParams, LmParams, Method, TrainConfig};
+use ema_nn::{
+    EpochRecord, HistorySummary, JtjForm, LbfgsParams, LmParams, LmSolve, Method, TrainConfig,
+};
 use ema_sim::{MODEL_VERSION, Params, Sampling};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -89,6 +91,34 @@ pub struct TrainingSection {
     /// LM only: signals JᵀJ is built from each epoch [default: all, plain trainlm].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curvature_samples: Option<CurvatureSamples>,
+    /// LM only: how each damped step is solved [default: cholesky, plain trainlm].
+    #[serde(default, skip_serializing_if = "SolveName::is_cholesky")]
+    pub solve: SolveName,
+}
+
+/// `solve`: LM's per-trial Cholesky (trainlm) or one per epoch with CG for the further trials.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveName {
+    /// A Cholesky factorisation per damping trial ([`LmSolve::Cholesky`]).
+    #[default]
+    Cholesky,
+    /// One per epoch, the further trials by preconditioned CG ([`LmSolve::PCG`]).
+    Pcg,
+}
+
+impl SolveName {
+    fn is_cholesky(&self) -> bool {
+        *self == SolveName::Cholesky
+    }
+
+    /// The library's solve.
+    pub fn solve(self) -> LmSolve {
+        match self {
+            SolveName::Cholesky => LmSolve::Cholesky,
+            SolveName::Pcg => LmSolve::PCG,
+        }
+    }
 }
 
 /// `curvature_samples`: a number of signals, or `"all"`.
@@ -142,6 +172,9 @@ pub struct ExtraSection {
     /// LM only: signals their JᵀJ is built from [default: training.curvature_samples].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curvature_samples: Option<CurvatureSamples>,
+    /// LM only: how their damped steps are solved [default: training.solve].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solve: Option<SolveName>,
 }
 
 fn is_zero(n: &u64) -> bool {
@@ -313,6 +346,10 @@ impl ReproduceConfig {
                 "jtj applies to method = \"lm\" only (leave it out or set \"structured\")".into(),
             );
         }
+        let mut solves = extras.iter().filter_map(|(_, x)| x.solve).chain([t.solve]);
+        if t.method != MethodName::Lm && solves.any(|s| s != SolveName::Cholesky) {
+            return bad("solve applies to method = \"lm\" only (leave it out)".into());
+        }
         let curvatures = [("training", t.curvature_samples)]
             .into_iter()
             .chain(extras.map(|(name, x)| (name, x.curvature_samples)));
@@ -376,6 +413,7 @@ impl ReproduceConfig {
                     weight_decay: plan.weight_decay,
                     jtj: plan.jtj,
                     curvature_samples: plan.curvature_samples,
+                    solve: plan.solve.solve(),
                     ..LmParams::default()
                 }),
                 MethodName::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
@@ -423,6 +461,7 @@ impl ReproduceConfig {
                     .curvature_samples
                     .or(t.curvature_samples)
                     .and_then(CurvatureSamples::count),
+                solve: section.solve.unwrap_or(t.solve),
             })
             .collect()
     }
@@ -481,6 +520,8 @@ pub struct NetworkPlan {
     pub jtj: JtjForm,
     /// LM's sub-sampled curvature (`None`: every signal).
     pub curvature_samples: Option<usize>,
+    /// LM's solve of the damped step.
+    pub solve: SolveName,
 }
 
 /// Hooks for progress on the terminal (the library prints nothing itself).
@@ -860,6 +901,11 @@ pub fn trainer_words(config: &TrainConfig) -> String {
         None => "curvature from every signal (trainlm)".to_string(),
         Some(m) => format!("curvature from {m} random signals an epoch"),
     });
+    if let LmSolve::Pcg { tolerance, .. } = lm.solve {
+        words.push(format!(
+            "one Cholesky an epoch, further damping trials by CG to {tolerance:e}"
+        ));
+    }
     if lm.weight_decay > 0.0 {
         words.push(format!("L2 penalty λ = {}", lm.weight_decay));
     }
@@ -1182,6 +1228,31 @@ mod tests {
         };
         assert_eq!(lm.curvature_samples, Some(2048));
         assert!(trainer_words(&c.train_config(&c.networks()[0])).contains("2048 random signals"));
+    }
+
+    #[test]
+    fn the_solve_is_chosen_per_section() {
+        let text = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsolve = \"pcg\"\n");
+        let c = ReproduceConfig::from_toml(&text, "t").unwrap();
+        let solves: Vec<SolveName> = c.networks().iter().map(|n| n.solve).collect();
+        use SolveName::{Cholesky, Pcg};
+        assert_eq!(solves, [Cholesky, Cholesky, Cholesky, Pcg, Cholesky]);
+        let window = c.train_config(&c.networks()[3]);
+        let Method::Lm(lm) = &window.method else {
+            panic!("lm")
+        };
+        assert_eq!(lm.solve, LmSolve::PCG);
+        assert!(trainer_words(&window).contains("further damping trials by CG"));
+        let bad = DEFAULT_CONFIG
+            .replace("method = \"lm\"", "method = \"adam\"")
+            .replace("jtj = \"structured_mixed\"", "solve = \"pcg\"")
+            .replace("jtj = \"structured\"", "")
+            .replace("weight_decay = 3e-3", "");
+        assert!(
+            refusal(&bad).contains("solve applies to method"),
+            "{}",
+            refusal(&bad)
+        );
     }
 
     /// The error that `toml` is refused with.

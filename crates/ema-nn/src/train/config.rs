@@ -122,10 +122,13 @@ pub enum LmSolve {
 }
 
 impl LmSolve {
-    /// The conjugate-gradient solve with its default settings.
+    /// The conjugate-gradient solve with its default settings: tight enough that training
+    /// follows trainlm's own trajectory (measured: the simple case's N = 80 window network, 71
+    /// epochs, the same validation MSE to 4 digits every epoch, about 16 products an epoch);
+    /// 1e-4 already changed it from the first epoch on.
     pub const PCG: LmSolve = LmSolve::Pcg {
-        tolerance: 1e-4,
-        max_iterations: 40,
+        tolerance: 1e-8,
+        max_iterations: 80,
     };
 
     /// Whether this is trainlm's per-trial Cholesky.
