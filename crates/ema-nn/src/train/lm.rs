@@ -359,25 +359,19 @@ impl Lm {
             .gauss_newton
             .get_or_insert_with(|| GaussNewton::new(s, n, ctx.chunk));
         let sse = gn.linearize(params, ctx.train, ctx.par, &mut self.grad);
-        let m = (n * s.n_out) as f64;
-        let perf = sse / m;
-        let decay = self.params.weight_decay;
-        let penalty = |w: &[f64]| decay * w.iter().map(|x| x * x).sum::<f64>() / m;
-        let objective = perf + penalty(params);
-        let gnorm = 2.0 * sq_norm(&self.grad).sqrt() / m;
-        let mut out = EpochOutcome {
-            stepped: false,
-            train_mse: perf,
-            grad_norm: gnorm,
-            mu: Some(state.mu),
-            jtj_gflops: Some(stats.gflops()),
-            jtj_f32: Some(form.is_f32()),
-            curvature_samples: Some(subset.as_ref().map_or(n, Vec::len)),
-            cg_iterations: Some(0),
-            step: None,
-            stop: None,
-        };
-        if gnorm < self.params.min_grad {
+        let start = Start::new(
+            sse,
+            n * s.n_out,
+            self.params.weight_decay,
+            params,
+            &self.grad,
+        );
+        let mut out = start.outcome(state.mu);
+        out.jtj_gflops = Some(stats.gflops());
+        out.jtj_f32 = Some(form.is_f32());
+        out.curvature_samples = Some(subset.as_ref().map_or(n, Vec::len));
+        out.cg_iterations = Some(0);
+        if start.grad_norm < self.params.min_grad {
             out.stop = Some(StopReason::MinGrad);
             return out;
         }
@@ -409,23 +403,39 @@ impl Lm {
                 products += report.iterations;
             }
             out.cg_iterations = Some(products);
-            for (t, x) in self.trial.iter_mut().zip(params.iter()) {
-                *t += x;
-            }
-            let perf2 = mse(s, &self.trial, ctx.train, ctx.chunk, ctx.par);
-            if perf2 + penalty(&self.trial) < objective {
-                params.copy_from_slice(&self.trial);
-                state.mu = (state.mu * self.params.mu_dec).max(1e-20);
-                out.stepped = true;
-                out.train_mse = perf2;
-                out.mu = Some(state.mu);
+            if self.take_step_if_better(ctx, params, state, &start, &mut out) {
                 return out;
             }
-            state.mu *= self.params.mu_inc;
         }
         out.mu = Some(state.mu);
         out.stop = Some(StopReason::MuMax);
         out
+    }
+
+    /// trainlm's acceptance of the step in `self.trial`: kept (and mu ·= mu_dec) if it lowers the
+    /// penalised objective of `start`, otherwise mu ·= mu_inc for the next trial.
+    fn take_step_if_better(
+        &mut self,
+        ctx: &EpochContext<'_>,
+        params: &mut [f64],
+        state: &mut LmState,
+        start: &Start,
+        out: &mut EpochOutcome,
+    ) -> bool {
+        for (t, x) in self.trial.iter_mut().zip(params.iter()) {
+            *t += x;
+        }
+        let perf = mse(ctx.shape, &self.trial, ctx.train, ctx.chunk, ctx.par);
+        if perf + start.penalty(&self.trial) < start.objective {
+            params.copy_from_slice(&self.trial);
+            state.mu = (state.mu * self.params.mu_dec).max(1e-20);
+            out.stepped = true;
+            out.train_mse = perf;
+            out.mu = Some(state.mu);
+            return true;
+        }
+        state.mu *= self.params.mu_inc;
+        false
     }
 
     /// The step for damping `mu` into `self.trial`, by CG from the right-hand side `self.rhs`.
@@ -471,6 +481,53 @@ impl Lm {
             cg.max_iterations,
             vectors,
         )
+    }
+}
+
+/// Where an epoch starts: the training MSE, the penalised objective a step must lower (in MSE
+/// units; with weight_decay = 0 it is the MSE exactly) and trainlm's gradient norm.
+struct Start {
+    residuals: f64,
+    decay: f64,
+    train_mse: f64,
+    objective: f64,
+    grad_norm: f64,
+}
+
+impl Start {
+    fn new(sse: f64, residuals: usize, decay: f64, params: &[f64], grad: &[f64]) -> Self {
+        let residuals = residuals as f64;
+        let train_mse = sse / residuals;
+        let mut start = Self {
+            residuals,
+            decay,
+            train_mse,
+            objective: 0.0,
+            grad_norm: 2.0 * sq_norm(grad).sqrt() / residuals,
+        };
+        start.objective = train_mse + start.penalty(params);
+        start
+    }
+
+    /// The L2 penalty of weights `w` in MSE units.
+    fn penalty(&self, w: &[f64]) -> f64 {
+        self.decay * sq_norm(w) / self.residuals
+    }
+
+    /// The epoch's outcome before any step.
+    fn outcome(&self, mu: f64) -> EpochOutcome {
+        EpochOutcome {
+            stepped: false,
+            train_mse: self.train_mse,
+            grad_norm: self.grad_norm,
+            mu: Some(mu),
+            jtj_gflops: None,
+            jtj_f32: None,
+            curvature_samples: None,
+            cg_iterations: None,
+            step: None,
+            stop: None,
+        }
     }
 }
 
@@ -529,27 +586,19 @@ impl Trainer for Lm {
         if !dual {
             state.f32_rounding = Some(stats.f32_rounding);
         }
-        let m = (n * s.n_out) as f64;
-        let perf = stats.sse / m;
-        // The penalised objective in MSE units; with weight_decay = 0 it is the MSE exactly.
-        let decay = self.params.weight_decay;
-        let penalty = |w: &[f64]| decay * w.iter().map(|x| x * x).sum::<f64>() / m;
-        let objective = perf + penalty(params);
-        let gnorm = 2.0 * sq_norm(&self.grad).sqrt() / m;
-        let mut out = EpochOutcome {
-            stepped: false,
-            train_mse: perf,
-            grad_norm: gnorm,
-            mu: Some(state.mu),
-            jtj_gflops: Some(stats.gflops()),
-            jtj_f32: Some(form.is_f32()),
-            curvature_samples: Some(subset.as_ref().map_or(n, Vec::len)),
-            cg_iterations: None,
-            step: None,
-            stop: None,
-        };
+        let start = Start::new(
+            stats.sse,
+            n * s.n_out,
+            self.params.weight_decay,
+            params,
+            &self.grad,
+        );
+        let mut out = start.outcome(state.mu);
+        out.jtj_gflops = Some(stats.gflops());
+        out.jtj_f32 = Some(form.is_f32());
+        out.curvature_samples = Some(subset.as_ref().map_or(n, Vec::len));
         self.last_trials = 0;
-        if gnorm < self.params.min_grad {
+        if start.grad_norm < self.params.min_grad {
             out.stop = Some(StopReason::MinGrad);
             return Ok(out);
         }
@@ -562,19 +611,9 @@ impl Trainer for Lm {
                 continue;
             }
             self.apply_factor(ctx, params, mu, dual);
-            for (t, x) in self.trial.iter_mut().zip(params.iter()) {
-                *t += x;
-            }
-            let perf2 = mse(s, &self.trial, ctx.train, ctx.chunk, ctx.par);
-            if perf2 + penalty(&self.trial) < objective {
-                params.copy_from_slice(&self.trial);
-                state.mu = (state.mu * self.params.mu_dec).max(1e-20);
-                out.stepped = true;
-                out.train_mse = perf2;
-                out.mu = Some(state.mu);
+            if self.take_step_if_better(ctx, params, state, &start, &mut out) {
                 return Ok(out);
             }
-            state.mu *= self.params.mu_inc;
         }
         out.mu = Some(state.mu);
         out.stop = Some(StopReason::MuMax);

@@ -233,8 +233,15 @@ pub fn generate(
             });
         }
     } else {
-        std::fs::create_dir_all(&spool).map_err(|e| DatasetError::io(&spool, e))?;
-        write_atomic(&identity_path, identity.as_bytes())?;
+        // The spool appears with its identity or not at all: made beside it, then renamed, so
+        // that a run killed at any moment leaves no spool without identity.json behind.
+        let fresh = sibling(&spool, ".new");
+        if fresh.exists() {
+            std::fs::remove_dir_all(&fresh).map_err(|e| DatasetError::io(&fresh, e))?;
+        }
+        std::fs::create_dir_all(&fresh).map_err(|e| DatasetError::io(&fresh, e))?;
+        write_atomic(&fresh.join("identity.json"), identity.as_bytes())?;
+        std::fs::rename(&fresh, &spool).map_err(|e| DatasetError::io(&spool, e))?;
         sync_dir(&spool)?;
     }
 
