@@ -366,10 +366,7 @@ impl Lm {
             params,
             &self.grad,
         );
-        let mut out = start.outcome(state.mu);
-        out.jtj_gflops = Some(stats.gflops());
-        out.jtj_f32 = Some(form.is_f32());
-        out.curvature_samples = Some(subset.as_ref().map_or(n, Vec::len));
+        let mut out = start.outcome(state.mu, &stats, form, subset.as_ref().map_or(n, Vec::len));
         out.cg_iterations = Some(0);
         if start.grad_norm < self.params.min_grad {
             out.stop = Some(StopReason::MinGrad);
@@ -514,16 +511,23 @@ impl Start {
         self.decay * sq_norm(w) / self.residuals
     }
 
-    /// The epoch's outcome before any step.
-    fn outcome(&self, mu: f64) -> EpochOutcome {
+    /// The epoch's outcome before any step, with its JᵀJ build (`form`, from `curvature_samples`
+    /// signals).
+    fn outcome(
+        &self,
+        mu: f64,
+        jtj: &JtjStats,
+        form: JtjForm,
+        curvature_samples: usize,
+    ) -> EpochOutcome {
         EpochOutcome {
             stepped: false,
             train_mse: self.train_mse,
             grad_norm: self.grad_norm,
             mu: Some(mu),
-            jtj_gflops: None,
-            jtj_f32: None,
-            curvature_samples: None,
+            jtj_gflops: Some(jtj.gflops()),
+            jtj_f32: Some(form.is_f32()),
+            curvature_samples: Some(curvature_samples),
             cg_iterations: None,
             step: None,
             stop: None,
@@ -593,10 +597,7 @@ impl Trainer for Lm {
             params,
             &self.grad,
         );
-        let mut out = start.outcome(state.mu);
-        out.jtj_gflops = Some(stats.gflops());
-        out.jtj_f32 = Some(form.is_f32());
-        out.curvature_samples = Some(subset.as_ref().map_or(n, Vec::len));
+        let mut out = start.outcome(state.mu, &stats, form, subset.as_ref().map_or(n, Vec::len));
         self.last_trials = 0;
         if start.grad_norm < self.params.min_grad {
             out.stop = Some(StopReason::MinGrad);
