@@ -80,6 +80,14 @@ pub enum NnError {
         /// What is wrong.
         reason: String,
     },
+    /// A field of a model file holds a value no trained model can have.
+    #[error("`{field}`: {reason}")]
+    BadField {
+        /// The field, as written in `model.json` (`target_scaling.x_min[2]`).
+        field: String,
+        /// What is wrong with its value.
+        reason: String,
+    },
     /// A checkpoint does not belong to this configuration and dataset.
     #[error("{path}: checkpoint does not match this run: {reason}")]
     CheckpointMismatch {

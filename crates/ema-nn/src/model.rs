@@ -124,18 +124,27 @@ impl Model {
     /// Checks that the scalers and names agree with the network's sizes.
     pub fn validate(&self) -> Result<()> {
         let s = self.network.shape();
-        self.input_scaler.validate()?;
-        self.target_scaler.validate()?;
-        for (what, got, expected) in [
-            ("input_scaler", self.input_scaler.len(), s.n_in),
-            ("target_scaler", self.target_scaler.len(), s.n_out),
-            ("output_names", self.output_names.len(), s.n_out),
+        self.input_scaler.validate("input_scaling")?;
+        self.target_scaler.validate("target_scaling")?;
+        for (field, got, expected, size) in [
+            ("input_scaling", self.input_scaler.len(), s.n_in, "n_inputs"),
+            (
+                "target_scaling",
+                self.target_scaler.len(),
+                s.n_out,
+                "n_outputs",
+            ),
+            (
+                "output_names",
+                self.output_names.len(),
+                s.n_out,
+                "n_outputs",
+            ),
         ] {
             if got != expected {
-                return Err(NnError::ShapeMismatch {
-                    what: what.into(),
-                    expected,
-                    got,
+                return Err(NnError::BadField {
+                    field: field.into(),
+                    reason: format!("{got} entries, but `{size}` is {expected}"),
                 });
             }
         }
@@ -287,7 +296,8 @@ impl Model {
                 supported: MODEL_FORMAT_VERSION,
             });
         }
-        let sc: Sidecar = serde_json::from_value(value).map_err(json_err(&json_path))?;
+        let sc: Sidecar = serde_path_to_error::deserialize(value)
+            .map_err(|e| corrupt(&json_path, format!("`{}`: {}", e.path(), e.inner())))?;
         if sc.hidden_activation != "tanh" || sc.output_activation != "linear" {
             return Err(corrupt(
                 &json_path,

@@ -26,6 +26,19 @@ pub struct MinMaxScaler {
     pub gain: Vec<f64>,
 }
 
+/// `mapminmax`'s gain for a feature spanning `[lo, hi]`, or `None` for a feature it passes
+/// through unchanged (constant, or a gain that would be non-finite or exceed 1e10).
+fn fitted_gain(lo: f64, hi: f64) -> Option<f64> {
+    let range = hi - lo;
+    let gain = (Y_MAX - Y_MIN) / range;
+    (range.is_finite() && range != 0.0 && gain.is_finite() && gain.abs() <= 1e10).then_some(gain)
+}
+
+/// Equal to within rounding (a sidecar's values went through JSON and back).
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0)
+}
+
 impl MinMaxScaler {
     /// Fits the scaler on a row-major `n_rows × n_features` matrix.
     pub fn fit(data: &[f64], n_features: usize) -> Result<Self> {
@@ -51,13 +64,12 @@ impl MinMaxScaler {
         let mut x_offset = x_min.clone();
         let mut gain = vec![0.0; n_features];
         for f in 0..n_features {
-            let range = x_max[f] - x_min[f];
-            let g = (Y_MAX - Y_MIN) / range;
-            if !range.is_finite() || range == 0.0 || !g.is_finite() || g.abs() > 1e10 {
-                gain[f] = 1.0;
-                x_offset[f] = Y_MIN;
-            } else {
-                gain[f] = g;
+            match fitted_gain(x_min[f], x_max[f]) {
+                Some(g) => gain[f] = g,
+                None => {
+                    gain[f] = 1.0;
+                    x_offset[f] = Y_MIN;
+                }
             }
         }
         Ok(Self {
@@ -88,8 +100,13 @@ impl MinMaxScaler {
         self.gain.is_empty()
     }
 
-    /// Checks internal consistency (equal lengths, finite values, non-zero gains).
-    pub fn validate(&self) -> Result<()> {
+    /// Checks that the scaling is one [`MinMaxScaler::fit`] could have produced: equal lengths,
+    /// finite values, `x_min ≤ x_max`, and per feature either `x_offset = x_min` with
+    /// `gain = 2 / (x_max − x_min)` or the pass-through of a constant feature. `name` is the
+    /// field the scaler was read from (`input_scaling`, `target_scaling`): errors name
+    /// `name.x_min[3]` and so on.
+    pub fn validate(&self, name: &str) -> Result<()> {
+        let bad = |field: String, reason: String| NnError::BadField { field, reason };
         let n = self.gain.len();
         for (what, v) in [
             ("x_min", &self.x_min),
@@ -97,23 +114,55 @@ impl MinMaxScaler {
             ("x_offset", &self.x_offset),
         ] {
             if v.len() != n {
-                return Err(NnError::ShapeMismatch {
-                    what: format!("scaler {what}"),
-                    expected: n,
-                    got: v.len(),
-                });
+                return Err(bad(
+                    format!("{name}.{what}"),
+                    format!("{} values, but `{name}.gain` has {n}", v.len()),
+                ));
             }
         }
-        check_finite("scaler x_min", &self.x_min)?;
-        check_finite("scaler x_max", &self.x_max)?;
-        check_finite("scaler x_offset", &self.x_offset)?;
-        check_finite("scaler gain", &self.gain)?;
-        if let Some(i) = self.gain.iter().position(|&g| g == 0.0) {
-            return Err(NnError::InvalidParam {
-                name: "gain",
-                value: format!("0 at feature {i}"),
-                expected: "non-zero gains",
-            });
+        for (what, v) in [
+            ("x_min", &self.x_min),
+            ("x_max", &self.x_max),
+            ("x_offset", &self.x_offset),
+            ("gain", &self.gain),
+        ] {
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(bad(
+                    format!("{name}.{what}[{i}]"),
+                    format!("{} is not finite", v[i]),
+                ));
+            }
+        }
+        for f in 0..n {
+            let (lo, hi) = (self.x_min[f], self.x_max[f]);
+            if lo > hi {
+                return Err(bad(
+                    format!("{name}.x_min[{f}]"),
+                    format!("{lo} is above `{name}.x_max[{f}]` = {hi}: the box is inverted"),
+                ));
+            }
+            let (offset, gain) = match fitted_gain(lo, hi) {
+                Some(gain) => (lo, gain),
+                None => (Y_MIN, 1.0),
+            };
+            if !close(self.gain[f], gain) {
+                return Err(bad(
+                    format!("{name}.gain[{f}]"),
+                    format!(
+                        "{} does not match the box [{lo}, {hi}], which gives {gain}",
+                        self.gain[f]
+                    ),
+                ));
+            }
+            if !close(self.x_offset[f], offset) {
+                return Err(bad(
+                    format!("{name}.x_offset[{f}]"),
+                    format!(
+                        "{} does not match the box [{lo}, {hi}], which gives {offset}",
+                        self.x_offset[f]
+                    ),
+                ));
+            }
         }
         Ok(())
     }

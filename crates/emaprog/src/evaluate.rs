@@ -4,6 +4,8 @@
 //! a refined network — goes through the same code.
 
 use crate::doe::{Design, Part};
+use crate::fault_box::FaultBox;
+use crate::model_based::IdentifyError;
 use crate::stats::{ErrorStats, MODULUS_INDEX, PHASE_INDEX, Spread, fault_error, per_output_stats};
 use ema_sim::{Channel, FaultVector, FineTrace, K_NAMES, Simulator, add_measurement_noise, rms};
 use rayon::prelude::*;
@@ -11,20 +13,40 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-/// Anything that maps a 100-sample current signal to estimates of some of k1..k8.
+/// Why an estimator gave no estimate.
+#[derive(Debug, thiserror::Error)]
+pub enum EstimateError {
+    /// The network refused the signal (wrong length, non-finite values).
+    #[error("the network: {0}")]
+    Network(#[from] ema_nn::NnError),
+    /// The model-based fit could not run.
+    #[error("the model-based fit: {0}")]
+    ModelBased(#[from] IdentifyError),
+    /// Test sets drawn for other faults than the estimator estimates.
+    #[error("the test sets hold {sets:?}, the estimator estimates {estimator:?}")]
+    OtherFaults {
+        /// The estimator's faults.
+        estimator: Vec<String>,
+        /// The test sets' faults.
+        sets: Vec<String>,
+    },
+}
+
+/// Anything that maps a signal to estimates of some of k1..k8.
 pub trait Estimator: Sync {
     /// Short name for tables ("net", "de", ...).
     fn name(&self) -> String;
     /// 0-based indices (into k1..k8) of the faults it estimates, in output order.
     fn fault_indices(&self) -> &[usize];
     /// Estimates for one signal, one value per fault index.
-    fn estimate(&self, signal: &[f64]) -> Vec<f64>;
+    fn estimate(&self, signal: &[f64]) -> Result<Vec<f64>, EstimateError>;
     /// Estimates for many signals (row-major), in parallel; override when a batch path is faster.
-    fn estimate_batch(&self, signals: &[f64], samples: usize) -> Vec<f64> {
-        signals
+    fn estimate_batch(&self, signals: &[f64], samples: usize) -> Result<Vec<f64>, EstimateError> {
+        let rows: Vec<Vec<f64>> = signals
             .par_chunks(samples)
-            .flat_map_iter(|s| self.estimate(s))
-            .collect()
+            .map(|s| self.estimate(s))
+            .collect::<Result<_, _>>()?;
+        Ok(rows.concat())
     }
 }
 
@@ -37,10 +59,6 @@ pub struct EvalConfig {
     pub heldout: usize,
     /// Seed of the test sets; the same seed gives the same signals for every network.
     pub seed: u64,
-    /// Lower bound of the test box (each considered k).
-    pub lo: f64,
-    /// Upper bound of the test box.
-    pub hi: f64,
     /// Noise levels for the robustness study, % of each signal's RMS.
     pub noise_percent: Vec<f64>,
     /// Latency repetitions per test signal.
@@ -53,8 +71,6 @@ impl Default for EvalConfig {
             tests: 100,
             heldout: 10_000,
             seed: 1,
-            lo: 0.25,
-            hi: 0.75,
             noise_percent: vec![0.0, 0.5, 1.0, 2.0],
             latency_repeats: 100,
         }
@@ -132,6 +148,17 @@ impl TestSet {
     }
 }
 
+/// The test and held-out sets of an evaluation and the box their faults were drawn from.
+#[derive(Debug, Clone)]
+pub struct TestSets {
+    /// Where the considered faults were drawn, uniformly.
+    pub test_box: FaultBox,
+    /// The paper's test signals (its Table 1).
+    pub tests: TestSet,
+    /// The larger held-out set.
+    pub heldout: TestSet,
+}
+
 /// Error statistics per fault name.
 pub type PerK = BTreeMap<String, ErrorStats>;
 
@@ -174,6 +201,8 @@ pub struct Evaluation {
     pub k_names: Vec<String>,
     /// The evaluation settings.
     pub config: EvalConfig,
+    /// The box the test and held-out faults were drawn from.
+    pub test_box: FaultBox,
     /// Statistics over the test set (the paper's Table 1 layout).
     pub per_k: PerK,
     /// Statistics over the held-out set.
@@ -227,29 +256,22 @@ pub struct ResimulationTraces {
     pub fine: (FineTrace, FineTrace),
 }
 
-/// Uniform fault vectors in [lo, hi] over `indices` (the rest nominal): the design of
+/// Uniform fault vectors in `test_box` (the faults it does not consider nominal): the design of
 /// experiments' random part, so case i is a pure function of (seed, i).
-pub fn uniform_faults(
-    indices: &[usize],
-    lo: f64,
-    hi: f64,
-    count: usize,
-    seed: u64,
-) -> Vec<FaultVector> {
+pub fn uniform_faults(test_box: &FaultBox, count: usize, seed: u64) -> Vec<FaultVector> {
     if count == 0 {
         return Vec::new();
     }
-    let d = indices.len();
     let design = Design::new(
         "test",
-        indices.to_vec(),
-        vec![lo; d],
-        vec![hi; d],
+        test_box.indices().to_vec(),
+        test_box.lo().to_vec(),
+        test_box.hi().to_vec(),
         vec![Part::Random {
             count: count as u64,
         }],
     )
-    .expect("the test box lies inside the training box, within [0, 1]");
+    .expect("a built box is a valid design box");
     let sampler = design.sampler(seed);
     (0..count as u64)
         .map(|i| sampler.point(i).expect("index inside the design").k)
@@ -260,9 +282,9 @@ fn names(indices: &[usize]) -> Vec<String> {
     indices.iter().map(|&i| K_NAMES[i].to_string()).collect()
 }
 
-fn per_k(estimator: &dyn Estimator, set: &TestSet) -> (PerK, Vec<f64>) {
+fn per_k(estimator: &dyn Estimator, set: &TestSet) -> Result<(PerK, Vec<f64>), EstimateError> {
     let indices = estimator.fault_indices();
-    let estimates = estimator.estimate_batch(&set.signals, set.samples);
+    let estimates = estimator.estimate_batch(&set.signals, set.samples)?;
     let stats = per_output_stats(&set.truth, &estimates, indices);
     let map = names(indices)
         .into_iter()
@@ -281,7 +303,7 @@ fn per_k(estimator: &dyn Estimator, set: &TestSet) -> (PerK, Vec<f64>) {
             (name, s.unwrap_or(fallback))
         })
         .collect();
-    (map, estimates)
+    Ok((map, estimates))
 }
 
 /// Times one estimate per call over the test signals, on the calling thread.
@@ -301,44 +323,51 @@ pub fn call_times_us(estimator: &dyn Estimator, signal: &[f64], repeats: usize) 
     (0..repeats.max(1))
         .map(|_| {
             let start = Instant::now();
-            std::hint::black_box(estimator.estimate(std::hint::black_box(signal)));
+            let _ = std::hint::black_box(estimator.estimate(std::hint::black_box(signal)));
             start.elapsed().as_secs_f64() * 1e6
         })
         .collect()
 }
 
-/// Runs the whole evaluation of one estimator on test sets drawn from `config`.
-/// The caller may pass pre-simulated sets (shared between networks); see [`draw_sets`].
+/// Runs the whole evaluation of one estimator on the sets `draw_sets` drew from `config`
+/// (pre-simulated, so that several networks share them).
 pub fn evaluate(
     estimator: &dyn Estimator,
     sim: &Simulator,
     config: &EvalConfig,
-    tests: &TestSet,
-    heldout: &TestSet,
-) -> (Evaluation, ResimulationTraces) {
+    sets: &TestSets,
+) -> Result<(Evaluation, ResimulationTraces), EstimateError> {
+    let (tests, heldout) = (&sets.tests, &sets.heldout);
     let indices = estimator.fault_indices();
-    let (test_stats, estimates) = per_k(estimator, tests);
+    if indices != sets.test_box.indices() {
+        return Err(EstimateError::OtherFaults {
+            estimator: names(indices),
+            sets: names(sets.test_box.indices()),
+        });
+    }
+    let (test_stats, estimates) = per_k(estimator, tests)?;
     let (heldout_stats, heldout_estimates) = if heldout.is_empty() {
         (PerK::new(), Vec::new())
     } else {
-        per_k(estimator, heldout)
+        per_k(estimator, heldout)?
     };
     let robustness = config
         .noise_percent
         .iter()
         .map(|&percent| {
             let noisy = tests.with_noise(percent, config.seed ^ 0x6e6f697365);
-            NoiseLevel {
+            Ok(NoiseLevel {
                 percent_of_rms: percent,
-                per_k: per_k(estimator, &noisy).0,
-            }
+                per_k: per_k(estimator, &noisy)?.0,
+            })
         })
-        .collect();
+        .collect::<Result<_, EstimateError>>()?;
     let (resimulation, traces) = resimulate(sim, tests, indices, &estimates);
     let evaluation = Evaluation {
         method: estimator.name(),
         k_names: names(indices),
         config: config.clone(),
+        test_box: sets.test_box.clone(),
         per_k: test_stats,
         heldout: heldout_stats,
         robustness,
@@ -346,12 +375,12 @@ pub fn evaluate(
         latency_us: latency(estimator, tests, config.latency_repeats),
         phase: phase_reading(
             indices,
-            config,
+            &sets.test_box,
             (tests, &estimates),
             (heldout, &heldout_estimates),
         ),
     };
-    (evaluation, traces)
+    Ok((evaluation, traces))
 }
 
 /// Bins of k6 in [`phase_reading`]'s table.
@@ -360,7 +389,7 @@ const PHASE_BINS: usize = 5;
 /// k7's errors at large k6 and by k6, when the estimator estimates both.
 fn phase_reading(
     indices: &[usize],
-    config: &EvalConfig,
+    test_box: &FaultBox,
     tests: (&TestSet, &[f64]),
     heldout: (&TestSet, &[f64]),
 ) -> Option<PhaseReading> {
@@ -379,12 +408,13 @@ fn phase_reading(
         ErrorStats::of(&errors)
     };
     let large = |k6: f64| k6 >= PHASE_MODULUS_THRESHOLD;
-    let width = (config.hi - config.lo) / PHASE_BINS as f64;
+    let (lo, hi) = test_box.interval(MODULUS_INDEX)?;
+    let width = (hi - lo) / PHASE_BINS as f64;
     let heldout_by_k6 = (0..PHASE_BINS)
         .map(|b| {
             let last = b + 1 == PHASE_BINS;
-            let from = config.lo + b as f64 * width;
-            let to = if last { config.hi } else { from + width };
+            let from = lo + b as f64 * width;
+            let to = if last { hi } else { from + width };
             let inside = |k6: f64| k6 >= from && (k6 < to || (last && k6 <= to));
             PhaseBin {
                 from,
@@ -401,27 +431,27 @@ fn phase_reading(
     })
 }
 
-/// Simulates the shared test and held-out sets of `config` for the faults at `indices`, each
-/// signal sampling `channels`.
+/// Simulates the shared test and held-out sets of `config`, the faults of `test_box` drawn
+/// uniformly in their intervals, each signal sampling `channels`.
 pub fn draw_sets(
     sim: &Simulator,
     channels: &[Channel],
-    indices: &[usize],
+    test_box: &FaultBox,
     config: &EvalConfig,
-) -> (TestSet, TestSet) {
-    let tests = uniform_faults(indices, config.lo, config.hi, config.tests, config.seed);
+) -> TestSets {
+    let indices = test_box.indices();
+    let tests = uniform_faults(test_box, config.tests, config.seed);
     // A different seed stream keeps the held-out set disjoint in draws from the test set.
     let heldout = uniform_faults(
-        indices,
-        config.lo,
-        config.hi,
+        test_box,
         config.heldout,
         config.seed.wrapping_add(0x9e37_79b9),
     );
-    (
-        TestSet::simulate(sim, channels, tests, indices),
-        TestSet::simulate(sim, channels, heldout, indices),
-    )
+    TestSets {
+        test_box: test_box.clone(),
+        tests: TestSet::simulate(sim, channels, tests, indices),
+        heldout: TestSet::simulate(sim, channels, heldout, indices),
+    }
 }
 
 /// The case with the largest |error| on the worst k, simulated with the true and estimated k.
@@ -489,25 +519,39 @@ mod tests {
         fn fault_indices(&self) -> &[usize] {
             &self.indices
         }
-        fn estimate(&self, signal: &[f64]) -> Vec<f64> {
+        fn estimate(&self, signal: &[f64]) -> Result<Vec<f64>, EstimateError> {
             let n = self.indices.len();
             let case = (0..self.set.len())
                 .find(|&i| self.set.signal(i) == signal)
                 .expect("a known signal");
-            self.set.truth[case * n..(case + 1) * n]
+            Ok(self.set.truth[case * n..(case + 1) * n]
                 .iter()
                 .map(|v| v + self.offset)
-                .collect()
+                .collect())
         }
+    }
+
+    fn paper_box(indices: &[usize]) -> FaultBox {
+        FaultBox::uniform(indices, 0.25, 0.75).unwrap()
     }
 
     #[test]
     fn uniform_faults_are_seeded_and_boxed() {
-        let a = uniform_faults(&[0, 1, 2], 0.25, 0.75, 50, 9);
-        assert_eq!(a, uniform_faults(&[0, 1, 2], 0.25, 0.75, 50, 9));
-        assert_ne!(a, uniform_faults(&[0, 1, 2], 0.25, 0.75, 50, 10));
+        let test_box = FaultBox::new(vec![0, 1, 2], vec![0.25, 0.1, 0.5], vec![0.75, 0.2, 0.6]);
+        let test_box = test_box.unwrap();
+        let a = uniform_faults(&test_box, 50, 9);
+        assert_eq!(a, uniform_faults(&test_box, 50, 9));
+        assert_ne!(a, uniform_faults(&test_box, 50, 10));
         for k in &a {
-            assert!(k.values()[..3].iter().all(|v| (0.25..=0.75).contains(v)));
+            for f in 0..3 {
+                let (lo, hi) = test_box.interval(f).unwrap();
+                assert!(
+                    (lo..=hi).contains(&k.values()[f]),
+                    "k{} = {}",
+                    f + 1,
+                    k.values()[f]
+                );
+            }
             assert_eq!(k.values()[3..], ema_sim::K_NOMINAL[3..]);
         }
     }
@@ -519,7 +563,7 @@ mod tests {
         let set = TestSet::simulate(
             &sim,
             &[Channel::I],
-            uniform_faults(&indices, 0.25, 0.75, 6, 3),
+            uniform_faults(&paper_box(&indices), 6, 3),
             &indices,
         );
         let lookup = Lookup {
@@ -541,7 +585,12 @@ mod tests {
             samples: 100,
             channels: vec![Channel::I],
         };
-        let (evaluation, traces) = evaluate(&lookup, &sim, &config, &set, &empty);
+        let sets = TestSets {
+            test_box: paper_box(&[0, 1]),
+            tests: set,
+            heldout: empty,
+        };
+        let (evaluation, traces) = evaluate(&lookup, &sim, &config, &sets).unwrap();
         assert_eq!(evaluation.k_names, ["k1", "k2"]);
         for s in evaluation
             .per_k
@@ -566,7 +615,7 @@ mod tests {
         let set = TestSet::simulate(
             &sim,
             &[Channel::I],
-            uniform_faults(&indices, 0.25, 0.75, 40, 2),
+            uniform_faults(&paper_box(&indices), 40, 2),
             &indices,
         );
         let lookup = Lookup {
@@ -581,7 +630,12 @@ mod tests {
             latency_repeats: 1,
             ..EvalConfig::default()
         };
-        let (evaluation, _) = evaluate(&lookup, &sim, &config, &set, &set);
+        let sets = TestSets {
+            test_box: paper_box(&indices),
+            tests: set.clone(),
+            heldout: set.clone(),
+        };
+        let (evaluation, _) = evaluate(&lookup, &sim, &config, &sets).unwrap();
         let phase = evaluation.phase.expect("k6 and k7 are both estimated");
         let large = set
             .faults
@@ -607,9 +661,22 @@ mod tests {
             set: TestSet::simulate(&sim, &[Channel::I], set.faults.clone(), &[PHASE_INDEX]),
             offset: 0.0,
         };
-        let (evaluation, _) =
-            evaluate(&only_phase, &sim, &config, &only_phase.set, &only_phase.set);
+        let sets = TestSets {
+            test_box: paper_box(&[PHASE_INDEX]),
+            tests: only_phase.set.clone(),
+            heldout: only_phase.set.clone(),
+        };
+        let (evaluation, _) = evaluate(&only_phase, &sim, &config, &sets).unwrap();
         assert!(evaluation.phase.is_none());
+        // Sets drawn for other faults than the estimator's are refused, not mixed up.
+        let other = TestSets {
+            test_box: paper_box(&[0]),
+            ..sets
+        };
+        assert!(matches!(
+            evaluate(&only_phase, &sim, &config, &other),
+            Err(EstimateError::OtherFaults { .. })
+        ));
     }
 
     #[test]
@@ -618,7 +685,7 @@ mod tests {
         let set = TestSet::simulate(
             &sim,
             &[Channel::I],
-            uniform_faults(&[0], 0.25, 0.75, 3, 1),
+            uniform_faults(&paper_box(&[0]), 3, 1),
             &[0],
         );
         let a = set.with_noise(1.0, 5);

@@ -15,14 +15,18 @@ pub enum Zone {
     Healthy,
     /// 0.25 ≤ k < 0.7: degrading, keep tracking.
     Monitor,
-    /// k ≥ 0.7: plan maintenance now.
+    /// 0.7 ≤ k ≤ 1: plan maintenance now.
     Act,
+    /// k outside [0, 1] (or not a number): no health state can be read from it.
+    OutOfRange,
 }
 
 impl Zone {
     /// The zone of `k`.
     pub fn of(k: f64) -> Self {
-        if k >= ACT_FROM {
+        if !(0.0..=1.0).contains(&k) {
+            Zone::OutOfRange
+        } else if k >= ACT_FROM {
             Zone::Act
         } else if k >= MONITOR_FROM {
             Zone::Monitor
@@ -31,12 +35,13 @@ impl Zone {
         }
     }
 
-    /// `"healthy"`, `"monitor"` or `"act"`.
+    /// `"healthy"`, `"monitor"`, `"act"` or `"out_of_range"`.
     pub fn as_str(self) -> &'static str {
         match self {
             Zone::Healthy => "healthy",
             Zone::Monitor => "monitor",
             Zone::Act => "act",
+            Zone::OutOfRange => "out_of_range",
         }
     }
 }
@@ -53,5 +58,8 @@ mod tests {
         assert_eq!(Zone::of(0.6999), Zone::Monitor);
         assert_eq!(Zone::of(0.7), Zone::Act);
         assert_eq!(Zone::of(1.0).as_str(), "act");
+        for k in [-0.64, -1e-9, 1.0 + 1e-9, f64::NAN, f64::INFINITY] {
+            assert_eq!(Zone::of(k), Zone::OutOfRange, "k = {k}");
+        }
     }
 }

@@ -11,6 +11,7 @@
 //! every analysis also reports the bound at a range of steps around it so its stability is shown.
 
 use crate::evaluate::uniform_faults;
+use crate::fault_box::FaultBox;
 use crate::model_based::solve_spd;
 use crate::stats::quantile;
 use ema_sim::{Channel, FaultVector, K_NAMES, Sampling, Simulator, rms};
@@ -41,10 +42,10 @@ pub struct Settings {
     pub points: usize,
     /// Seed of the fault vectors.
     pub seed: u64,
-    /// The box the fault vectors are drawn from.
-    pub lo: f64,
-    /// Upper edge of the box.
-    pub hi: f64,
+    /// Lower edge of the box the fault vectors are drawn from, per fault.
+    pub lo: Vec<f64>,
+    /// Upper edge of the box, per fault.
+    pub hi: Vec<f64>,
     /// Central difference step in k.
     pub step: f64,
 }
@@ -53,14 +54,14 @@ impl Settings {
     /// The paper's box at 1 % noise, 200 points, seed 0, the default step.
     pub fn new(faults: Vec<usize>, sampling: Sampling) -> Self {
         Self {
+            lo: vec![0.25; faults.len()],
+            hi: vec![0.75; faults.len()],
             faults,
             sampling,
             channels: current_only(),
             noise_percent: 1.0,
             points: 200,
             seed: 0,
-            lo: 0.25,
-            hi: 0.75,
             step: DEFAULT_STEP,
         }
     }
@@ -96,17 +97,29 @@ impl Settings {
         if self.points == 0 {
             return bad("points", "0".into(), "at least 1");
         }
-        if !(0.0 <= self.lo && self.lo < self.hi && self.hi <= 1.0) {
+        let points_box = self.points_box()?;
+        if self.lo.iter().zip(&self.hi).any(|(lo, hi)| lo >= hi) {
             return bad(
                 "box",
-                format!("[{}, {}]", self.lo, self.hi),
-                "0 <= lo < hi <= 1",
+                points_box.describe(),
+                "0 <= lo < hi <= 1 for each fault",
             );
         }
         if !(self.step > 0.0 && self.step <= MAX_STEP) {
             return bad("step", self.step.to_string(), "0 < step <= 0.25");
         }
         Ok(())
+    }
+
+    /// The box the fault vectors are drawn from.
+    pub fn points_box(&self) -> Result<FaultBox, IdentifiabilityError> {
+        FaultBox::new(self.faults.clone(), self.lo.clone(), self.hi.clone()).map_err(|e| {
+            IdentifiabilityError::Setting {
+                what: "box".into(),
+                value: e.to_string(),
+                allowed: "0 <= lo < hi <= 1, one interval per fault".into(),
+            }
+        })
     }
 
     fn names(&self) -> Vec<String> {
@@ -265,13 +278,7 @@ pub fn analyse(
     settings: &Settings,
 ) -> Result<Identifiability, IdentifiabilityError> {
     settings.validate()?;
-    let points = uniform_faults(
-        &settings.faults,
-        settings.lo,
-        settings.hi,
-        settings.points,
-        settings.seed,
-    );
+    let points = uniform_faults(&settings.points_box()?, settings.points, settings.seed);
     let steps: Vec<f64> = STEP_MULTIPLES
         .iter()
         .map(|m| (m * settings.step).min(MAX_STEP))
@@ -469,7 +476,7 @@ mod tests {
         };
         let result = analyse(&model, &settings).unwrap();
         // Analytic: AᵀA = [[6, 3], [3, 3]], det 9, inverse [[3, −3], [−3, 6]] / 9.
-        let point = uniform_faults(&[0, 3], 0.25, 0.75, 1, 0)[0];
+        let point = uniform_faults(&FaultBox::uniform(&[0, 3], 0.25, 0.75).unwrap(), 1, 0)[0];
         let base = model.signals(&[point]);
         let sigma = 0.01 * rms(&base);
         let expected = [sigma * (3.0f64 / 9.0).sqrt(), sigma * (6.0f64 / 9.0).sqrt()];
@@ -543,7 +550,14 @@ mod tests {
             ),
             (
                 Settings {
-                    lo: 0.8,
+                    lo: vec![0.8; base.faults.len()],
+                    ..base.clone()
+                },
+                "box",
+            ),
+            (
+                Settings {
+                    hi: vec![0.75],
                     ..base.clone()
                 },
                 "box",

@@ -1,6 +1,6 @@
 //! The `emaprog` command line.
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 mod cli;
 
@@ -35,7 +35,10 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
+    // `emaprog simulate | head` ends quietly, as a Unix filter does, instead of panicking in
+    // `println!` once the reader has gone.
+    sigpipe::reset();
+    let cli = parse_arguments();
     let result = match cli.command {
         Command::Simulate(args) => cli::simulate::run(args),
         Command::Dataset(dataset) => cli::dataset::run(dataset),
@@ -49,8 +52,38 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("error: {error:#}");
+            eprintln!("error: {}", error_chain(&error));
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// The command line, with negative numbers taken as values everywhere: `--noise -1` then reaches
+/// the command's own check, which says what is allowed, instead of being refused as an unknown
+/// flag `-1`.
+fn parse_arguments() -> Cli {
+    fn allow_negatives(command: clap::Command) -> clap::Command {
+        command
+            .allow_negative_numbers(true)
+            .mut_subcommands(allow_negatives)
+    }
+    let matches = allow_negatives(Cli::command()).get_matches();
+    Cli::from_arg_matches(&matches).unwrap_or_else(|error| error.exit())
+}
+
+/// The error and its causes joined by ": ", each cause once: errors that already print their
+/// source (`I/O error on FILE: No such file…`) would otherwise show it twice.
+fn error_chain(error: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in error.chain() {
+        let cause = cause.to_string();
+        if text.ends_with(&cause) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&cause);
+    }
+    text
 }

@@ -6,8 +6,9 @@
 //! Every optimiser is seeded and evaluates its simulations in parallel but decides sequentially,
 //! so the same seed gives the same answer whatever the thread count.
 
-use crate::evaluate::Estimator;
-use ema_sim::{FaultVector, K_NOMINAL, Simulator};
+use crate::evaluate::{EstimateError, Estimator};
+use crate::fault_box::FaultBox;
+use ema_sim::{FaultVector, Simulator};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -16,19 +17,14 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 /// Why an identification could not start.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum IdentifyError {
-    /// A box that is empty or leaves [0, 1].
-    #[error("box [{lo}, {hi}] is not allowed: need 0 <= lo < hi <= 1")]
-    BadBox {
-        /// Lower bound.
-        lo: f64,
-        /// Upper bound.
-        hi: f64,
-    },
-    /// No faults to identify, or a fault index out of range.
-    #[error("the faults to identify must be a non-empty subset of k1..k8")]
-    BadFaults,
+    /// The estimator that gives the refinement its first guess failed.
+    #[error("the first guess: {0}")]
+    Start(#[source] Box<EstimateError>),
+    /// A search box whose interval of some fault is a single point (nothing to search).
+    #[error("the search box {0} leaves a fault no room: need lo < hi for each")]
+    FlatBox(String),
     /// A measured signal of the wrong length.
     #[error("the measured signal has {got} samples, the simulator produces {expected}")]
     WrongLength {
@@ -93,19 +89,19 @@ pub struct Problem<'a> {
 }
 
 impl<'a> Problem<'a> {
-    /// Checks the box, the fault subset and the signal length.
+    /// Fits the faults of `search_box` within their intervals; checks the signal length.
     pub fn new(
         sim: &'a Simulator,
         measured: &'a [f64],
-        indices: &[usize],
-        lo: f64,
-        hi: f64,
+        search_box: &FaultBox,
     ) -> Result<Self, IdentifyError> {
-        if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo < hi && hi <= 1.0) {
-            return Err(IdentifyError::BadBox { lo, hi });
-        }
-        if indices.is_empty() || indices.iter().any(|&i| i >= K_NOMINAL.len()) {
-            return Err(IdentifyError::BadFaults);
+        if search_box
+            .lo()
+            .iter()
+            .zip(search_box.hi())
+            .any(|(lo, hi)| lo >= hi)
+        {
+            return Err(IdentifyError::FlatBox(search_box.describe()));
         }
         if measured.len() != sim.n_samples() {
             return Err(IdentifyError::WrongLength {
@@ -116,10 +112,10 @@ impl<'a> Problem<'a> {
         Ok(Self {
             sim,
             measured,
-            indices: indices.to_vec(),
+            indices: search_box.indices().to_vec(),
             bounds: Bounds {
-                lo: vec![lo; indices.len()],
-                hi: vec![hi; indices.len()],
+                lo: search_box.lo().to_vec(),
+                hi: search_box.hi().to_vec(),
             },
             simulations: AtomicUsize::new(0),
         })
@@ -689,12 +685,8 @@ pub enum Search {
 pub struct ModelBasedEstimator<'a> {
     /// The simulator that produced the training data.
     pub sim: &'a Simulator,
-    /// Faults searched (0-based).
-    pub indices: Vec<usize>,
-    /// Search box.
-    pub lo: f64,
-    /// Search box.
-    pub hi: f64,
+    /// The faults searched and the interval of each.
+    pub search_box: FaultBox,
     /// Stopping budget per identification.
     pub budget: Budget,
     /// Seed of the search.
@@ -710,7 +702,7 @@ pub struct ModelBasedEstimator<'a> {
 impl ModelBasedEstimator<'_> {
     /// The full identification record for one signal.
     pub fn identify(&self, signal: &[f64]) -> Result<Identification, IdentifyError> {
-        let problem = Problem::new(self.sim, signal, &self.indices, self.lo, self.hi)?;
+        let problem = Problem::new(self.sim, signal, &self.search_box)?;
         match (&self.search, self.start) {
             (Some(Search::De(p)), _) => {
                 differential_evolution(&problem, p, &self.budget, self.seed)
@@ -718,7 +710,9 @@ impl ModelBasedEstimator<'_> {
             (Some(Search::Pso(p)), _) => particle_swarm(&problem, p, &self.budget, self.seed),
             (None, Some(start)) => {
                 let clock = Instant::now();
-                let guess = start.estimate(signal);
+                let guess = start
+                    .estimate(signal)
+                    .map_err(|e| IdentifyError::Start(Box::new(e)))?;
                 let mut found = refine(&problem, &guess, &self.refine, &self.budget, self.seed)?;
                 found.seconds = clock.elapsed().as_secs_f64();
                 Ok(found)
@@ -743,21 +737,20 @@ impl Estimator for ModelBasedEstimator<'_> {
     }
 
     fn fault_indices(&self) -> &[usize] {
-        &self.indices
+        self.search_box.indices()
     }
 
-    fn estimate(&self, signal: &[f64]) -> Vec<f64> {
-        self.identify(signal)
-            .map(|found| found.k)
-            .unwrap_or_else(|_| vec![f64::NAN; self.indices.len()])
+    fn estimate(&self, signal: &[f64]) -> Result<Vec<f64>, EstimateError> {
+        Ok(self.identify(signal)?.k)
     }
 
     /// One identification at a time: each already uses every core for its simulations.
-    fn estimate_batch(&self, signals: &[f64], samples: usize) -> Vec<f64> {
-        signals
+    fn estimate_batch(&self, signals: &[f64], samples: usize) -> Result<Vec<f64>, EstimateError> {
+        let rows: Vec<Vec<f64>> = signals
             .chunks(samples)
-            .flat_map(|s| self.estimate(s))
-            .collect()
+            .map(|s| self.estimate(s))
+            .collect::<Result<_, _>>()?;
+        Ok(rows.concat())
     }
 }
 
@@ -781,7 +774,12 @@ mod tests {
         let indices = [0, 1, 2, 3, 4];
         let truth = [0.41, 0.62, 0.33, 0.55, 0.47];
         let measured = target(&sim, &indices, &truth);
-        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let problem = Problem::new(
+            &sim,
+            &measured,
+            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
+        )
+        .unwrap();
         let start = [0.415, 0.615, 0.335, 0.545, 0.475];
         let found = refine(
             &problem,
@@ -818,7 +816,12 @@ mod tests {
         let truth = [0.591549, 0.327689, 0.733880, 0.669708, 0.337403];
         let start = [0.597225, 0.329625, 0.728355, 0.690486, 0.310957];
         let measured = target(&sim, &indices, &truth);
-        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let problem = Problem::new(
+            &sim,
+            &measured,
+            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
+        )
+        .unwrap();
         let budget = Budget {
             max_simulations: REFINE_BUDGET,
             tolerance: 1e-14,
@@ -841,7 +844,12 @@ mod tests {
             stalled_cost > 1e-3 && stalled_error > 0.01,
             "one descent: cost {stalled_cost}, max error {stalled_error}"
         );
-        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let problem = Problem::new(
+            &sim,
+            &measured,
+            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
+        )
+        .unwrap();
         let found = refine(&problem, &start, &params, &budget, 0).unwrap();
         for (f, t) in found.k.iter().zip(&truth) {
             assert!((f - t).abs() < 2e-3, "found {:?}, truth {truth:?}", found.k);
@@ -859,7 +867,12 @@ mod tests {
             .iter()
             .map(|v| v + 0.5)
             .collect();
-        let problem = Problem::new(&sim, &offset, &indices, 0.25, 0.75).unwrap();
+        let problem = Problem::new(
+            &sim,
+            &offset,
+            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
+        )
+        .unwrap();
         let start = [0.42, 0.61, 0.34, 0.56, 0.46];
         let budget = Budget {
             max_simulations: 120,
@@ -904,7 +917,12 @@ mod tests {
             max_simulations: 600,
             tolerance: 1e-12,
         };
-        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let problem = Problem::new(
+            &sim,
+            &measured,
+            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
+        )
+        .unwrap();
         let de = differential_evolution(
             &problem,
             &DeParams {
@@ -916,7 +934,12 @@ mod tests {
             3,
         )
         .unwrap();
-        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let problem = Problem::new(
+            &sim,
+            &measured,
+            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
+        )
+        .unwrap();
         let pso = particle_swarm(
             &problem,
             &PsoParams {
@@ -936,7 +959,12 @@ mod tests {
             assert!(found.simulations <= 600);
         }
         // Same seed, same answer.
-        let problem = Problem::new(&sim, &measured, &indices, 0.25, 0.75).unwrap();
+        let problem = Problem::new(
+            &sim,
+            &measured,
+            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
+        )
+        .unwrap();
         let again = differential_evolution(
             &problem,
             &DeParams {
@@ -955,27 +983,16 @@ mod tests {
     fn bad_inputs_are_rejected() {
         let sim = Simulator::nominal();
         let signal = vec![0.0; 100];
+        let k1 = |lo, hi| FaultBox::uniform(&[0], lo, hi).unwrap();
         assert!(matches!(
-            Problem::new(&sim, &signal, &[0], 0.8, 0.2),
-            Err(IdentifyError::BadBox { .. })
+            Problem::new(&sim, &signal, &k1(0.4, 0.4)),
+            Err(IdentifyError::FlatBox(_))
         ));
         assert!(matches!(
-            Problem::new(&sim, &signal, &[0], -0.1, 0.5),
-            Err(IdentifyError::BadBox { .. })
-        ));
-        assert!(matches!(
-            Problem::new(&sim, &signal, &[], 0.2, 0.5),
-            Err(IdentifyError::BadFaults)
-        ));
-        assert!(matches!(
-            Problem::new(&sim, &signal, &[9], 0.2, 0.5),
-            Err(IdentifyError::BadFaults)
-        ));
-        assert!(matches!(
-            Problem::new(&sim, &signal[..50], &[0], 0.2, 0.5),
+            Problem::new(&sim, &signal[..50], &k1(0.2, 0.5)),
             Err(IdentifyError::WrongLength { got: 50, .. })
         ));
-        let problem = Problem::new(&sim, &signal, &[0], 0.25, 0.75).unwrap();
+        let problem = Problem::new(&sim, &signal, &k1(0.25, 0.75)).unwrap();
         let bad = DeParams {
             population: 2,
             ..DeParams::default()
@@ -1030,23 +1047,24 @@ pub struct Comparison {
     pub method: MethodResult,
 }
 
-/// Identifies the first `cases` signals of `tests` with `estimator` and with `net`.
+/// Identifies the first `cases` signals of `tests` with `estimator` and with `net`. A fit that
+/// cannot start is an error; one that runs out of budget counts with the answer it reached.
 pub fn compare(
     estimator: &ModelBasedEstimator,
     net: &dyn Estimator,
     tests: &crate::evaluate::TestSet,
     cases: usize,
-) -> Comparison {
+) -> Result<Comparison, EstimateError> {
     let cases = cases.min(tests.len());
-    let outputs = estimator.indices.len();
+    let indices = estimator.fault_indices();
+    let outputs = indices.len();
     let truth = &tests.truth[..cases * outputs];
-    let names: Vec<String> = estimator
-        .indices
+    let names: Vec<String> = indices
         .iter()
         .map(|&i| ema_sim::K_NAMES[i].to_string())
         .collect();
     let summarise = |method: String, estimates: &[f64], simulations: usize, seconds: f64| {
-        let stats = crate::stats::per_output_stats(truth, estimates, &estimator.indices);
+        let stats = crate::stats::per_output_stats(truth, estimates, indices);
         let per_k = names
             .iter()
             .cloned()
@@ -1063,20 +1081,17 @@ pub fn compare(
     };
     let (mut estimates, mut simulations, mut seconds) = (Vec::new(), 0, 0.0);
     for case in 0..cases {
-        match estimator.identify(tests.signal(case)) {
-            Ok(found) => {
-                simulations += found.simulations;
-                seconds += found.seconds;
-                estimates.extend(found.k);
-            }
-            Err(_) => estimates.extend(std::iter::repeat_n(f64::NAN, outputs)),
-        }
+        let found = estimator.identify(tests.signal(case))?;
+        simulations += found.simulations;
+        seconds += found.seconds;
+        estimates.extend(found.k);
     }
     let method = summarise(estimator.name(), &estimates, simulations, seconds);
     let clock = Instant::now();
-    let net_estimates: Vec<f64> = (0..cases)
-        .flat_map(|case| net.estimate(tests.signal(case)))
-        .collect();
+    let mut net_estimates = Vec::with_capacity(cases * outputs);
+    for case in 0..cases {
+        net_estimates.extend(net.estimate(tests.signal(case))?);
+    }
     let baseline = summarise(net.name(), &net_estimates, 0, clock.elapsed().as_secs_f64());
-    Comparison { baseline, method }
+    Ok(Comparison { baseline, method })
 }

@@ -1,7 +1,8 @@
 //! The trained network as the application sees it: what data it was trained on, which faults it
 //! estimates, and the [`Estimator`] that answers a signal in microseconds.
 
-use crate::evaluate::Estimator;
+use crate::evaluate::{EstimateError, Estimator};
+use crate::fault_box::FaultBox;
 use ema_nn::Model;
 use ema_sim::{Channel, Command, K_NAMES, MODEL_VERSION, Params, Sampling, Simulator, fault_index};
 use serde::{Deserialize, Serialize};
@@ -97,12 +98,10 @@ impl Network {
     pub fn load(dir: &Path) -> Result<Self, NetError> {
         let path = dir.display().to_string();
         let model = Model::load(dir)?;
-        let identity: DataIdentity =
-            serde_json::from_value(model.data_identity.clone()).map_err(|e| {
-                NetError::Identity {
-                    path: path.clone(),
-                    message: e.to_string(),
-                }
+        let identity: DataIdentity = serde_path_to_error::deserialize(model.data_identity.clone())
+            .map_err(|e| NetError::Identity {
+                path: path.clone(),
+                message: format!("`data_identity.{}`: {}", e.path(), e.inner()),
             })?;
         if identity.model_version != MODEL_VERSION {
             return Err(NetError::ModelVersion {
@@ -112,11 +111,74 @@ impl Network {
             });
         }
         let indices = output_indices(&model, &path)?;
-        Ok(Self {
+        let network = Self {
             model,
             identity,
             indices,
-        })
+        };
+        network
+            .check_identity()
+            .map_err(|message| NetError::Identity { path, message })?;
+        Ok(network)
+    }
+
+    /// The data identity agrees with the weights and with itself: the faults are the outputs,
+    /// each has an ordered box inside [0, 1] that holds the targets the network was scaled on,
+    /// and the signal the simulator produces is the network's input.
+    fn check_identity(&self) -> Result<(), String> {
+        let id = &self.identity;
+        id.params
+            .validate()
+            .map_err(|e| format!("`data_identity.params`: {e}"))?;
+        if id.params.hash() != id.params_hash {
+            return Err(format!(
+                "`data_identity.params_hash` {} is not the hash of its `params` ({})",
+                id.params_hash,
+                id.params.hash()
+            ));
+        }
+        let outputs = &self.model.output_names;
+        if &id.faults != outputs {
+            return Err(format!(
+                "`data_identity.faults` {:?} differs from `output_names` {outputs:?}",
+                id.faults
+            ));
+        }
+        for (field, bounds) in [("lo", &id.lo), ("hi", &id.hi)] {
+            if bounds.len() != id.faults.len() {
+                return Err(format!(
+                    "`data_identity.{field}` has {} values for {} faults",
+                    bounds.len(),
+                    id.faults.len()
+                ));
+            }
+        }
+        FaultBox::new(self.indices.clone(), id.lo.clone(), id.hi.clone())
+            .map_err(|e| format!("`data_identity.lo/hi`: {e}"))?;
+        let targets = &self.model.target_scaler;
+        for (f, name) in id.faults.iter().enumerate() {
+            let (lo, hi) = (id.lo[f], id.hi[f]);
+            let margin = 1e-9;
+            if targets.x_min[f] < lo - margin || targets.x_max[f] > hi + margin {
+                return Err(format!(
+                    "`target_scaling` of {name} spans [{}, {}], outside the design box [{lo}, {hi}]",
+                    targets.x_min[f], targets.x_max[f]
+                ));
+            }
+        }
+        if id.channels.is_empty() {
+            return Err("`data_identity.channels` is empty".into());
+        }
+        let samples = id.params.n_samples() * id.channels.len();
+        let inputs = self.model.network.shape().n_in;
+        if samples != inputs {
+            return Err(format!(
+                "the data identity describes {} channel(s) × {} samples = {samples} inputs, the network has {inputs}",
+                id.channels.len(),
+                id.params.n_samples()
+            ));
+        }
+        Ok(())
     }
 
     /// The simulator that produced the training data (same parameters, command, sampling).
@@ -132,25 +194,14 @@ impl Network {
         })
     }
 
-    /// The training box: the smallest and largest bound over the estimated faults.
-    pub fn training_box(&self) -> (f64, f64) {
-        let lo = self
-            .identity
-            .lo
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
-        let hi = self
-            .identity
-            .hi
-            .iter()
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max);
-        if lo.is_finite() && hi.is_finite() {
-            (lo, hi)
-        } else {
-            (0.25, 0.75)
-        }
+    /// The box of the training design: each estimated fault with its own interval.
+    pub fn training_box(&self) -> FaultBox {
+        FaultBox::new(
+            self.indices.clone(),
+            self.identity.lo.clone(),
+            self.identity.hi.clone(),
+        )
+        .expect("checked on load")
     }
 
     /// The channels of the network's input signal, in order.
@@ -186,15 +237,11 @@ impl Estimator for Network {
         &self.indices
     }
 
-    fn estimate(&self, signal: &[f64]) -> Vec<f64> {
-        self.model
-            .predict(signal)
-            .unwrap_or_else(|_| vec![f64::NAN; self.indices.len()])
+    fn estimate(&self, signal: &[f64]) -> Result<Vec<f64>, EstimateError> {
+        Ok(self.model.predict(signal)?)
     }
 
-    fn estimate_batch(&self, signals: &[f64], _samples: usize) -> Vec<f64> {
-        self.model.predict_batch(signals, 0).unwrap_or_else(|_| {
-            vec![f64::NAN; signals.len() / self.model.network.shape().n_in * self.indices.len()]
-        })
+    fn estimate_batch(&self, signals: &[f64], _samples: usize) -> Result<Vec<f64>, EstimateError> {
+        Ok(self.model.predict_batch(signals, 0)?)
     }
 }

@@ -229,8 +229,10 @@ pub fn write_evaluation(
     doc.heading(
         3,
         format!(
-            "{label}: {} test signals (k uniform in [{}, {}], seed {})",
-            c.tests, c.lo, c.hi, c.seed
+            "{label}: {} test signals (k uniform in {}, seed {})",
+            c.tests,
+            evaluation.test_box.describe(),
+            c.seed
         ),
     );
     let (header, rows) = table1(&evaluation.per_k);

@@ -7,7 +7,10 @@ use crate::dataset::{
 };
 use crate::document::Document;
 use crate::doe::{Design, DesignError, DesignFile};
-use crate::evaluate::{Estimator, EvalConfig, Evaluation, TestSet, draw_sets, evaluate};
+use crate::evaluate::{
+    EstimateError, Estimator, EvalConfig, Evaluation, TestSets, draw_sets, evaluate,
+};
+use crate::fault_box::FaultBox;
 use crate::identifiability::{self, Identifiability, IdentifiabilityError};
 use crate::network::{NetError, Network};
 use crate::provenance::{CODE_VERSION, cpu_model};
@@ -258,6 +261,9 @@ pub enum ReproduceError {
     /// The identifiability analysis refused its settings.
     #[error(transparent)]
     Identifiability(#[from] IdentifiabilityError),
+    /// A network gave no estimate on a test signal.
+    #[error(transparent)]
+    Estimate(#[from] EstimateError),
     /// The run was interrupted before a database was complete.
     #[error("database generation was interrupted; run the same command again to continue")]
     Interrupted,
@@ -767,25 +773,16 @@ pub fn reproduce(
         trained.push((plan, network(config, plan, &position, db, out, reporter)?));
     }
 
-    let (lo, hi) = (
-        design.lo().iter().copied().fold(f64::INFINITY, f64::min),
-        design
-            .hi()
-            .iter()
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max),
-    );
+    let test_box = FaultBox::of_design(&design);
     let e = &config.evaluation;
     let eval_config = EvalConfig {
         tests: e.tests,
         heldout: e.heldout,
         seed: e.seed,
-        lo,
-        hi,
         noise_percent: e.noise_percent.clone(),
         latency_repeats: e.latency_repeats,
     };
-    let mut sets: BTreeMap<&str, (TestSet, TestSet)> = BTreeMap::new();
+    let mut sets: BTreeMap<&str, TestSets> = BTreeMap::new();
     let mut bounds = BTreeMap::new();
     let mut records = BTreeMap::new();
     let mut doc = Document::default();
@@ -800,7 +797,7 @@ pub fn reproduce(
             ));
             sets.insert(
                 sampling.as_str(),
-                draw_sets(&sim, net.channels(), net.fault_indices(), &eval_config),
+                draw_sets(&sim, net.channels(), &test_box, &eval_config),
             );
             if e.bound_points > 0 {
                 reporter.stage(&format!(
@@ -811,8 +808,8 @@ pub fn reproduce(
                     noise_percent: BOUND_NOISE_PERCENT,
                     points: e.bound_points,
                     seed: e.seed,
-                    lo,
-                    hi,
+                    lo: test_box.lo().to_vec(),
+                    hi: test_box.hi().to_vec(),
                     ..identifiability::Settings::new(net.fault_indices().to_vec(), sampling)
                 };
                 bounds.insert(
@@ -821,9 +818,9 @@ pub fn reproduce(
                 );
             }
         }
-        let (tests, heldout) = &sets[sampling.as_str()];
+        let drawn = &sets[sampling.as_str()];
         reporter.stage(&format!("evaluating N = {label}"));
-        let (evaluation, traces) = evaluate(net, &sim, &eval_config, tests, heldout);
+        let (evaluation, traces) = evaluate(net, &sim, &eval_config, drawn)?;
         write_evaluation(
             &mut sections,
             &format!("N={label}"),

@@ -62,13 +62,11 @@ pub fn run(args: Args) -> Result<()> {
     let network = Network::load(&args.model)
         .with_context(|| format!("loading the model {}", args.model.display()))?;
     let sim = network.simulator()?;
-    let (lo, hi) = network.training_box();
+    let training_box = network.training_box();
     let config = EvalConfig {
         tests: args.tests,
         heldout: args.heldout,
         seed: args.seed,
-        lo,
-        hi,
         noise_percent: args.noise.clone(),
         ..EvalConfig::default()
     };
@@ -82,8 +80,9 @@ pub fn run(args: Args) -> Result<()> {
             config.tests, config.heldout
         );
     }
-    let (tests, heldout) = draw_sets(&sim, network.channels(), network.fault_indices(), &config);
-    let (evaluation, traces) = evaluate(&network, &sim, &config, &tests, &heldout);
+    let sets = draw_sets(&sim, network.channels(), &training_box, &config);
+    let (evaluation, traces) = evaluate(&network, &sim, &config, &sets)?;
+    let tests = &sets.tests;
 
     let mut doc = Document::default();
     doc.heading(1, format!("Evaluation of {}", args.model.display()));
@@ -114,9 +113,7 @@ pub fn run(args: Args) -> Result<()> {
                 };
                 ModelBasedEstimator {
                     sim: &sim,
-                    indices: network.fault_indices().to_vec(),
-                    lo,
-                    hi,
+                    search_box: training_box.clone(),
                     budget: Budget {
                         max_simulations: budget,
                         ..Budget::default()
@@ -140,7 +137,7 @@ pub fn run(args: Args) -> Result<()> {
                     estimator.name()
                 );
             }
-            comparisons.push(compare(estimator, &network, &tests, cases));
+            comparisons.push(compare(estimator, &network, tests, cases)?);
         }
         doc.heading(2, "Comparison of methods on the same test signals");
         let mut header = vec!["method".to_string(), "cases".into()];

@@ -82,10 +82,10 @@ pub fn run(args: Args) -> Result<()> {
 fn print_table(result: &Identifiability) {
     let s = &result.settings;
     println!(
-        "Cramér–Rao bound on the std of each k: {} points in [{}, {}]^{}, channels {}, {} sampling, noise {} % of each channel's RMS, step {}",
+        "Cramér–Rao bound on the std of each k: {} points in {}^{}, channels {}, {} sampling, noise {} % of each channel's RMS, step {}",
         s.points,
-        s.lo,
-        s.hi,
+        s.points_box()
+            .map_or_else(|e| e.to_string(), |b| b.describe()),
         s.faults.len(),
         Channel::join(&s.channels),
         s.sampling,

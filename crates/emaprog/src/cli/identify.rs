@@ -3,6 +3,7 @@
 use anyhow::{Context, Result, bail};
 use ema_sim::{Channel, K_NAMES, K_NOMINAL, MODEL_VERSION, Simulator, fault_index};
 use emaprog::evaluate::{Estimator, call_times_us};
+use emaprog::fault_box::FaultBox;
 use emaprog::health::Zone;
 use emaprog::model_based::{
     Budget, DeParams, ModelBasedEstimator, PsoParams, REFINE_BUDGET, RefineParams, SEARCH_BUDGET,
@@ -11,6 +12,7 @@ use emaprog::model_based::{
 use emaprog::network::Network;
 use emaprog::signal::{SignalSpec, read_signal};
 use emaprog::stats::Spread;
+use emaprog::warnings::{Warning, estimate_warnings, input_warnings};
 use serde_json::{Map, Value, json};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -46,9 +48,10 @@ pub struct Args {
     /// Faults searched by de/pso (default: the model's, else k1..k8), comma-separated.
     #[arg(long, value_name = "k1,k2,...")]
     faults: Option<String>,
-    /// Search box of de/pso/refine.
-    #[arg(long, value_name = "LO,HI", default_value = "0.25,0.75")]
-    r#box: String,
+    /// Search box of de/pso/refine, the same for every fault [default: the model's training
+    /// box, each fault with its own interval; without a model, 0.25,0.75].
+    #[arg(long, value_name = "LO,HI", allow_hyphen_values = true)]
+    r#box: Option<String>,
     /// Simulations allowed per identification [default: 4000 for de/pso, 300 for net+refine].
     #[arg(long)]
     budget: Option<usize>,
@@ -62,6 +65,25 @@ pub struct Args {
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
+}
+
+/// The box de/pso/refine search: `--box` for every fault, else the model's training box over
+/// the searched faults, else the paper's [0.25, 0.75].
+fn search_box(
+    text: Option<&str>,
+    indices: &[usize],
+    network: Option<&Network>,
+) -> Result<FaultBox> {
+    let trained = network.and_then(|net| net.training_box().restricted_to(indices));
+    let the_box = match (text, trained) {
+        (Some(text), _) => {
+            let (lo, hi) = parse_box(text)?;
+            FaultBox::uniform(indices, lo, hi)?
+        }
+        (None, Some(trained)) => trained,
+        (None, None) => FaultBox::uniform(indices, 0.25, 0.75)?,
+    };
+    Ok(the_box)
 }
 
 fn parse_box(text: &str) -> Result<(f64, f64)> {
@@ -121,12 +143,12 @@ pub fn run(args: Args) -> Result<()> {
         Some(net) => net.simulator()?,
         None => Simulator::nominal(),
     };
-    let (lo, hi) = parse_box(&args.r#box)?;
     let indices: Vec<usize> = match (&args.faults, &network) {
         (Some(list), _) => list.split(',').map(fault_index).collect::<Result<_, _>>()?,
         (None, Some(net)) => net.fault_indices().to_vec(),
         (None, None) => (0..K_NAMES.len()).collect(),
     };
+    let search_box = search_box(args.r#box.as_deref(), &indices, network.as_ref())?;
     if matches!(args.method, MethodArg::Net | MethodArg::NetRefine) && network.is_none() {
         bail!("--method {:?} needs --model DIR", args.method);
     }
@@ -151,7 +173,7 @@ pub fn run(args: Args) -> Result<()> {
     let (k, simulations, latency_us): (Vec<f64>, Option<usize>, f64) = match (args.method, &network)
     {
         (MethodArg::Net, Some(net)) => {
-            let k = net.estimate(&signal);
+            let k = net.estimate(&signal)?;
             let latency = median_latency_us(net, &signal, 1000);
             (k, None, latency)
         }
@@ -163,9 +185,7 @@ pub fn run(args: Args) -> Result<()> {
             };
             let estimator = ModelBasedEstimator {
                 sim: &sim,
-                indices: indices.clone(),
-                lo,
-                hi,
+                search_box,
                 budget: Budget {
                     max_simulations: args.budget.unwrap_or(match method {
                         MethodArg::NetRefine => REFINE_BUDGET,
@@ -191,6 +211,15 @@ pub fn run(args: Args) -> Result<()> {
         (MethodArg::Net, Some(net)) => net.fault_names(),
         _ => indices.iter().map(|&i| K_NAMES[i]).collect(),
     };
+    let mut warnings = Vec::new();
+    if let Some(net) = &network {
+        warnings.extend(input_warnings(net, &signal));
+        // The training box applies where the answer is the network's own.
+        let training_box = (args.method == MethodArg::Net).then(|| net.training_box());
+        warnings.extend(estimate_warnings(&names, &k, training_box.as_ref()));
+    } else {
+        warnings.extend(estimate_warnings(&names, &k, None));
+    }
     let mut k_map = Map::new();
     let mut zones = Map::new();
     for (name, value) in names.iter().zip(&k) {
@@ -205,6 +234,7 @@ pub fn run(args: Args) -> Result<()> {
             "latency_us": latency_us,
             "seconds": seconds,
             "nominal_others": names.len() < K_NOMINAL.len(),
+            "warnings": warnings.iter().map(Warning::to_json).collect::<Vec<_>>(),
         });
         if let Some(s) = simulations {
             out["simulations"] = json!(s);
@@ -220,6 +250,9 @@ pub fn run(args: Args) -> Result<()> {
                 "latency {latency_us:.2} µs per estimate (median of 1000 calls, one thread)"
             ),
             Some(s) => println!("{s} simulations in {seconds:.3} s"),
+        }
+        for warning in &warnings {
+            eprintln!("warning: {warning}");
         }
     }
     Ok(())

@@ -22,7 +22,7 @@ pub enum CommandKind {
 pub struct Args {
     /// The eight fault levels k1..k8, comma-separated, each in [0, 1]
     /// (nominal: 0,0,0,0,0,0,0.5,0.5).
-    #[arg(long, value_name = "K1,...,K8")]
+    #[arg(long, value_name = "K1,...,K8", allow_hyphen_values = true)]
     k: String,
     /// Position command.
     #[arg(long, value_enum, default_value = "step")]
