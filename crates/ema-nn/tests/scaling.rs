@@ -34,6 +34,35 @@ fn scaler_rejects_bad_input() {
 }
 
 #[test]
+fn only_a_scaling_mapminmax_could_fit_validates() {
+    let fitted = MinMaxScaler::fit(&[1.0, 5.0, -2.0, 3.0, 5.0, 4.0], 3).unwrap();
+    fitted.validate("input_scaling").unwrap();
+    MinMaxScaler::identity(4).validate("input_scaling").unwrap();
+    type Edit = fn(&mut MinMaxScaler);
+    let cases: [(Edit, &str); 5] = [
+        (
+            |s| std::mem::swap(&mut s.x_min[0], &mut s.x_max[0]),
+            "`input_scaling.x_min[0]`",
+        ),
+        (|s| s.gain[2] = f64::NAN, "`input_scaling.gain[2]`"),
+        (|s| s.gain[0] *= 1.5, "`input_scaling.gain[0]`"),
+        (|s| s.x_offset[2] += 0.1, "`input_scaling.x_offset[2]`"),
+        (
+            |s| {
+                s.x_max.pop();
+            },
+            "`input_scaling.x_max`",
+        ),
+    ];
+    for (edit, needle) in cases {
+        let mut bad = fitted.clone();
+        edit(&mut bad);
+        let message = bad.validate("input_scaling").unwrap_err().to_string();
+        assert!(message.contains(needle), "{message}");
+    }
+}
+
+#[test]
 fn nguyen_widrow_is_seeded_and_scaled() {
     let shape = Shape::new(100, 80, 5).unwrap();
     let a = Network::nguyen_widrow(shape, 7).unwrap();

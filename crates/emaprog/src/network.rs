@@ -101,7 +101,7 @@ impl Network {
         let identity: DataIdentity = serde_path_to_error::deserialize(model.data_identity.clone())
             .map_err(|e| NetError::Identity {
                 path: path.clone(),
-                message: format!("`data_identity.{}`: {}", e.path(), e.inner()),
+                message: format!("{}: {}", json_field("data_identity", e.path()), e.inner()),
             })?;
         if identity.model_version != MODEL_VERSION {
             return Err(NetError::ModelVersion {
@@ -212,6 +212,14 @@ impl Network {
     /// Names of the estimated faults.
     pub fn fault_names(&self) -> Vec<&'static str> {
         self.indices.iter().map(|&i| K_NAMES[i]).collect()
+    }
+}
+
+/// `prefix.path` as a field name in backquotes (`prefix` alone for the object itself).
+fn json_field(prefix: &str, path: &serde_path_to_error::Path) -> String {
+    match path.to_string().as_str() {
+        "." => format!("`{prefix}`"),
+        path => format!("`{prefix}.{path}`"),
     }
 }
 

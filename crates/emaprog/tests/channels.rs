@@ -201,3 +201,59 @@ fn a_network_on_several_channels_records_them_and_refuses_signals_without_them()
     assert!(message.contains("no `omega_m` column"), "{message}");
     assert!(message.contains("the channels i,omega_m"), "{message}");
 }
+
+#[test]
+fn identify_resamples_a_fine_trace_at_the_models_own_period() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("coarse.parquet");
+    let mut coarse = spec(&[Channel::I]);
+    coarse.params.dt_sample = 0.01;
+    generate(&coarse, &data);
+    let config = TrainConfig {
+        hidden: 3,
+        max_epochs: 2,
+        method: Method::Lm(LmParams::default()),
+        ..TrainConfig::default()
+    };
+    let model = dir.path().join("model");
+    train_on_file(&data, &config, &model, false, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let net = emaprog::network::Network::load(&model).unwrap();
+    assert_eq!(net.model.network.shape().n_in, 50);
+    let sim = net.simulator().unwrap();
+    let k = FaultVector::with_levels(&[0, 2], &[0.4, 0.6]).unwrap();
+    let (samples, fine) = sim.run_fine(&k);
+    let trace: String = fine
+        .t
+        .iter()
+        .zip(&fine.current)
+        .map(|(t, i)| format!("{t},{i}\n"))
+        .collect();
+    let signal = dir.path().join("fine.csv");
+    std::fs::write(&signal, format!("t,current\n{trace}")).unwrap();
+    let out = emaprog(&[
+        "identify",
+        "--model",
+        model.to_str().unwrap(),
+        "--signal",
+        signal.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let answer: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let direct = net.model.predict(&samples.current).unwrap();
+    for (o, k) in ["k1", "k3"].iter().enumerate() {
+        let got = answer["k"][k].as_f64().unwrap();
+        assert!(
+            (got - direct[o]).abs() < 1e-9,
+            "{k}: {got} vs {}",
+            direct[o]
+        );
+    }
+}

@@ -278,3 +278,167 @@ fn net_refine_keeps_to_its_default_budget_and_box() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("fit_tolerance"));
 }
+
+/// A copy of the test network with `edit` applied to its `model.json`.
+fn tampered_model(name: &str, edit: impl FnOnce(&mut serde_json::Value)) -> PathBuf {
+    let dir = model_dir()
+        .parent()
+        .unwrap()
+        .join(format!("tampered-{name}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    for file in ["model.json", "model.safetensors"] {
+        std::fs::copy(model_dir().join(file), dir.join(file)).unwrap();
+    }
+    let path = dir.join("model.json");
+    let mut json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    edit(&mut json);
+    std::fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
+    dir
+}
+
+#[test]
+fn a_model_file_that_cannot_be_right_is_refused_by_field() {
+    let signal = write_signal(
+        "tamper.csv",
+        "current",
+        simulated_signal().into_iter().map(|v| v.to_string()),
+    );
+    type Edit = Box<dyn FnOnce(&mut serde_json::Value)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        (
+            "inverted-box",
+            Box::new(|j| {
+                let t = &mut j["target_scaling"];
+                let (lo, hi) = (t["x_min"][0].clone(), t["x_max"][0].clone());
+                (t["x_min"][0], t["x_max"][0]) = (hi, lo);
+            }),
+            "`target_scaling.x_min[0]`",
+        ),
+        (
+            "null-gain",
+            Box::new(|j| j["input_scaling"]["gain"][3] = serde_json::Value::Null),
+            "`input_scaling.gain[3]`",
+        ),
+        (
+            "gain-off-its-box",
+            Box::new(|j| {
+                let g = j["input_scaling"]["gain"][3].as_f64().unwrap();
+                j["input_scaling"]["gain"][3] = (2.0 * g).into();
+            }),
+            "`input_scaling.gain[3]`",
+        ),
+        (
+            "short-x-min",
+            Box::new(|j| {
+                j["input_scaling"]["x_min"].as_array_mut().unwrap().pop();
+            }),
+            "`input_scaling.x_min`",
+        ),
+        (
+            "short-scaling",
+            Box::new(|j| {
+                for field in ["x_min", "x_max", "x_offset", "gain"] {
+                    j["input_scaling"][field].as_array_mut().unwrap().pop();
+                }
+            }),
+            "`n_inputs`",
+        ),
+        (
+            "other-outputs",
+            Box::new(|j| j["output_names"][2] = "k4".into()),
+            "`output_names`",
+        ),
+        (
+            "inverted-design-box",
+            Box::new(|j| j["data_identity"]["lo"][1] = 0.9.into()),
+            "`data_identity.lo/hi`",
+        ),
+        (
+            "edited-params",
+            Box::new(|j| j["data_identity"]["params"]["dt_sample"] = 0.01.into()),
+            "`data_identity.params_hash`",
+        ),
+        (
+            "no-params",
+            Box::new(|j| {
+                j["data_identity"].as_object_mut().unwrap().remove("params");
+            }),
+            "`data_identity`: missing field `params`",
+        ),
+    ];
+    for (name, edit, needle) in cases {
+        let model = tampered_model(name, edit);
+        let out = emaprog(&[
+            "identify",
+            "--model",
+            model.to_str().unwrap(),
+            "--signal",
+            signal.to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name}: accepted");
+        assert!(out.stdout.is_empty(), "{name}: printed an answer");
+        assert!(stderr.contains(needle), "{name}: {stderr}");
+    }
+}
+
+#[test]
+fn a_signal_unlike_the_training_signals_gets_a_warning() {
+    let mut samples = simulated_signal();
+    let ordinary = write_signal(
+        "ordinary.csv",
+        "current",
+        samples.iter().map(|v| v.to_string()),
+    );
+    let v = identify_json(&ordinary, &[]);
+    let kinds: Vec<&str> = v["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w["kind"].as_str().unwrap())
+        .collect();
+    assert!(
+        !kinds.contains(&"input_outside_training_range"),
+        "{kinds:?}"
+    );
+
+    samples[50] = 1e308;
+    let extreme = write_signal(
+        "extreme.csv",
+        "current",
+        samples.iter().map(|v| v.to_string()),
+    );
+    let v = identify_json(&extreme, &[]);
+    let warnings = v["warnings"].as_array().unwrap();
+    let input = warnings
+        .iter()
+        .find(|w| w["kind"] == "input_outside_training_range")
+        .expect("the 1e308 A sample is flagged");
+    assert_eq!(
+        (input["samples"].as_u64(), input["worst_sample"].as_u64()),
+        (Some(1), Some(50))
+    );
+    // Whatever the network answers, an estimate outside [0, 1] is flagged and zoned so.
+    for (k, estimate) in v["k"].as_object().unwrap() {
+        let estimate = estimate.as_f64().unwrap();
+        let outside = !(0.0..=1.0).contains(&estimate);
+        let flagged = warnings
+            .iter()
+            .any(|w| w["kind"] == "estimate_out_of_range" && w["k"] == k.as_str());
+        assert_eq!(outside, flagged, "{k} = {estimate}");
+        assert_eq!(outside, v["zone"][k] == "out_of_range", "{k} = {estimate}");
+    }
+    let out = emaprog(&[
+        "identify",
+        "--model",
+        model_dir().to_str().unwrap(),
+        "--signal",
+        extreme.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success() && stderr.contains("warning: 1 sample(s) of i"),
+        "{stderr}"
+    );
+}

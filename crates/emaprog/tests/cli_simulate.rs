@@ -63,6 +63,11 @@ fn missing_or_malformed_k_is_a_clear_error() {
         (vec!["simulate", "--k", "0,0,0"], "8 components"),
         (vec!["simulate", "--k", "0,0,0,0,0,0,0.5,abc"], "k8"),
         (vec!["simulate", "--k", "0,0,1.5,0,0,0,0.5,0.5"], "k3 = 1.5"),
+        (vec!["simulate", "--k", "-1,0,0,0,0,0,0.5,0.5"], "k1 = -1"),
+        (
+            vec!["simulate", "--k", "0,0,0,0,0,0,0.5,0.5", "--noise", "-1"],
+            "--noise -1 must be",
+        ),
         (
             vec!["simulate", "--k", "0,0,0,0,0,0,0.5,0.5", "--plot", "x.jpg"],
             ".svg or .png",
@@ -73,4 +78,41 @@ fn missing_or_malformed_k_is_a_clear_error() {
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(stderr.contains(needle), "{args:?}: {stderr}");
     }
+}
+
+#[test]
+fn each_cause_of_an_error_is_printed_once() {
+    let out = emaprog(&[
+        "simulate",
+        "--k",
+        "0,0,0,0,0,0,0.5,0.5",
+        "--series",
+        "/nonexistent.csv",
+    ]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.matches("os error 2").count(), 1, "{stderr}");
+}
+
+#[test]
+fn a_reader_that_goes_away_ends_the_run_quietly() {
+    use std::io::Read;
+    // 50,000 rows: far more than a pipe holds, so the writer meets the closed pipe.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_emaprog"))
+        .args([
+            "simulate",
+            "--k",
+            "0,0,0,0,0,0,0.5,0.5",
+            "--dt-sample",
+            "0.00001",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("emaprog runs");
+    let mut first = [0u8; 16];
+    child.stdout.take().unwrap().read_exact(&mut first).unwrap();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
 }

@@ -1,7 +1,7 @@
 //! `emaprog evaluate`: the paper's test of a trained network (and of model-based methods).
 
 use crate::cli::identify::MethodArg;
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use ema_sim::Channel;
 use emaprog::document::Document;
 use emaprog::evaluate::{Estimator, EvalConfig, draw_sets, evaluate};
@@ -59,8 +59,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(bad) = args.noise.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
         bail!("--noise {bad}: levels are % of the signal RMS, finite and >= 0");
     }
-    let network = Network::load(&args.model)
-        .with_context(|| format!("loading the model {}", args.model.display()))?;
+    let network = Network::load(&args.model)?;
     let sim = network.simulator()?;
     let training_box = network.training_box();
     let config = EvalConfig {

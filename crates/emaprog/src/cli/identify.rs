@@ -134,9 +134,7 @@ fn median_latency_us(estimator: &dyn Estimator, signal: &[f64], repeats: usize) 
 /// Runs `emaprog identify`.
 pub fn run(args: Args) -> Result<()> {
     let network = match &args.model {
-        Some(dir) => Some(
-            Network::load(dir).with_context(|| format!("loading the model {}", dir.display()))?,
-        ),
+        Some(dir) => Some(Network::load(dir)?),
         None => None,
     };
     let sim = match &network {
