@@ -166,3 +166,69 @@ fn checkpoint_of_another_run_is_rejected() {
     assert!(out.resumed);
     assert!(out.summary.epochs >= 2);
 }
+
+#[test]
+fn resuming_adam_with_another_epoch_count_is_refused() {
+    // The cosine schedule's rate at epoch e depends on max_epochs: continuing a run with another
+    // count would silently follow another schedule.
+    let data = common::latent_dataset(100, 6, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        log_path: None,
+        checkpoint_path: Some(dir.path().join("ckpt.json")),
+        resume: true,
+    };
+    let config = TrainConfig {
+        hidden: 3,
+        max_epochs: 2,
+        threads: 1,
+        method: Method::Adam(AdamParams::default()),
+        ..TrainConfig::default()
+    };
+    let run = |config: &TrainConfig| {
+        train(config, &data, ModelMeta::default(), &opts, &mut |_| {
+            ControlFlow::Continue(())
+        })
+    };
+    run(&config).unwrap();
+    let longer = TrainConfig {
+        max_epochs: 4,
+        ..config.clone()
+    };
+    let err = run(&longer).unwrap_err();
+    assert!(
+        matches!(err, ema_nn::NnError::CheckpointMismatch { .. })
+            && err.to_string().contains("max_epochs"),
+        "{err}"
+    );
+    assert!(run(&config).unwrap().resumed);
+}
+
+#[test]
+fn the_thread_count_bounds_the_whole_training() {
+    let data = common::latent_dataset(100, 6, 3);
+    for threads in [1, 2] {
+        let config = TrainConfig {
+            hidden: 3,
+            max_epochs: 2,
+            threads,
+            ..TrainConfig::default()
+        };
+        let mut seen = Vec::new();
+        train(
+            &config,
+            &data,
+            ModelMeta::default(),
+            &RunOptions::default(),
+            &mut |_| {
+                seen.push(rayon::current_num_threads());
+                ControlFlow::Continue(())
+            },
+        )
+        .unwrap();
+        assert!(
+            !seen.is_empty() && seen.iter().all(|&n| n == threads),
+            "{seen:?}"
+        );
+    }
+}

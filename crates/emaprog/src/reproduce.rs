@@ -531,7 +531,7 @@ pub struct NetworkPlan {
 }
 
 /// Hooks for progress on the terminal (the library prints nothing itself).
-pub trait Reporter {
+pub trait Reporter: Send {
     /// A new stage begins.
     fn stage(&mut self, message: &str);
     /// A database is being generated; the returned guard stops the display when dropped.

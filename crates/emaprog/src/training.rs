@@ -61,7 +61,7 @@ pub fn train_on_file(
     config: &TrainConfig,
     out: &Path,
     resume: bool,
-    observer: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+    observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
 ) -> Result<TrainOutput, TrainError> {
     let dataset = Dataset::open(data)?;
     let sha256 = Manifest::read(data)?.sha256;
@@ -75,7 +75,7 @@ pub fn train_on_dataset(
     config: &TrainConfig,
     out: &Path,
     resume: bool,
-    observer: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+    observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
 ) -> Result<TrainOutput, TrainError> {
     std::fs::create_dir_all(out).map_err(|source| TrainError::Io {
         path: out.display().to_string(),

@@ -21,7 +21,7 @@ pub struct TrainConfig {
     pub max_fail: usize,
     /// Wall-clock limit in seconds (none by default); the run stops resumably when it is exceeded.
     pub time_limit_s: Option<f64>,
-    /// Threads for the linear-algebra kernels (0 = all of rayon's threads).
+    /// Threads for the whole training, kernels and per-sample loops (0 = rayon's global pool).
     pub threads: usize,
     /// Samples per chunk in the streamed kernels (bounds memory; ≥ 1).
     pub chunk_size: usize,
@@ -58,6 +58,12 @@ pub enum Method {
 }
 
 impl Method {
+    /// Whether the learning rate of an epoch depends on `max_epochs` (Adam's cosine schedule):
+    /// a resumed run must then keep the same `max_epochs`.
+    pub fn schedule_spans_max_epochs(&self) -> bool {
+        matches!(self, Method::Adam(p) if matches!(p.schedule, LrSchedule::Cosine { .. }))
+    }
+
     /// Short name: `lm`, `adam` or `lbfgs`.
     pub fn name(&self) -> &'static str {
         match self {

@@ -255,11 +255,14 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Identity of a run for resume checks: the config without the fields that may change between
-/// sessions (epochs, time limit, threads, chunking), plus the data fingerprint.
+/// sessions (time limit, threads, chunking; epochs unless the learning-rate schedule spans
+/// them), plus the data fingerprint.
 fn run_fingerprint(config: &TrainConfig, data_fp: &str) -> String {
     use sha2::{Digest, Sha256};
     let mut c = config.clone();
-    c.max_epochs = 0;
+    if !config.method.schedule_spans_max_epochs() {
+        c.max_epochs = 0;
+    }
     c.time_limit_s = None;
     c.threads = 0;
     c.chunk_size = 0;
@@ -337,7 +340,14 @@ pub fn run_loop<T: Trainer>(
                 )));
             }
             if c.fingerprint != fingerprint {
-                return Err(mismatch("configuration or training data differ".into()));
+                let epochs = if cfg.method.schedule_spans_max_epochs() {
+                    " (the cosine schedule spans max_epochs, so it must match too)"
+                } else {
+                    ""
+                };
+                return Err(mismatch(format!(
+                    "configuration or training data differ{epochs}"
+                )));
             }
             let p = shape.n_params();
             if c.params.len() != p || c.best_params.len() != p {
@@ -538,14 +548,39 @@ pub fn run_loop<T: Trainer>(
 /// Full `fitnet`-style training: seeded split, `mapminmax` scalers fitted on the training rows,
 /// Nguyen–Widrow initialisation, then [`run_loop`] with the configured method. Returns the
 /// best-validation model with `meta` attached.
+///
+/// `config.threads` > 0 runs the whole training in a rayon pool of that many threads; 0 uses
+/// rayon's global pool.
 pub fn train(
     config: &TrainConfig,
     data: &Dataset,
     meta: ModelMeta,
     options: &RunOptions,
-    observer: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+    observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
 ) -> Result<TrainOutput> {
     config.validate()?;
+    if config.threads == 0 {
+        return train_in_pool(config, data, meta, options, observer);
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.threads)
+        .build()
+        .map_err(|e| NnError::InvalidParam {
+            name: "threads",
+            value: format!("{} ({e})", config.threads),
+            expected: "a thread count the system can start",
+        })?;
+    pool.install(|| train_in_pool(config, data, meta, options, observer))
+}
+
+/// [`train`] on the current rayon pool.
+fn train_in_pool(
+    config: &TrainConfig,
+    data: &Dataset,
+    meta: ModelMeta,
+    options: &RunOptions,
+    observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
+) -> Result<TrainOutput> {
     if !meta.output_names.is_empty() && meta.output_names.len() != data.n_outputs() {
         return Err(NnError::ShapeMismatch {
             what: "output_names".into(),
