@@ -11,6 +11,7 @@
 
 pub mod bench;
 pub mod data;
+pub mod durable;
 pub mod error;
 pub mod gram;
 pub mod kernels;

@@ -99,12 +99,33 @@ impl Chart {
             .and_then(|e| e.to_str())
             .map(str::to_ascii_lowercase);
         let size = (1000, 560);
-        let result = match extension.as_deref() {
-            Some("svg") => self.draw(SVGBackend::new(path, size).into_drawing_area()),
-            Some("png") => self.draw(BitMapBackend::new(path, size).into_drawing_area()),
+        // Drawn beside the target (with its extension, which picks the encoder), then moved
+        // over it: a killed run never leaves half an image under the final name.
+        let extension = match extension.as_deref() {
+            Some(e @ ("svg" | "png")) => e.to_string(),
             _ => return Err(PlotError::UnknownFormat { path: name }),
         };
-        result.map_err(|outcome| self.error(outcome, name))
+        let tmp = ema_nn::durable::temporary_sibling(path).with_extension(&extension);
+        let drawn = if extension == "svg" {
+            self.draw(SVGBackend::new(&tmp, size).into_drawing_area())
+        } else {
+            self.draw(BitMapBackend::new(&tmp, size).into_drawing_area())
+        };
+        let moved = drawn
+            .map_err(|outcome| self.error(outcome, name.clone()))
+            .and_then(|()| {
+                std::fs::File::open(&tmp)
+                    .and_then(|f| f.sync_all())
+                    .and_then(|()| ema_nn::durable::rename_durably(&tmp, path))
+                    .map_err(|e| PlotError::Backend {
+                        path: name,
+                        message: e.to_string(),
+                    })
+            });
+        if moved.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        moved
     }
 
     /// Renders into an in-memory SVG document (for self-contained HTML reports).

@@ -24,9 +24,8 @@ pub enum ReportError {
     Plot(#[from] PlotError),
 }
 
-/// Writes `contents` to `path` atomically (temporary file, fsync, rename).
+/// Writes `contents` to `path` atomically and durably, creating its folder if needed.
 pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<(), ReportError> {
-    use std::io::Write;
     let io = |source| ReportError::Io {
         path: path.display().to_string(),
         source,
@@ -34,16 +33,7 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<(), ReportError> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).map_err(io)?;
     }
-    let mut tmp_name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    tmp_name.push(".tmp");
-    let tmp = path.with_file_name(tmp_name);
-    let mut file = std::fs::File::create(&tmp).map_err(io)?;
-    file.write_all(contents).map_err(io)?;
-    file.sync_all().map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    ema_nn::durable::write_atomic(path, contents).map_err(io)
 }
 
 /// A number for a table: 4 significant digits, scientific where small.

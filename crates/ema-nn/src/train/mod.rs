@@ -230,28 +230,9 @@ struct Checkpoint<S> {
     trainer: S,
 }
 
-/// Writes `bytes` to `path` atomically: temp file in the same folder → fsync → rename.
+/// Writes `bytes` to `path` atomically and durably ([`crate::durable::write_atomic`]).
 pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    {
-        let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
-        f.write_all(bytes).map_err(io_err(&tmp))?;
-        f.sync_all().map_err(io_err(&tmp))?;
-    }
-    std::fs::rename(&tmp, path).map_err(io_err(path))?;
-    if let Ok(d) = File::open(dir) {
-        // Persist the rename itself; not all platforms allow syncing a directory.
-        let _ = d.sync_all();
-    }
-    Ok(())
+    crate::durable::write_atomic(path, bytes).map_err(io_err(path))
 }
 
 /// Identity of a run for resume checks: the config without the fields that may change between

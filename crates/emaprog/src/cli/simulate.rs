@@ -281,9 +281,7 @@ pub fn fine_and_coarse_chart(
 
 /// Writes every step of the fine trace as CSV (header row; SI units in the names).
 pub fn write_fine_csv(path: &Path, fine: &FineTrace) -> Result<()> {
-    let file =
-        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut w = std::io::BufWriter::new(file);
+    let mut w = Vec::with_capacity(fine.t.len() * 160);
     writeln!(
         w,
         "t_s,current_a,i_ref_a,voltage_v,theta_m_rad,omega_m_rad_s,theta_u_rad,omega_u_rad_s"
@@ -302,6 +300,5 @@ pub fn write_fine_csv(path: &Path, fine: &FineTrace) -> Result<()> {
             fine.omega_u[s]
         )?;
     }
-    w.flush()?;
-    Ok(())
+    ema_nn::durable::write_atomic(path, &w).with_context(|| format!("writing {}", path.display()))
 }

@@ -13,8 +13,6 @@ use super::{DatasetError, DatasetSpec, Metadata, Shard};
 use ema_sim::{Channel, FaultVector, Simulator};
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
-use std::fs::File;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -122,26 +120,9 @@ pub fn spool_path(out: &Path) -> PathBuf {
     sibling(out, ".partial")
 }
 
-/// fsyncs the directory holding `path` so a rename in it is durable.
-pub(crate) fn sync_dir(path: &Path) -> Result<(), DatasetError> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    File::open(&dir)
-        .and_then(|d| d.sync_all())
-        .map_err(|e| DatasetError::io(&dir, e))
-}
-
-/// Writes `bytes` to `path` atomically: a temporary sibling, fsync, rename.
+/// Writes `bytes` to `path` atomically and durably.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
-    let tmp = sibling(path, ".tmp");
-    let mut file = File::create(&tmp).map_err(|e| DatasetError::io(&tmp, e))?;
-    file.write_all(bytes)
-        .and_then(|_| file.sync_all())
-        .map_err(|e| DatasetError::io(&tmp, e))?;
-    drop(file);
-    std::fs::rename(&tmp, path).map_err(|e| DatasetError::io(path, e))
+    ema_nn::durable::write_atomic(path, bytes).map_err(|e| DatasetError::io(path, e))
 }
 
 /// Simulations per work item inside a chunk (a multiple of the simulator's 8 lanes).
@@ -241,8 +222,7 @@ pub fn generate(
         }
         std::fs::create_dir_all(&fresh).map_err(|e| DatasetError::io(&fresh, e))?;
         write_atomic(&fresh.join("identity.json"), identity.as_bytes())?;
-        std::fs::rename(&fresh, &spool).map_err(|e| DatasetError::io(&spool, e))?;
-        sync_dir(&spool)?;
+        ema_nn::durable::rename_durably(&fresh, &spool).map_err(|e| DatasetError::io(&spool, e))?;
     }
 
     let pool = rayon::ThreadPoolBuilder::new()
@@ -287,7 +267,6 @@ pub fn generate(
         write_atomic(&path, &bytes)?;
         computed += 1;
     }
-    sync_dir(&identity_path)?;
     let simulate_seconds = t0.elapsed().as_secs_f64();
 
     let t1 = Instant::now();

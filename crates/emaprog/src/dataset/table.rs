@@ -258,13 +258,13 @@ impl TableWriter {
             bytes,
             sha256: hex(&hasher.finalize()),
         };
-        std::fs::rename(&tmp, &self.path).map_err(|e| DatasetError::io(&self.path, e))?;
+        ema_nn::durable::rename_durably(&tmp, &self.path)
+            .map_err(|e| DatasetError::io(&self.path, e))?;
         let manifest = Manifest::new(&self.path, &self.meta, &digest);
         super::generate::write_atomic(
             &super::manifest_path(&self.path),
             manifest.to_json().as_bytes(),
         )?;
-        super::generate::sync_dir(&self.path)?;
         Ok(digest)
     }
 }
