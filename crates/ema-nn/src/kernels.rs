@@ -31,19 +31,20 @@ pub fn par(threads: usize) -> Par {
 
 /// Which JᵀJ algorithm to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum JtjForm {
-    /// `(W2ᵀW2 ⊗ 1) ∘ ZᵀZ` plus block-diagonal output blocks: one SYRK over samples.
+    /// All f64: `(W2ᵀW2 ⊗ 1) ∘ ZᵀZ` plus block-diagonal output blocks, one SYRK over samples.
     #[default]
     Structured,
-    /// One Jacobian row per (sample, output), accumulated by SYRK over chunks.
+    /// One Jacobian row per (sample, output), accumulated by SYRK over chunks (the reference).
+    #[cfg_attr(feature = "clap", value(skip))]
     Textbook,
     /// The structured form with the hidden–hidden SYRK of each chunk in f32, accumulated into
     /// f64 (faster; JᵀJ relative error ~1e-6, gradient and errors stay f64).
     StructuredMixed,
-    /// LM chooses per epoch: [`JtjForm::StructuredMixed`] while the damping mu is large enough
-    /// to swamp f32 rounding of JᵀJ, [`JtjForm::Structured`] below that (see `Lm`). Built
-    /// outside LM, it is the all-f64 structured form.
+    /// Chosen by LM each epoch: the f32 form while the damping mu swamps its rounding, all
+    /// f64 below (never stalls); outside LM, the all-f64 structured form.
     Adaptive,
 }
 

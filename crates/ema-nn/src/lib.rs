@@ -28,7 +28,7 @@ pub use network::{Network, Shape};
 pub use scaler::MinMaxScaler;
 pub use train::{
     AdamParams, EpochRecord, HistorySummary, LbfgsParams, LmParams, LmSolve, LrSchedule, Method,
-    RunOptions, StopReason, TrainConfig, TrainOutput, train,
+    MethodKind, RunOptions, SolveKind, StopReason, TrainConfig, TrainOutput, train,
 };
 
 /// ChaCha8 stream of the weight initialisation.

@@ -28,6 +28,27 @@ pub enum Command {
     },
 }
 
+/// The named position commands (those a design file or a command line may choose).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum CommandKind {
+    /// 0.1 rad step at t = 0 (the paper's).
+    Step,
+    /// 0.05 rad sine at 4 Hz.
+    Sine,
+}
+
+impl CommandKind {
+    /// The command.
+    pub fn command(self) -> Command {
+        match self {
+            CommandKind::Step => Command::step(),
+            CommandKind::Sine => Command::sine(),
+        }
+    }
+}
+
 impl Command {
     /// The specification's default: a 0.1 rad step.
     pub fn step() -> Self {
@@ -180,19 +201,20 @@ pub enum CommandError {
 
 /// How the fine current trace becomes the output samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum Sampling {
-    /// The value of `i` at t_n = n · dt_sample (the paper's protocol).
+    /// The value at each sample instant t_n = n · dt_sample (the paper's protocol).
     #[default]
     Point,
-    /// The mean of `i` over each sampling window (anti-aliased).
+    /// The mean over each sampling window (anti-aliased).
     Window,
     /// The root mean square over each sampling window, as a true-RMS sensor reports it.
     WindowRms,
 }
 
 impl Sampling {
-    /// `"point"` or `"window"`.
+    /// `"point"`, `"window"` or `"window_rms"`.
     pub fn as_str(self) -> &'static str {
         match self {
             Sampling::Point => "point",

@@ -17,7 +17,8 @@ use crate::provenance::{CODE_VERSION, cpu_model};
 use crate::report::{ReportError, num, write_atomic, write_evaluation};
 use crate::training::{TrainError, train_on_dataset};
 use ema_nn::{
-    EpochRecord, HistorySummary, JtjForm, LbfgsParams, LmParams, LmSolve, Method, TrainConfig,
+    EpochRecord, HistorySummary, JtjForm, LmParams, LmSolve, Method, MethodKind, SolveKind,
+    TrainConfig,
 };
 use ema_sim::{MODEL_VERSION, Params, Sampling};
 use serde::{Deserialize, Serialize};
@@ -46,35 +47,12 @@ pub enum Case {
     Custom,
 }
 
-/// Optimisers a study may train with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum MethodName {
-    /// Levenberg–Marquardt (trainlm).
-    Lm,
-    /// Full-batch L-BFGS.
-    Lbfgs,
-    /// Adam.
-    Adam,
-}
-
-impl MethodName {
-    /// The name used in reports.
-    pub fn label(self) -> &'static str {
-        match self {
-            MethodName::Lm => "Levenberg–Marquardt (trainlm rules)",
-            MethodName::Lbfgs => "L-BFGS",
-            MethodName::Adam => "Adam",
-        }
-    }
-}
-
 /// `[training]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingSection {
     /// The optimiser.
-    pub method: MethodName,
+    pub method: MethodKind,
     /// Hidden sizes trained on the main sampling.
     pub hidden: Vec<usize>,
     /// Seed of the initialisation and split.
@@ -95,33 +73,12 @@ pub struct TrainingSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curvature_samples: Option<CurvatureSamples>,
     /// LM only: how each damped step is solved [default: cholesky, plain trainlm].
-    #[serde(default, skip_serializing_if = "SolveName::is_cholesky")]
-    pub solve: SolveName,
+    #[serde(default, skip_serializing_if = "is_cholesky")]
+    pub solve: SolveKind,
 }
 
-/// `solve`: LM's per-trial Cholesky (trainlm) or one per epoch with CG for the further trials.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum SolveName {
-    /// A Cholesky factorisation per damping trial ([`LmSolve::Cholesky`]).
-    #[default]
-    Cholesky,
-    /// One per epoch, the further trials by preconditioned CG ([`LmSolve::PCG`]).
-    Pcg,
-}
-
-impl SolveName {
-    fn is_cholesky(&self) -> bool {
-        *self == SolveName::Cholesky
-    }
-
-    /// The library's solve.
-    pub fn solve(self) -> LmSolve {
-        match self {
-            SolveName::Cholesky => LmSolve::Cholesky,
-            SolveName::Pcg => LmSolve::PCG,
-        }
-    }
+fn is_cholesky(solve: &SolveKind) -> bool {
+    *solve == SolveKind::Cholesky
 }
 
 /// `curvature_samples`: a number of signals, or `"all"`.
@@ -177,7 +134,7 @@ pub struct ExtraSection {
     pub curvature_samples: Option<CurvatureSamples>,
     /// LM only: how their damped steps are solved [default: training.solve].
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub solve: Option<SolveName>,
+    pub solve: Option<SolveKind>,
 }
 
 fn is_zero(n: &u64) -> bool {
@@ -340,20 +297,20 @@ impl ReproduceConfig {
                     "{name}.weight_decay = {decay}: must be finite and >= 0"
                 ));
             }
-            if decay != 0.0 && t.method != MethodName::Lm {
+            if decay != 0.0 && t.method != MethodKind::Lm {
                 return bad(format!(
                     "{name}.weight_decay = {decay} applies to method = \"lm\" only"
                 ));
             }
         }
         let mut forms = extras.iter().filter_map(|(_, x)| x.jtj).chain([t.jtj]);
-        if t.method != MethodName::Lm && forms.any(|f| f != JtjForm::default()) {
+        if t.method != MethodKind::Lm && forms.any(|f| f != JtjForm::default()) {
             return bad(
                 "jtj applies to method = \"lm\" only (leave it out or set \"structured\")".into(),
             );
         }
         let mut solves = extras.iter().filter_map(|(_, x)| x.solve).chain([t.solve]);
-        if t.method != MethodName::Lm && solves.any(|s| s != SolveName::Cholesky) {
+        if t.method != MethodKind::Lm && solves.any(|s| s != SolveKind::Cholesky) {
             return bad("solve applies to method = \"lm\" only (leave it out)".into());
         }
         let curvatures = [("training", t.curvature_samples)]
@@ -366,7 +323,7 @@ impl ReproduceConfig {
                         "{name}.curvature_samples = 0: at least 1 signal, or \"all\""
                     ));
                 }
-                Some(Some(_)) if t.method != MethodName::Lm => {
+                Some(Some(_)) if t.method != MethodKind::Lm => {
                     return bad(format!(
                         "{name}.curvature_samples applies to method = \"lm\" only"
                     ));
@@ -415,15 +372,14 @@ impl ReproduceConfig {
             max_epochs: plan.max_epochs,
             max_fail: t.max_fail,
             method: match t.method {
-                MethodName::Lm => Method::Lm(LmParams {
+                MethodKind::Lm => Method::Lm(LmParams {
                     weight_decay: plan.weight_decay,
                     jtj: plan.jtj,
                     curvature_samples: plan.curvature_samples,
-                    solve: plan.solve.solve(),
+                    solve: plan.solve.with_defaults(),
                     ..LmParams::default()
                 }),
-                MethodName::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
-                MethodName::Adam => Method::Adam(ema_nn::AdamParams::default()),
+                other => other.with_defaults(),
             },
             ..TrainConfig::default()
         }
@@ -527,7 +483,7 @@ pub struct NetworkPlan {
     /// LM's sub-sampled curvature (`None`: every signal).
     pub curvature_samples: Option<usize>,
     /// LM's solve of the damped step.
-    pub solve: SolveName,
+    pub solve: SolveKind,
 }
 
 /// Hooks for progress on the terminal (the library prints nothing itself).
@@ -1167,7 +1123,7 @@ mod tests {
         let c = ReproduceConfig::embedded();
         assert_eq!(c.case, Case::Simple);
         assert_eq!(c.training.hidden, [40, 60, 80]);
-        assert_eq!(c.training.method, MethodName::Lm);
+        assert_eq!(c.training.method, MethodKind::Lm);
         assert_eq!(c.sampling, Sampling::Point);
         assert_eq!(c.window.hidden, [80]);
         assert_eq!(c.design().unwrap().len(), 6_125);
@@ -1231,8 +1187,8 @@ mod tests {
     fn the_solve_is_chosen_per_section() {
         let text = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsolve = \"pcg\"\n");
         let c = ReproduceConfig::from_toml(&text, "t").unwrap();
-        let solves: Vec<SolveName> = c.networks().iter().map(|n| n.solve).collect();
-        use SolveName::{Cholesky, Pcg};
+        let solves: Vec<SolveKind> = c.networks().iter().map(|n| n.solve).collect();
+        use SolveKind::{Cholesky, Pcg};
         assert_eq!(solves, [Cholesky, Cholesky, Cholesky, Pcg, Cholesky]);
         let window = c.train_config(&c.networks()[3]);
         let Method::Lm(lm) = &window.method else {

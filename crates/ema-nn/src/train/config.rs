@@ -57,6 +57,39 @@ pub enum Method {
     Lbfgs(LbfgsParams),
 }
 
+/// The optimisers by name, without their hyperparameters (configuration files, command lines).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum MethodKind {
+    /// Levenberg–Marquardt as MATLAB's trainlm (structured JᵀJ).
+    Lm,
+    /// Adam on mini-batches.
+    Adam,
+    /// Full-batch L-BFGS.
+    Lbfgs,
+}
+
+impl MethodKind {
+    /// The method with its default hyperparameters.
+    pub fn with_defaults(self) -> Method {
+        match self {
+            MethodKind::Lm => Method::Lm(LmParams::default()),
+            MethodKind::Adam => Method::Adam(AdamParams::default()),
+            MethodKind::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
+        }
+    }
+
+    /// The name used in reports.
+    pub fn label(self) -> &'static str {
+        match self {
+            MethodKind::Lm => "Levenberg–Marquardt (trainlm rules)",
+            MethodKind::Adam => "Adam",
+            MethodKind::Lbfgs => "L-BFGS",
+        }
+    }
+}
+
 impl Method {
     /// Whether the learning rate of an epoch depends on `max_epochs` (Adam's cosine schedule):
     /// a resumed run must then keep the same `max_epochs`.
@@ -104,6 +137,29 @@ pub struct LmParams {
     /// one per epoch, reused by conjugate gradients for the further trials.
     #[serde(default, skip_serializing_if = "LmSolve::is_cholesky")]
     pub solve: LmSolve,
+}
+
+/// LM's solves by name, without their settings (configuration files, command lines).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum SolveKind {
+    /// A Cholesky factorisation per damping trial, as trainlm.
+    #[default]
+    Cholesky,
+    /// One Cholesky per epoch; the further damping trials by conjugate gradients on the exact
+    /// Gauss–Newton system, preconditioned by it.
+    Pcg,
+}
+
+impl SolveKind {
+    /// The solve with its default settings.
+    pub fn with_defaults(self) -> LmSolve {
+        match self {
+            SolveKind::Cholesky => LmSolve::Cholesky,
+            SolveKind::Pcg => LmSolve::PCG,
+        }
+    }
 }
 
 /// How LM solves its damped step `(JᵀJ + (mu + λ)·I)·δ = −(Jᵀe + λ·w)`.

@@ -22,7 +22,10 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 pub use adam::{Adam, AdamState};
-pub use config::{AdamParams, LbfgsParams, LmParams, LmSolve, LrSchedule, Method, TrainConfig};
+pub use config::{
+    AdamParams, LbfgsParams, LmParams, LmSolve, LrSchedule, Method, MethodKind, SolveKind,
+    TrainConfig,
+};
 pub use lbfgs::{Lbfgs, LbfgsState};
 pub use lm::{F32_SAFETY, Lm, LmState, curvature_rows, epoch_form};
 

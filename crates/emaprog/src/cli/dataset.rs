@@ -1,7 +1,7 @@
 //! `emaprog dataset`: generate, merge, info, verify.
 
 use anyhow::{Context, Result, bail};
-use ema_sim::{Channel, Command, Sampling};
+use ema_sim::{Channel, CommandKind, Sampling};
 use emaprog::dataset::{
     self, DatasetSpec, GenerateOptions, GenerateOutcome, Preset, Progress, Shard, read_info,
 };
@@ -34,36 +34,6 @@ pub enum PresetArg {
     Complete,
 }
 
-/// `--sampling` choices.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum SamplingArg {
-    /// The current at each 5 ms instant (the paper's).
-    Point,
-    /// The mean current over each 5 ms window (anti-aliased).
-    Window,
-    /// The root mean square over each window, as a true-RMS sensor reports it.
-    WindowRms,
-}
-
-impl From<SamplingArg> for Sampling {
-    fn from(arg: SamplingArg) -> Self {
-        match arg {
-            SamplingArg::Point => Sampling::Point,
-            SamplingArg::Window => Sampling::Window,
-            SamplingArg::WindowRms => Sampling::WindowRms,
-        }
-    }
-}
-
-/// `--command` choices.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum CommandArg {
-    /// 0.1 rad step at t = 0 (the paper's).
-    Step,
-    /// 0.05 rad sine at 4 Hz.
-    Sine,
-}
-
 /// Arguments of `emaprog dataset generate`.
 #[derive(clap::Args, Debug)]
 pub struct GenerateArgs {
@@ -83,7 +53,7 @@ pub struct GenerateArgs {
     out: PathBuf,
     /// Output sampling [default: the design file's, else point].
     #[arg(long, value_enum)]
-    sampling: Option<SamplingArg>,
+    sampling: Option<Sampling>,
     /// Output channels, comma-separated, in column order: i (the pair current), i_a, i_b, i_c
     /// (phase currents), theta_u (output angle), omega_m (motor speed) [default: i].
     #[arg(long, value_name = "CH,...")]
@@ -94,7 +64,7 @@ pub struct GenerateArgs {
     dt_sample: Option<f64>,
     /// Position command [default: the design file's, else step].
     #[arg(long, value_enum)]
-    command: Option<CommandArg>,
+    command: Option<CommandKind>,
     /// Seed of the random design parts [default: the design file's, else 0].
     #[arg(long)]
     seed: Option<u64>,
@@ -196,7 +166,7 @@ fn spec(args: &GenerateArgs) -> Result<DatasetSpec> {
         spec.seed = seed;
     }
     if let Some(s) = args.sampling {
-        spec.sampling = s.into();
+        spec.sampling = s;
     }
     if let Some(list) = &args.channels {
         spec.channels = Channel::parse_list(list).context("--channels")?;
@@ -205,10 +175,7 @@ fn spec(args: &GenerateArgs) -> Result<DatasetSpec> {
         spec.params.dt_sample = dt_sample;
     }
     if let Some(c) = args.command {
-        spec.command = match c {
-            CommandArg::Step => Command::step(),
-            CommandArg::Sine => Command::sine(),
-        };
+        spec.command = c.command();
     }
     spec.chunk_rows = args.chunk_rows;
     Ok(spec)

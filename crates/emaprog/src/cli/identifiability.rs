@@ -1,9 +1,8 @@
 //! `emaprog identifiability`: the Cramér–Rao bound of each k, so an error can be read against
 //! what the signal allows.
 
-use crate::cli::dataset::SamplingArg;
 use anyhow::{Context, Result};
-use ema_sim::{Channel, Command, K_NAMES, Params, Simulator, fault_index};
+use ema_sim::{Channel, Command, K_NAMES, Params, Sampling, Simulator, fault_index};
 use emaprog::identifiability::{Channels, DEFAULT_STEP, Identifiability, Settings, analyse};
 use emaprog::report::num;
 
@@ -19,7 +18,7 @@ pub struct Args {
     faults: String,
     /// Sampling of the signal.
     #[arg(long, value_enum, default_value = "point")]
-    sampling: SamplingArg,
+    sampling: Sampling,
     /// The channels of the signal, comma-separated: i, i_a, i_b, i_c, theta_u, omega_m.
     #[arg(long, value_name = "CH,...", default_value = "i")]
     channels: String,
@@ -51,7 +50,7 @@ pub fn run(args: Args) -> Result<()> {
         .map(fault_index)
         .collect::<Result<Vec<_>, _>>()
         .with_context(|| format!("--faults {:?}", args.faults))?;
-    let sampling = args.sampling.into();
+    let sampling = args.sampling;
     let channels = Channel::parse_list(&args.channels).context("--channels")?;
     let settings = Settings {
         noise_percent: args.noise,

@@ -1,21 +1,14 @@
 //! `emaprog simulate`: one fault vector through the monitoring model.
 
-use super::dataset::SamplingArg;
 use anyhow::{Context, Result, bail};
-use ema_sim::{Channel, Command, FaultVector, FineTrace, MODEL_VERSION, Params, Simulator};
+use ema_sim::{
+    Channel, Command, CommandKind, FaultVector, FineTrace, MODEL_VERSION, Params, Sampling,
+    Simulator,
+};
 use emaprog::plot::{Chart, Mark, Series};
 use serde_json::json;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-
-/// Position command choices.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum CommandKind {
-    /// 0.1 rad step at t = 0 (the paper's).
-    Step,
-    /// 0.05 rad sine at 4 Hz.
-    Sine,
-}
 
 /// Arguments of `emaprog simulate`.
 #[derive(clap::Args, Debug)]
@@ -32,7 +25,7 @@ pub struct Args {
     series: Option<PathBuf>,
     /// Output resampling: point samples (the paper's), window means (anti-aliased) or window RMS.
     #[arg(long, value_enum, default_value = "point")]
-    sampling: SamplingArg,
+    sampling: Sampling,
     /// Output channels, comma-separated: i (the pair current), i_a, i_b, i_c (phase currents),
     /// theta_u (output angle), omega_m (motor speed).
     #[arg(long, default_value = "i", value_name = "CH,...")]
@@ -129,17 +122,14 @@ pub fn run(args: Args) -> Result<()> {
     }
     let command = match &args.series {
         Some(path) => read_series(path)?,
-        None => match args.command {
-            CommandKind::Step => Command::step(),
-            CommandKind::Sine => Command::sine(),
-        },
+        None => args.command.command(),
     };
     let channels = Channel::parse_list(&args.channels).context("--channels")?;
     let params = Params {
         dt_sample: args.dt_sample.unwrap_or(Params::default().dt_sample),
         ..Params::default()
     };
-    let sim = Simulator::new(params, command, args.sampling.into())?;
+    let sim = Simulator::new(params, command, args.sampling)?;
     if channels != [Channel::I] {
         return print_channels(&args, &sim, &k, &channels);
     }

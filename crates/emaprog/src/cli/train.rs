@@ -1,68 +1,12 @@
 //! `emaprog train`: a network on a database file.
 
 use anyhow::{Context, Result, bail};
-use ema_nn::{
-    AdamParams, EpochRecord, JtjForm, LbfgsParams, LmParams, LmSolve, Method, TrainConfig,
-};
+use ema_nn::{EpochRecord, JtjForm, LmParams, LmSolve, Method, MethodKind, SolveKind, TrainConfig};
 use emaprog::training::train_on_file;
 use std::io::IsTerminal;
 use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::time::Instant;
-
-/// Optimisers.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum MethodArg {
-    /// Levenberg–Marquardt as MATLAB's trainlm (structured JᵀJ).
-    Lm,
-    /// Adam on mini-batches.
-    Adam,
-    /// Full-batch L-BFGS.
-    Lbfgs,
-}
-
-impl MethodArg {
-    /// The method with its default hyperparameters.
-    pub fn method(self) -> Method {
-        match self {
-            MethodArg::Lm => Method::Lm(LmParams::default()),
-            MethodArg::Adam => Method::Adam(AdamParams::default()),
-            MethodArg::Lbfgs => Method::Lbfgs(LbfgsParams::default()),
-        }
-    }
-}
-
-/// How LM accumulates JᵀJ.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum JtjArg {
-    /// All f64.
-    Structured,
-    /// The big block by an f32 SYRK summed into f64 (about 1.6× faster per N = 80 epoch).
-    StructuredMixed,
-    /// f32 while the damping mu swamps its rounding, f64 below (never stalls).
-    Adaptive,
-}
-
-impl JtjArg {
-    /// The library's form.
-    pub fn form(self) -> JtjForm {
-        match self {
-            JtjArg::Structured => JtjForm::Structured,
-            JtjArg::StructuredMixed => JtjForm::StructuredMixed,
-            JtjArg::Adaptive => JtjForm::Adaptive,
-        }
-    }
-}
-
-/// How LM solves each damped step (`--solve`).
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SolveArg {
-    /// A Cholesky factorisation per damping trial, as trainlm.
-    Cholesky,
-    /// One Cholesky per epoch; the further damping trials by conjugate gradients on the
-    /// exact Gauss–Newton system, preconditioned by it.
-    Pcg,
-}
 
 /// Arguments of `emaprog train`.
 #[derive(clap::Args, Debug)]
@@ -75,7 +19,7 @@ pub struct Args {
     hidden: usize,
     /// Optimiser.
     #[arg(long, value_enum, default_value = "lm")]
-    method: MethodArg,
+    method: MethodKind,
     /// Output folder: model.safetensors, model.json, train.log.jsonl, checkpoint.json.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -100,14 +44,14 @@ pub struct Args {
     /// LM only: how JᵀJ is accumulated (adaptive: f32 only where the damping swamps its
     /// rounding, so it never stalls; structured: all f64) [default: adaptive].
     #[arg(long, value_enum)]
-    jtj: Option<JtjArg>,
+    jtj: Option<JtjForm>,
     /// LM only: build JᵀJ each epoch from this many randomly drawn training signals (the
     /// gradient and the step's acceptance still use all) [default: all, plain trainlm].
     #[arg(long, value_name = "M")]
     curvature_samples: Option<usize>,
     /// LM only: how each damped step is solved [default: cholesky, plain trainlm].
     #[arg(long, value_enum)]
-    solve: Option<SolveArg>,
+    solve: Option<SolveKind>,
     /// With --solve pcg: relative residual that ends a solve.
     #[arg(long, requires = "solve")]
     cg_tolerance: Option<f64>,
@@ -129,13 +73,13 @@ fn solve(args: &Args) -> Result<LmSolve> {
         unreachable!("LmSolve::PCG is the CG solve")
     };
     match args.solve {
-        None | Some(SolveArg::Cholesky) => {
+        None | Some(SolveKind::Cholesky) => {
             if args.cg_tolerance.is_some() || args.cg_max_iterations.is_some() {
                 bail!("--cg-tolerance and --cg-max-iterations need --solve pcg");
             }
             Ok(LmSolve::Cholesky)
         }
-        Some(SolveArg::Pcg) => Ok(LmSolve::Pcg {
+        Some(SolveKind::Pcg) => Ok(LmSolve::Pcg {
             tolerance: args.cg_tolerance.unwrap_or(tolerance),
             max_iterations: args.cg_max_iterations.unwrap_or(max_iterations),
         }),
@@ -158,10 +102,10 @@ pub fn run(args: Args) -> Result<()> {
         max_fail: args.max_fail,
         max_epochs: args.epochs.unwrap_or(defaults.max_epochs),
         time_limit_s: args.time_limit,
-        method: match args.method.method() {
+        method: match args.method.with_defaults() {
             Method::Lm(lm) => Method::Lm(LmParams {
                 weight_decay: args.weight_decay,
-                jtj: args.jtj.unwrap_or(JtjArg::Adaptive).form(),
+                jtj: args.jtj.unwrap_or(JtjForm::Adaptive),
                 curvature_samples: args.curvature_samples,
                 solve: solve(&args)?,
                 ..lm

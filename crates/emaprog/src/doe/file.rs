@@ -24,7 +24,7 @@
 //! ```
 
 use super::{Design, DesignError, PAPER_BOX, Part, PartKind, Scramble};
-use ema_sim::{Command, K_NAMES, Sampling, fault_index};
+use ema_sim::{CommandKind, K_NAMES, Sampling, fault_index};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -43,26 +43,6 @@ impl<T: Clone> PerFault<T> {
         match self {
             PerFault::All(v) => vec![v.clone(); d],
             PerFault::Each(v) => v.clone(),
-        }
-    }
-}
-
-/// The position commands a design file may name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CommandName {
-    /// [`Command::step`]: 0.1 rad step (the paper's).
-    Step,
-    /// [`Command::sine`]: 0.05 rad at 4 Hz.
-    Sine,
-}
-
-impl CommandName {
-    /// The command.
-    pub fn command(self) -> Command {
-        match self {
-            CommandName::Step => Command::step(),
-            CommandName::Sine => Command::sine(),
         }
     }
 }
@@ -89,7 +69,7 @@ pub struct DesignFile {
     pub seed: Option<u64>,
     /// Position command; default step.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub command: Option<CommandName>,
+    pub command: Option<CommandKind>,
     /// Output sampling; default point.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sampling: Option<Sampling>,
@@ -291,7 +271,7 @@ mod tests {
         assert_eq!(design.lo(), &[0.25; 3]);
         assert_eq!(design.hi()[1], 0.6);
         assert_eq!(file.seed, Some(7));
-        assert_eq!(file.command, Some(CommandName::Sine));
+        assert_eq!(file.command, Some(CommandKind::Sine));
         assert_eq!(file.sampling, Some(Sampling::Window));
     }
 

@@ -19,7 +19,7 @@ mod file;
 mod random;
 pub mod sobol;
 
-pub use file::{CommandName, DesignFile, PartFile};
+pub use file::{DesignFile, PartFile};
 pub use sobol::Scramble;
 
 use ema_sim::{FaultVector, K_NAMES, K_NOMINAL, N_FAULTS};
