@@ -681,6 +681,42 @@ pub enum Search {
     Pso(PsoParams),
 }
 
+/// The ways `identify` and `evaluate` can answer: the network, or a fit of the simulator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum IdentifyMethod {
+    /// The trained network (microseconds).
+    Net,
+    /// Differential evolution over the simulator.
+    De,
+    /// Particle swarm over the simulator.
+    Pso,
+    /// The network's answer refined by bounded Levenberg–Marquardt on k.
+    #[value(name = "net+refine")]
+    #[serde(rename = "net+refine")]
+    NetRefine,
+}
+
+impl IdentifyMethod {
+    /// The name on the command line and in JSON (`net`, `de`, `pso`, `net+refine`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            IdentifyMethod::Net => "net",
+            IdentifyMethod::De => "de",
+            IdentifyMethod::Pso => "pso",
+            IdentifyMethod::NetRefine => "net+refine",
+        }
+    }
+
+    /// Simulations per identification when the user sets none.
+    pub fn default_budget(self) -> usize {
+        match self {
+            IdentifyMethod::NetRefine => REFINE_BUDGET,
+            _ => SEARCH_BUDGET,
+        }
+    }
+}
+
 /// An [`Estimator`] that identifies k by fitting the simulator (optionally refining a first guess).
 pub struct ModelBasedEstimator<'a> {
     /// The simulator that produced the training data.
@@ -699,7 +735,39 @@ pub struct ModelBasedEstimator<'a> {
     pub refine: RefineParams,
 }
 
-impl ModelBasedEstimator<'_> {
+impl<'a> ModelBasedEstimator<'a> {
+    /// The fit `method` names, searching `search_box` with at most `max_simulations` per
+    /// identification; `start` is the network whose answer net+refine refines. `None` for
+    /// [`IdentifyMethod::Net`], which is no fit.
+    pub fn for_method(
+        method: IdentifyMethod,
+        sim: &'a Simulator,
+        search_box: FaultBox,
+        max_simulations: usize,
+        seed: u64,
+        start: Option<&'a dyn Estimator>,
+        refine: RefineParams,
+    ) -> Option<Self> {
+        let search = match method {
+            IdentifyMethod::Net => return None,
+            IdentifyMethod::De => Some(Search::De(DeParams::default())),
+            IdentifyMethod::Pso => Some(Search::Pso(PsoParams::default())),
+            IdentifyMethod::NetRefine => None,
+        };
+        Some(Self {
+            sim,
+            search_box,
+            budget: Budget {
+                max_simulations,
+                ..Budget::default()
+            },
+            seed,
+            search,
+            start,
+            refine,
+        })
+    }
+
     /// The full identification record for one signal.
     pub fn identify(&self, signal: &[f64]) -> Result<Identification, IdentifyError> {
         let problem = Problem::new(self.sim, signal, &self.search_box)?;

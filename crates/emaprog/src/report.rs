@@ -3,6 +3,7 @@
 
 use crate::document::Document;
 use crate::evaluate::{Evaluation, PerK, PhaseBin, PhaseReading, ResimulationTraces};
+use crate::model_based::Comparison;
 use crate::plot::{Chart, Mark, PlotError, Series};
 use crate::stats::ErrorStats;
 use std::fmt::Write as _;
@@ -34,6 +35,47 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<(), ReportError> {
         std::fs::create_dir_all(parent).map_err(io)?;
     }
     ema_nn::durable::write_atomic(path, contents).map_err(io)
+}
+
+/// Adds the table of model-based methods next to the network on the same test signals (accuracy
+/// per k, simulations and time per identification) and writes it as `tables/comparison.json`.
+pub fn write_comparison(
+    doc: &mut Document,
+    evaluation: &Evaluation,
+    comparisons: &[Comparison],
+    out: &Path,
+) -> Result<(), ReportError> {
+    doc.heading(2, "Comparison of methods on the same test signals");
+    let mut header = vec!["method".to_string(), "cases".into()];
+    header.extend(
+        evaluation
+            .k_names
+            .iter()
+            .flat_map(|k| [format!("{k} max |err|"), format!("{k} RMSE")]),
+    );
+    header.extend([
+        "simulations / id".to_string(),
+        "s / id".into(),
+        "time vs net".into(),
+    ]);
+    let net_seconds = evaluation.latency_us.median * 1e-6;
+    let rows = comparisons
+        .iter()
+        .flat_map(|c| [&c.baseline, &c.method])
+        .map(|r| {
+            let mut row = vec![r.method.clone(), r.cases.to_string()];
+            row.extend(r.per_k.values().flat_map(|s| [num(s.max_abs), num(s.rmse)]));
+            row.extend([
+                format!("{:.0}", r.simulations_per_case),
+                format!("{:.3e}", r.seconds_per_case),
+                format!("{:.0}×", r.seconds_per_case / net_seconds.max(1e-12)),
+            ]);
+            row
+        })
+        .collect();
+    doc.table(header, rows);
+    let json = serde_json::to_vec_pretty(comparisons).expect("a comparison always serialises");
+    write_atomic(&out.join("tables/comparison.json"), &json)
 }
 
 /// A number for a table: 4 significant digits, scientific where small.

@@ -1,16 +1,14 @@
 //! `emaprog evaluate`: the paper's test of a trained network (and of model-based methods).
 
-use crate::cli::identify::MethodArg;
 use anyhow::{Result, bail};
 use ema_sim::Channel;
 use emaprog::document::Document;
 use emaprog::evaluate::{Estimator, EvalConfig, draw_sets, evaluate};
 use emaprog::model_based::{
-    Budget, DeParams, ModelBasedEstimator, PsoParams, REFINE_BUDGET, RefineParams, SEARCH_BUDGET,
-    Search, compare,
+    IdentifyMethod, ModelBasedEstimator, REFINE_BUDGET, RefineParams, SEARCH_BUDGET, compare,
 };
 use emaprog::network::Network;
-use emaprog::report::{num, table1, write_atomic, write_evaluation};
+use emaprog::report::{table1, write_atomic, write_comparison, write_evaluation};
 use std::path::PathBuf;
 
 /// Arguments of `emaprog evaluate`.
@@ -33,7 +31,7 @@ pub struct Args {
     noise: Vec<f64>,
     /// Methods to compare, comma-separated (net always runs the full evaluation).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "net")]
-    method: Vec<MethodArg>,
+    method: Vec<IdentifyMethod>,
     /// Test signals used for de/pso (each identification costs thousands of simulations).
     #[arg(long, default_value_t = 20)]
     search_tests: usize,
@@ -87,11 +85,11 @@ pub fn run(args: Args) -> Result<()> {
     doc.heading(1, format!("Evaluation of {}", args.model.display()));
     write_evaluation(&mut doc, "net", &evaluation, &traces, &out, &out)?;
 
-    let others: Vec<MethodArg> = args
+    let others: Vec<IdentifyMethod> = args
         .method
         .iter()
         .copied()
-        .filter(|m| *m != MethodArg::Net)
+        .filter(|m| *m != IdentifyMethod::Net)
         .collect();
     let mut comparisons = Vec::new();
     if !others.is_empty() && network.channels() != [Channel::I] {
@@ -101,77 +99,35 @@ pub fn run(args: Args) -> Result<()> {
             Channel::join(network.channels())
         );
     }
-    if !others.is_empty() {
-        let estimators: Vec<ModelBasedEstimator> = others
-            .iter()
-            .map(|m| {
-                let (search, budget) = match m {
-                    MethodArg::De => (Some(Search::De(DeParams::default())), args.budget),
-                    MethodArg::Pso => (Some(Search::Pso(PsoParams::default())), args.budget),
-                    _ => (None, args.refine_budget),
-                };
-                ModelBasedEstimator {
-                    sim: &sim,
-                    search_box: training_box.clone(),
-                    budget: Budget {
-                        max_simulations: budget,
-                        ..Budget::default()
-                    },
-                    seed: args.seed,
-                    search,
-                    start: Some(&network as &dyn Estimator),
-                    refine: RefineParams::default(),
-                }
-            })
-            .collect();
-        for (m, estimator) in others.iter().zip(&estimators) {
-            let cases = if *m == MethodArg::NetRefine {
-                tests.len()
-            } else {
-                args.search_tests.min(tests.len())
-            };
-            if !args.json {
-                eprintln!(
-                    "identifying {cases} test signals with {} ...",
-                    estimator.name()
-                );
-            }
-            comparisons.push(compare(estimator, &network, tests, cases)?);
+    for &method in &others {
+        let budget = match method {
+            IdentifyMethod::NetRefine => args.refine_budget,
+            _ => args.budget,
+        };
+        let estimator = ModelBasedEstimator::for_method(
+            method,
+            &sim,
+            training_box.clone(),
+            budget,
+            args.seed,
+            Some(&network as &dyn Estimator),
+            RefineParams::default(),
+        )
+        .expect("the network's own evaluation is not among the others");
+        let cases = match method {
+            IdentifyMethod::NetRefine => tests.len(),
+            _ => args.search_tests.min(tests.len()),
+        };
+        if !args.json {
+            eprintln!(
+                "identifying {cases} test signals with {} ...",
+                estimator.name()
+            );
         }
-        doc.heading(2, "Comparison of methods on the same test signals");
-        let mut header = vec!["method".to_string(), "cases".into()];
-        header.extend(
-            evaluation
-                .k_names
-                .iter()
-                .flat_map(|k| [format!("{k} max |err|"), format!("{k} RMSE")]),
-        );
-        header.extend([
-            "simulations / id".to_string(),
-            "s / id".into(),
-            "time vs net".into(),
-        ]);
-        let rows = comparisons
-            .iter()
-            .flat_map(|c| [&c.baseline, &c.method])
-            .map(|r| {
-                let mut row = vec![r.method.clone(), r.cases.to_string()];
-                row.extend(r.per_k.values().flat_map(|s| [num(s.max_abs), num(s.rmse)]));
-                row.extend([
-                    format!("{:.0}", r.simulations_per_case),
-                    format!("{:.3e}", r.seconds_per_case),
-                ]);
-                let net_seconds = evaluation.latency_us.median * 1e-6;
-                row.push(format!(
-                    "{:.0}×",
-                    r.seconds_per_case / net_seconds.max(1e-12)
-                ));
-                row
-            })
-            .collect();
-        doc.table(header, rows);
-        let json = serde_json::to_vec_pretty(&comparisons)?;
-        write_atomic(&out.join("tables/comparison.json"), &json)?;
+        comparisons.push(compare(&estimator, &network, tests, cases)?);
+    }
+    if !comparisons.is_empty() {
+        write_comparison(&mut doc, &evaluation, &comparisons, &out)?;
     }
     write_atomic(&out.join("report.md"), doc.to_markdown().as_bytes())?;
     write_atomic(

@@ -5,10 +5,7 @@ use ema_sim::{Channel, K_NAMES, K_NOMINAL, MODEL_VERSION, Simulator, fault_index
 use emaprog::evaluate::{Estimator, call_times_us};
 use emaprog::fault_box::FaultBox;
 use emaprog::health::Zone;
-use emaprog::model_based::{
-    Budget, DeParams, ModelBasedEstimator, PsoParams, REFINE_BUDGET, RefineParams, SEARCH_BUDGET,
-    Search,
-};
+use emaprog::model_based::{IdentifyMethod, ModelBasedEstimator, RefineParams};
 use emaprog::network::Network;
 use emaprog::signal::{SignalSpec, read_signal};
 use emaprog::stats::Spread;
@@ -17,20 +14,6 @@ use serde_json::{Map, Value, json};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
-
-/// Identification methods.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum MethodArg {
-    /// The trained network (microseconds).
-    Net,
-    /// Differential evolution over the simulator.
-    De,
-    /// Particle swarm over the simulator.
-    Pso,
-    /// The network's answer refined by bounded Levenberg–Marquardt on k.
-    #[value(name = "net+refine")]
-    NetRefine,
-}
 
 /// Arguments of `emaprog identify`.
 #[derive(clap::Args, Debug)]
@@ -44,7 +27,7 @@ pub struct Args {
     signal: PathBuf,
     /// How to identify.
     #[arg(long, value_enum, default_value = "net")]
-    method: MethodArg,
+    method: IdentifyMethod,
     /// Faults searched by de/pso (default: the model's, else k1..k8), comma-separated.
     #[arg(long, value_name = "k1,k2,...")]
     faults: Option<String>,
@@ -147,11 +130,11 @@ pub fn run(args: Args) -> Result<()> {
         (None, None) => (0..K_NAMES.len()).collect(),
     };
     let search_box = search_box(args.r#box.as_deref(), &indices, network.as_ref())?;
-    if matches!(args.method, MethodArg::Net | MethodArg::NetRefine) && network.is_none() {
-        bail!("--method {:?} needs --model DIR", args.method);
+    if matches!(args.method, IdentifyMethod::Net | IdentifyMethod::NetRefine) && network.is_none() {
+        bail!("--method {} needs --model DIR", args.method.as_str());
     }
     let channels = network.as_ref().map_or(&[Channel::I][..], |n| n.channels());
-    if channels != [Channel::I] && !matches!(args.method, MethodArg::Net) {
+    if channels != [Channel::I] && !matches!(args.method, IdentifyMethod::Net) {
         bail!(
             "--method {:?}: model-based identification fits the pair current i alone, and this network reads {}",
             args.method,
@@ -170,35 +153,25 @@ pub fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let (k, simulations, latency_us): (Vec<f64>, Option<usize>, f64) = match (args.method, &network)
     {
-        (MethodArg::Net, Some(net)) => {
+        (IdentifyMethod::Net, Some(net)) => {
             let k = net.estimate(&signal)?;
             let latency = median_latency_us(net, &signal, 1000);
             (k, None, latency)
         }
         (method, _) => {
-            let search = match method {
-                MethodArg::De => Some(Search::De(DeParams::default())),
-                MethodArg::Pso => Some(Search::Pso(PsoParams::default())),
-                _ => None,
-            };
-            let estimator = ModelBasedEstimator {
-                sim: &sim,
+            let estimator = ModelBasedEstimator::for_method(
+                method,
+                &sim,
                 search_box,
-                budget: Budget {
-                    max_simulations: args.budget.unwrap_or(match method {
-                        MethodArg::NetRefine => REFINE_BUDGET,
-                        _ => SEARCH_BUDGET,
-                    }),
-                    ..Budget::default()
-                },
-                seed: args.seed,
-                search,
-                start: network.as_ref().map(|n| n as &dyn Estimator),
-                refine: RefineParams {
+                args.budget.unwrap_or(method.default_budget()),
+                args.seed,
+                network.as_ref().map(|n| n as &dyn Estimator),
+                RefineParams {
                     fit_tolerance: args.fit_tolerance,
                     ..RefineParams::default()
                 },
-            };
+            )
+            .expect("a model-based method");
             let found = estimator.identify(&signal)?;
             let seconds = found.seconds;
             (found.k, Some(found.simulations), seconds * 1e6)
@@ -206,14 +179,14 @@ pub fn run(args: Args) -> Result<()> {
     };
     let seconds = start.elapsed().as_secs_f64();
     let names: Vec<&str> = match (args.method, &network) {
-        (MethodArg::Net, Some(net)) => net.fault_names(),
+        (IdentifyMethod::Net, Some(net)) => net.fault_names(),
         _ => indices.iter().map(|&i| K_NAMES[i]).collect(),
     };
     let mut warnings = Vec::new();
     if let Some(net) = &network {
         warnings.extend(input_warnings(net, &signal));
         // The training box applies where the answer is the network's own.
-        let training_box = (args.method == MethodArg::Net).then(|| net.training_box());
+        let training_box = (args.method == IdentifyMethod::Net).then(|| net.training_box());
         warnings.extend(estimate_warnings(&names, &k, training_box.as_ref()));
     } else {
         warnings.extend(estimate_warnings(&names, &k, None));
@@ -226,7 +199,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     if args.json {
         let mut out = json!({
-            "method": format!("{:?}", args.method).to_lowercase().replace("netrefine", "net+refine"),
+            "method": args.method.as_str(),
             "k": Value::Object(k_map),
             "zone": Value::Object(zones),
             "latency_us": latency_us,
