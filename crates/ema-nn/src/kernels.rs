@@ -427,12 +427,6 @@ impl JtjWorkspace {
         }
     }
 
-    /// The JᵀJ matrix as a faer view.
-    pub fn jtj_ref(&self) -> MatRef<'_, f64> {
-        let p = self.shape.n_params();
-        cm(&self.jtj, p, p)
-    }
-
     /// Builds JᵀJ (lower triangle) and Jᵀe at parameters `p` over all rows of `data`.
     pub fn build(&mut self, form: JtjForm, p: &[f64], data: &Dataset, par: Par) -> JtjStats {
         self.build_rows(form, p, data, Rows::All, par)

@@ -5,18 +5,15 @@
 //! idle. Running several fault vectors in the same inner loop gives the out-of-order core (and
 //! LLVM's SLP vectoriser) independent chains to overlap.
 //!
-//! Bit-identity contract with `Simulator::integrate_with` (the scalar path): every lane runs the
-//! same f64 operations, with the same operands, in the same order. Each scalar branch becomes a
-//! select: both arms are computed and the arm the scalar code would take is picked by the very
-//! same comparison, so the picked value is the scalar branch's value bit for bit; the discarded
-//! arm has no side effect (f64 arithmetic never traps). Only exact operations are hoisted
-//! (negations of loop constants), and the shared helpers (`Plant::new`, `floor_to_int`,
-//! `RotorAngle`) are the scalar path's own.
+//! Bit-identity with `Simulator::integrate_with` (the scalar path): both run the step's stages
+//! from `stage` (branch-free, written once) on the same operands in the same order, with the
+//! scalar path's own `Plant::new` and `RotorAngle`.
 
 use crate::command::Sampling;
 use crate::fault::FaultVector;
-use crate::model::{Demand, Plant, RotorAngle, Sector, Simulator, floor_to_int};
+use crate::model::{Demand, Plant, RotorAngle, Sector, Simulator};
 use crate::params::Params;
+use crate::stage;
 use std::array::from_fn;
 
 /// Fault vectors per inner loop. Measured on the baseline x86-64 target (SSE2, AMD EPYC Zen 4),
@@ -26,21 +23,6 @@ use std::array::from_fn;
 pub(crate) const LANES: usize = 4;
 
 type Lanes = [f64; LANES];
-
-/// `if c { a } else { b }` on values that are both already computed. LLVM mostly lowers it to a
-/// packed compare-and-mask; where it prefers a branch (the mesh contact) the value is the same.
-#[inline(always)]
-fn select(c: bool, a: f64, b: f64) -> f64 {
-    if c { a } else { b }
-}
-
-/// `f64::clamp` written out as its two selects (the standard library's exact definition), so the
-/// bounds assertion stays out of the hot loop.
-#[inline(always)]
-fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
-    let x = select(x < lo, lo, x);
-    select(x > hi, hi, x)
-}
 
 /// Simulates `ks` (1 ..= LANES fault vectors) into `out`, row-major (`ks.len()` × n_samples), and
 /// returns θ_U at the end for every lane. A short chunk is padded with copies of its last vector,
@@ -113,17 +95,9 @@ fn integrate<const USER_SPEED: bool, D: Fn(usize) -> f64>(
     let used = out.len() / n_samples;
     let dt = p.dt;
     let inv_n = 1.0 / p.gear_ratio;
-    let inv_jm = 1.0 / p.j_m;
-    let inv_ju = 1.0 / p.j_u;
-    let sector_scale = 3.0 / std::f64::consts::PI;
-    let sector_shift = p.theta_e0 - std::f64::consts::PI / 6.0;
     let steps_per_sample = p.steps_per_sample();
     let window = sim.sampling() == Sampling::Window;
     let inv_window = 1.0 / steps_per_sample as f64;
-    // Negation is exact, so hoisting these is bit-neutral.
-    let neg_half_gap: Lanes = from_fn(|l| -plant.half_gap[l]);
-    let (i_lo, i_hi) = (-p.i_max, p.i_max);
-    let (v_lo, v_hi) = (-p.v_dc, p.v_dc);
 
     let mut i: Lanes = [0.0; LANES];
     let mut x_i: Lanes = [0.0; LANES];
@@ -132,8 +106,8 @@ fn integrate<const USER_SPEED: bool, D: Fn(usize) -> f64>(
     let mut omega_m: Lanes = [0.0; LANES];
     let mut theta_u: Lanes = [0.0; LANES];
     let mut omega_u: Lanes = [0.0; LANES];
-    // The rotated sin/cos of θ_m − φ, split into two arrays so that lanes sit side by side.
     // The start is at(−φ) exactly as in the scalar code (0 − φ would turn φ = 0 into +0, not −0).
+    // The rotated sin/cos of θ_m − φ, split into two arrays so that lanes sit side by side.
     let split = |r: [RotorAngle; LANES]| -> (Lanes, Lanes) {
         (from_fn(|l| r[l].sin), from_fn(|l| r[l].cos))
     };
@@ -151,88 +125,59 @@ fn integrate<const USER_SPEED: bool, D: Fn(usize) -> f64>(
             // lane is computed first, and each stage reads only the states of the step's start.
             let mut v: Lanes = [0.0; LANES];
             for l in 0..LANES {
-                // 2.2 controller
-                let e = command - theta_u[l];
                 let speed = if USER_SPEED {
                     omega_u[l]
                 } else {
                     omega_m[l] * inv_n
                 };
-                let i_ref_u = plant.kp[l] * e + p.ki * x_p[l] - p.kd * speed;
-                let i_ref = clamp(i_ref_u, i_lo, i_hi);
-                // Non-short-circuit `|`: both comparisons are cheap and the result feeds a select.
-                let integrate_p = (i_ref == i_ref_u) | (e * i_ref_u < 0.0);
-                x_p[l] = select(integrate_p, x_p[l] + e * dt, x_p[l]);
-                let e_i = i_ref - i[l];
-                let v_u = p.kp_i * e_i + p.ki_i * x_i[l];
-                v[l] = clamp(v_u, v_lo, v_hi);
-                let integrate_i = (v[l] == v_u) | (e_i * v_u < 0.0);
-                x_i[l] = select(integrate_i, x_i[l] + e_i * dt, x_i[l]);
+                let e = command - theta_u[l];
+                let drive = stage::controller(p, plant.kp[l], e, speed, i[l], x_p[l], x_i[l]);
+                (v[l], x_p[l], x_i[l]) = (drive.v, drive.x_p, drive.x_i);
             }
 
             let mut di: Lanes = [0.0; LANES];
             let mut t_m: Lanes = [0.0; LANES];
             for l in 0..LANES {
-                // 2.3 commutation. The index is in 0..6 by rem_euclid; the table lookup is a
-                // per-lane gather.
-                let sector_index =
-                    floor_to_int((p.pole_pairs * theta_m[l] + sector_shift) * sector_scale);
-                let s = &plant.sectors[l][sector_index.rem_euclid(6) as usize];
-                // 2.4 the conducting pair. A non-eccentric lane never reads its rotor (the
-                // select picks k0), so the rotor may be advanced unconditionally below.
-                let k_eccentric = s.k0 + s.kc * rot_cos[l] + s.ks * rot_sin[l];
-                let k_pair = select(plant.eccentric[l], k_eccentric, s.k0);
-                di[l] = (v[l] - s.r * i[l] - k_pair * omega_m[l]) * s.inv_l;
-                t_m[l] = k_pair * i[l];
+                // The sector lookup is a per-lane gather.
+                let s = &plant.sectors[l][stage::sector_index(p, theta_m[l])];
+                (di[l], t_m[l]) = stage::conducting_pair(
+                    s,
+                    plant.eccentric[l],
+                    RotorAngle {
+                        sin: rot_sin[l],
+                        cos: rot_cos[l],
+                    },
+                    v[l],
+                    i[l],
+                    omega_m[l],
+                );
             }
 
             let mut t_c: Lanes = [0.0; LANES];
             for l in 0..LANES {
-                // 2.5 mesh with backlash, one-sided contact: the same comparisons pick the same
-                // engaged offset and the same one-sided limit (`max`/`min`, as in the scalar code).
+                // (LLVM compiles this stage to short per-lane branches; they predict well,
+                // contact changes slowly.)
                 let delta = theta_m[l] * inv_n - theta_u[l];
                 let relative_speed = omega_m[l] * inv_n - omega_u[l];
-                let above = delta > plant.half_gap[l];
-                let below = delta < neg_half_gap[l];
-                // δ + b is computed as δ − (−b), which IEEE 754 defines as the same operation,
-                // so one expression serves both contact sides. (LLVM still compiles this stage
-                // to short per-lane branches; they predict well, contact changes slowly.)
-                let gap = select(above, plant.half_gap[l], neg_half_gap[l]);
-                let t_c_raw = p.k_g * (delta - gap) + p.c_g * relative_speed;
-                t_c[l] = select(
-                    above,
-                    t_c_raw.max(0.0),
-                    select(below, t_c_raw.min(0.0), 0.0),
-                );
+                t_c[l] = stage::mesh_torque(p, plant.half_gap[l], delta, relative_speed);
             }
 
             for l in 0..LANES {
                 let t_act = t_m[l] - p.c_m * omega_m[l] - t_c[l] * inv_n;
-
-                // Borello four-case dry friction. Moving and breakaway share the friction
-                // increment `dw`: the scalar code computes dt·(T_act − T_D·dir)/J_M in both, with
-                // dir the sign of ω_m when moving and of T_act when breaking away (never signum:
-                // a zero picks −1 in both, like the scalar `if x > 0.0 { 1.0 } else { -1.0 }`).
-                let w = omega_m[l];
-                let moving = w != 0.0;
-                let direction = select(select(moving, w, t_act) > 0.0, 1.0, -1.0);
-                let dw = dt * (t_act - plant.t_d[l] * direction) * inv_jm;
-                let next = w + dw;
-                let moved = select(next * w < 0.0, 0.0, next);
-                let stuck = t_act.abs() <= plant.t_s[l];
-                let omega_m_new = select(moving, moved, select(stuck, 0.0, dw));
-                let omega_u_new = omega_u[l] + dt * (t_c[l] - p.c_u * omega_u[l] - p.t_l) * inv_ju;
+                let omega_m_new =
+                    stage::motor_speed(p, omega_m[l], t_act, plant.t_s[l], plant.t_d[l]);
+                let omega_u_new = stage::user_speed(p, omega_u[l], t_c[l]);
 
                 omega_m[l] = omega_m_new;
                 let dtheta = omega_m_new * dt;
                 theta_m[l] += dtheta;
+                // Advanced whatever the lane: a non-eccentric lane never reads its rotor.
                 let mut rotor = RotorAngle {
                     sin: rot_sin[l],
                     cos: rot_cos[l],
                 };
                 rotor.advance(dtheta);
-                rot_sin[l] = rotor.sin;
-                rot_cos[l] = rotor.cos;
+                (rot_sin[l], rot_cos[l]) = (rotor.sin, rotor.cos);
                 omega_u[l] = omega_u_new;
                 theta_u[l] += omega_u_new * dt;
                 i[l] += di[l] * dt;

@@ -29,6 +29,7 @@ mod fault;
 mod model;
 mod noise;
 mod params;
+mod stage;
 
 pub use channel::{Channel, ChannelError};
 pub use command::{Command, CommandError, CommandKind, Sampling};

@@ -5,6 +5,7 @@ use crate::channel::{Channel, ChannelState, Readout};
 use crate::command::{Command, CommandError, Sampling};
 use crate::fault::FaultVector;
 use crate::params::{ParamError, Params};
+use crate::stage;
 use rayon::prelude::*;
 use std::f64::consts::PI;
 
@@ -361,8 +362,8 @@ impl Simulator {
         }
     }
 
-    /// Semi-implicit Euler in the order of section 2.6. Divisions are hoisted into reciprocals
-    /// and the two eccentricity cosines fold into one sin/cos pair per step.
+    /// Semi-implicit Euler in the order of section 2.6, one call per stage of [`stage`] (the
+    /// batched stepper's own). The two eccentricity cosines fold into one sin/cos pair per step.
     #[inline(always)]
     fn integrate_with<O: Observer, D: Fn(usize) -> f64>(
         &self,
@@ -375,10 +376,6 @@ impl Simulator {
         let plant = Plant::new(p, k);
         let dt = p.dt;
         let inv_n = 1.0 / p.gear_ratio;
-        let inv_jm = 1.0 / p.j_m;
-        let inv_ju = 1.0 / p.j_u;
-        let sector_scale = 3.0 / PI;
-        let sector_shift = p.theta_e0 - PI / 6.0;
         let steps_per_sample = p.steps_per_sample();
         let window = self.sampling == Sampling::Window;
         let rms = self.sampling == Sampling::WindowRms;
@@ -393,61 +390,26 @@ impl Simulator {
         for sample in out.iter_mut() {
             let (mut window_sum, mut window_squares) = (0.0, 0.0);
             for _ in 0..steps_per_sample {
-                // 2.2 controller
-                let e = demand(step) - theta_u;
                 let speed = if p.d_on_user_speed {
                     omega_u
                 } else {
                     omega_m * inv_n
                 };
-                let i_ref_u = plant.kp * e + p.ki * x_p - p.kd * speed;
-                let i_ref = i_ref_u.clamp(-p.i_max, p.i_max);
-                if i_ref == i_ref_u || e * i_ref_u < 0.0 {
-                    x_p += e * dt;
-                }
-                let e_i = i_ref - i;
-                let v_u = p.kp_i * e_i + p.ki_i * x_i;
-                let v = v_u.clamp(-p.v_dc, p.v_dc);
-                if v == v_u || e_i * v_u < 0.0 {
-                    x_i += e_i * dt;
-                }
-
-                // 2.3 commutation and 2.4 the conducting pair
-                let sector_index =
-                    floor_to_int((p.pole_pairs * theta_m + sector_shift) * sector_scale);
-                let sector = &plant.sectors[sector_index.rem_euclid(6) as usize];
-                let k_pair = if plant.eccentric {
-                    sector.k0 + sector.kc * rotor.cos + sector.ks * rotor.sin
-                } else {
-                    sector.k0
-                };
-                let di = (v - sector.r * i - k_pair * omega_m) * sector.inv_l;
-                let t_m = k_pair * i;
-
-                // 2.5 mesh with backlash, one-sided contact
-                let delta = theta_m * inv_n - theta_u;
-                let relative_speed = omega_m * inv_n - omega_u;
-                let t_c = if delta > plant.half_gap {
-                    (p.k_g * (delta - plant.half_gap) + p.c_g * relative_speed).max(0.0)
-                } else if delta < -plant.half_gap {
-                    (p.k_g * (delta + plant.half_gap) + p.c_g * relative_speed).min(0.0)
-                } else {
-                    0.0
-                };
+                let drive =
+                    stage::controller(p, plant.kp, demand(step) - theta_u, speed, i, x_p, x_i);
+                (x_p, x_i) = (drive.x_p, drive.x_i);
+                let sector = &plant.sectors[stage::sector_index(p, theta_m)];
+                let (di, t_m) =
+                    stage::conducting_pair(sector, plant.eccentric, rotor, drive.v, i, omega_m);
+                let t_c = stage::mesh_torque(
+                    p,
+                    plant.half_gap,
+                    theta_m * inv_n - theta_u,
+                    omega_m * inv_n - omega_u,
+                );
                 let t_act = t_m - p.c_m * omega_m - t_c * inv_n;
-
-                // Borello four-case dry friction
-                let omega_m_new = if omega_m != 0.0 {
-                    let direction = if omega_m > 0.0 { 1.0 } else { -1.0 };
-                    let next = omega_m + dt * (t_act - plant.t_d * direction) * inv_jm;
-                    if next * omega_m < 0.0 { 0.0 } else { next }
-                } else if t_act.abs() <= plant.t_s {
-                    0.0
-                } else {
-                    let direction = if t_act > 0.0 { 1.0 } else { -1.0 };
-                    dt * (t_act - plant.t_d * direction) * inv_jm
-                };
-                let omega_u_new = omega_u + dt * (t_c - p.c_u * omega_u - p.t_l) * inv_ju;
+                let omega_m_new = stage::motor_speed(p, omega_m, t_act, plant.t_s, plant.t_d);
+                let omega_u_new = stage::user_speed(p, omega_u, t_c);
 
                 omega_m = omega_m_new;
                 theta_m += omega_m * dt;
@@ -464,8 +426,8 @@ impl Simulator {
                 step += 1;
                 observer.record(StepRecord {
                     i,
-                    i_ref,
-                    v,
+                    i_ref: drive.i_ref,
+                    v: drive.v,
                     theta_m,
                     omega_m,
                     theta_u,
