@@ -232,3 +232,72 @@ fn the_thread_count_bounds_the_whole_training() {
         );
     }
 }
+
+#[test]
+fn a_finished_run_resumed_ends_where_it_ended() {
+    // A run killed after its last checkpoint but before its model was written is rerun with
+    // resume: it must end as the uninterrupted run did, with the same epochs and reason, also
+    // when the trainer's own rule stopped it after a step (Adam's min_grad) and when validation
+    // stopped it at the very last epoch.
+    let data = common::latent_dataset(100, 6, 3);
+    let run = |config: &TrainConfig, resume: bool, dir: &std::path::Path| {
+        let opts = RunOptions {
+            log_path: Some(dir.join("log.jsonl")),
+            checkpoint_path: Some(dir.join("ckpt.json")),
+            resume,
+        };
+        train(config, &data, ModelMeta::default(), &opts, &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .unwrap()
+    };
+    let adam = TrainConfig {
+        hidden: 3,
+        max_epochs: 5,
+        threads: 1,
+        method: Method::Adam(AdamParams {
+            min_grad: 1e9,
+            ..AdamParams::default()
+        }),
+        ..TrainConfig::default()
+    };
+    // Validation stops a fast constant-rate Adam; then the same run with exactly that many
+    // epochs stops on validation at its last epoch.
+    let noisy = TrainConfig {
+        hidden: 3,
+        max_epochs: 200,
+        max_fail: 1,
+        threads: 1,
+        method: Method::Adam(AdamParams {
+            lr: 0.05,
+            schedule: ema_nn::LrSchedule::Constant,
+            ..AdamParams::default()
+        }),
+        ..TrainConfig::default()
+    };
+    let probe = run(&noisy, false, tempfile::tempdir().unwrap().path());
+    assert_eq!(probe.summary.stop_reason, StopReason::ValidationFail);
+    let last_epoch = TrainConfig {
+        max_epochs: probe.summary.epochs,
+        ..noisy
+    };
+    for (config, reason, epochs) in [
+        (adam, StopReason::MinGrad, 1),
+        (last_epoch, StopReason::ValidationFail, probe.summary.epochs),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let straight = run(&config, false, dir.path());
+        assert_eq!(straight.summary.stop_reason, reason);
+        assert_eq!(straight.summary.epochs, epochs);
+        let again = run(&config, true, dir.path());
+        assert!(again.resumed);
+        assert_eq!(again.summary.stop_reason, reason);
+        assert_eq!(again.summary.epochs, epochs);
+        assert_eq!(again.summary.best_epoch, straight.summary.best_epoch);
+        assert_eq!(
+            again.model.network.params(),
+            straight.model.network.params()
+        );
+        assert_eq!(again.history, straight.history);
+    }
+}

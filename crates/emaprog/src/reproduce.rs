@@ -625,10 +625,20 @@ fn database(
         GenerateOutcome::Interrupted { .. } => return Err(ReproduceError::Interrupted),
     };
     let generation_seconds = if report.up_to_date {
-        std::fs::read_to_string(&timing_path)
+        let recorded = std::fs::read_to_string(&timing_path)
             .ok()
-            .and_then(|t| t.trim().parse().ok())
-            .unwrap_or(f64::NAN)
+            .and_then(|t| t.trim().parse().ok());
+        match recorded {
+            Some(seconds) => seconds,
+            None => {
+                // A run killed after the database was complete but before its time was
+                // recorded: the time is lost. The file says so (NaN) rather than staying
+                // missing, so the study's files are those of an uninterrupted run.
+                let seconds = f64::NAN;
+                write_atomic(&timing_path, format!("{seconds}\n").as_bytes())?;
+                seconds
+            }
+        }
     } else {
         let seconds = clock.elapsed().as_secs_f64();
         write_atomic(&timing_path, format!("{seconds}\n").as_bytes())?;

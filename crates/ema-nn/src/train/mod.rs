@@ -231,6 +231,10 @@ struct Checkpoint<S> {
     val_fail: usize,
     elapsed_s: f64,
     trainer: S,
+    /// The trainer's stopping rule that fired at this epoch, ending the run: a resume must end
+    /// there too, not run another epoch. Absent otherwise (and in older checkpoints).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    stop: Option<StopReason>,
 }
 
 /// Writes `bytes` to `path` atomically and durably ([`crate::durable::write_atomic`]).
@@ -388,6 +392,7 @@ pub fn run_loop<T: Trainer>(
         mut val_fail,
         start,
         elapsed0,
+        stopped,
     ) = match ckpt {
         Some(c) => (
             c.params,
@@ -398,6 +403,7 @@ pub fn run_loop<T: Trainer>(
             c.val_fail,
             c.epoch,
             c.elapsed_s,
+            c.stop,
         ),
         None => {
             let params = setup.init_params.to_vec();
@@ -410,19 +416,25 @@ pub fn run_loop<T: Trainer>(
             }
             let state = trainer.init(&ctx(0), &params)?;
             let bv = val_mse(&params);
-            (params.clone(), state, params, bv, 0, 0, 0, 0.0)
+            (params.clone(), state, params, bv, 0, 0, 0, 0.0, None)
         }
     };
 
     let t_start = Instant::now();
     let mut epochs_done = start;
     let mut stop = StopReason::MaxEpochs;
-    for epoch in start..cfg.max_epochs {
-        if val_fail >= cfg.max_fail {
-            // Resumed from a run that had already stopped on validation.
-            stop = StopReason::ValidationFail;
-            break;
+    // Resumed from a run that had already stopped (a kill after its last checkpoint, or a
+    // rerun of a finished run): end with the same reason, even when no epoch is left to run
+    // (the loop below would say MaxEpochs), and without running another epoch.
+    let already = stopped.or((val_fail >= cfg.max_fail).then_some(StopReason::ValidationFail));
+    let epochs = match already {
+        Some(reason) => {
+            stop = reason;
+            start..start
         }
+        None => start..cfg.max_epochs,
+    };
+    for epoch in epochs {
         if let Some(limit) = cfg.time_limit_s {
             if elapsed0 + t_start.elapsed().as_secs_f64() >= limit {
                 stop = StopReason::TimeLimit;
@@ -474,6 +486,15 @@ pub fn run_loop<T: Trainer>(
             val_fail,
             best: is_best,
         };
+        // The log line goes first: a run killed between the two writes leaves a log ahead of
+        // its checkpoint, whose extra records a resume drops and writes again. The other order
+        // would leave a checkpoint ahead of its log, and the resumed log would lack an epoch.
+        if let (Some(f), Some(path)) = (log.as_mut(), &options.log_path) {
+            let mut line = serde_json::to_string(&record).map_err(json_err(path))?;
+            line.push('\n');
+            f.write_all(line.as_bytes()).map_err(io_err(path))?;
+            f.flush().map_err(io_err(path))?;
+        }
         if let Some(path) = &options.checkpoint_path {
             let c = Checkpoint {
                 format_version: CHECKPOINT_VERSION,
@@ -487,15 +508,10 @@ pub fn run_loop<T: Trainer>(
                 val_fail,
                 elapsed_s: elapsed,
                 trainer: state.clone(),
+                stop: out.stop,
             };
             let bytes = serde_json::to_vec(&c).map_err(json_err(path))?;
             atomic_write(path, &bytes)?;
-        }
-        if let (Some(f), Some(path)) = (log.as_mut(), &options.log_path) {
-            let mut line = serde_json::to_string(&record).map_err(json_err(path))?;
-            line.push('\n');
-            f.write_all(line.as_bytes()).map_err(io_err(path))?;
-            f.flush().map_err(io_err(path))?;
         }
         history.push(record.clone());
         if observer(&record).is_break() {

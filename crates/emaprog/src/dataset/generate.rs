@@ -125,7 +125,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError
     ema_nn::durable::write_atomic(path, bytes).map_err(|e| DatasetError::io(path, e))
 }
 
-/// Simulations per work item inside a chunk (a multiple of the simulator's 8 lanes).
+/// Simulations per work item inside a chunk (a multiple of the simulator's lane count, 4).
 const BATCH: usize = 64;
 
 struct Chunk {
@@ -170,9 +170,16 @@ pub fn generate(
     let progress = options.progress.clone().unwrap_or_default();
     progress.total.store(meta.rows(), Ordering::Relaxed);
 
-    if !spool.exists() && out.exists() {
+    if out.exists() {
         match Manifest::read(out) {
             Ok(m) if m.metadata == meta.to_map() && file_len(out) == Some(m.bytes) => {
+                // This run's database is already in place. A spool beside it is the leftover of
+                // a run killed after writing the manifest, perhaps halfway through removing the
+                // spool (its identity.json already gone, which the spool check below would
+                // refuse): finish the removal rather than redo the work or fail.
+                if spool.exists() {
+                    std::fs::remove_dir_all(&spool).map_err(|e| DatasetError::io(&spool, e))?;
+                }
                 progress.done.store(meta.rows(), Ordering::Relaxed);
                 progress.reused.store(meta.rows(), Ordering::Relaxed);
                 return Ok(GenerateOutcome::Complete(GenerateReport {
@@ -187,6 +194,8 @@ pub fn generate(
                     up_to_date: true,
                 }));
             }
+            // An interrupted run continues from its spool (checked against its identity below).
+            _ if spool.exists() => {}
             Ok(_) if !options.force => {
                 return Err(DatasetError::Exists {
                     path: out.display().to_string(),
