@@ -279,10 +279,12 @@ impl Model {
             path: path.to_path_buf(),
             reason,
         };
-        if value.get("format").and_then(|f| f.as_str()) != Some(MODEL_FORMAT) {
+        let format = value.get("format");
+        if format.and_then(|f| f.as_str()) != Some(MODEL_FORMAT) {
+            let found = format.map_or("missing".to_string(), |f| f.to_string());
             return Err(corrupt(
                 &json_path,
-                format!("`format` is not \"{MODEL_FORMAT}\""),
+                format!("`format` is {found}, not \"{MODEL_FORMAT}\""),
             ));
         }
         let version = value
@@ -296,12 +298,21 @@ impl Model {
                 supported: MODEL_FORMAT_VERSION,
             });
         }
-        let sc: Sidecar = serde_path_to_error::deserialize(value)
-            .map_err(|e| corrupt(&json_path, format!("`{}`: {}", e.path(), e.inner())))?;
+        let sc: Sidecar = serde_path_to_error::deserialize(value).map_err(|e| {
+            // The path of a field missing at the top level is `.`: the message names the field.
+            let reason = match e.path().to_string().as_str() {
+                "." => e.inner().to_string(),
+                at => format!("`{at}`: {}", e.inner()),
+            };
+            corrupt(&json_path, reason)
+        })?;
         if sc.hidden_activation != "tanh" || sc.output_activation != "linear" {
             return Err(corrupt(
                 &json_path,
-                "activations must be tanh / linear".into(),
+                format!(
+                    "`hidden_activation` / `output_activation` are {:?} / {:?}: must be \"tanh\" / \"linear\"",
+                    sc.hidden_activation, sc.output_activation
+                ),
             ));
         }
         if sc.weights_file.contains(['/', '\\']) || sc.weights_file.starts_with('.') {
@@ -324,7 +335,15 @@ impl Model {
             });
         }
         let st = SafeTensors::deserialize(&bytes).map_err(|e| corrupt(&wpath, e.to_string()))?;
-        let shape = Shape::new(sc.n_inputs, sc.n_hidden, sc.n_outputs)?;
+        let shape = Shape::new(sc.n_inputs, sc.n_hidden, sc.n_outputs).map_err(|_| {
+            corrupt(
+                &json_path,
+                format!(
+                    "`n_inputs`, `n_hidden`, `n_outputs` are {}, {}, {}: each must be at least 1",
+                    sc.n_inputs, sc.n_hidden, sc.n_outputs
+                ),
+            )
+        })?;
         let read = |name: &str, dims: Vec<usize>| -> Result<Vec<f64>> {
             let t = st
                 .tensor(name)
@@ -359,7 +378,8 @@ impl Model {
         let b1 = read("b1", vec![shape.n_hidden])?;
         let w2 = read("w2", vec![shape.n_out, shape.n_hidden])?;
         let b2 = read("b2", vec![shape.n_out])?;
-        let network = Network::from_layers(shape, &w1, &b1, &w2, &b2)?;
+        let network = Network::from_layers(shape, &w1, &b1, &w2, &b2)
+            .map_err(|e| corrupt(&wpath, e.to_string()))?;
         let model = Model {
             network,
             input_scaler: sc.input_scaling,

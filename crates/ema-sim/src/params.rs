@@ -123,6 +123,10 @@ pub struct ParamError {
 }
 
 impl Params {
+    /// Most integration steps `horizon / dt` a parameter set may ask for (2,000 times the
+    /// specification's 50,000): beyond, one simulation would allocate gigabytes.
+    pub const MAX_STEPS: u64 = 100_000_000;
+
     /// Checks the values the integrator relies on (positive step, whole steps per sample, ...).
     pub fn validate(&self) -> Result<(), ParamError> {
         let positive = [
@@ -199,6 +203,23 @@ impl Params {
                 name: "theta_e0",
                 value: self.theta_e0,
                 allowed: "a finite angle",
+            });
+        }
+        // Checked before the whole-multiple tests below, which an overflowing or underflowing
+        // ratio (inf, 0) would pass: the simulator allocates per sample and per step. The
+        // values are finite and positive here, so no ratio is NaN.
+        if (self.horizon / self.dt_sample).round() < 1.0 {
+            return Err(ParamError {
+                name: "horizon",
+                value: self.horizon,
+                allowed: "at least one sampling period dt_sample",
+            });
+        }
+        if self.horizon / self.dt > Self::MAX_STEPS as f64 {
+            return Err(ParamError {
+                name: "horizon",
+                value: self.horizon,
+                allowed: "at most 10^8 integration steps (horizon / dt <= 1e8)",
             });
         }
         let per_sample = self.dt_sample / self.dt;
@@ -286,6 +307,25 @@ mod tests {
         .validate()
         .unwrap_err();
         assert_eq!(e.name, "t_s0");
+    }
+
+    #[test]
+    fn horizons_too_long_or_too_short_to_sample_are_rejected() {
+        // 1e19 samples (past usize on a multiply), a ratio that overflows to infinity, and one
+        // that underflows to zero samples all passed the whole-multiple tests.
+        for (horizon, dt, dt_sample) in [
+            (5e16, 1e-5, 5e-3),
+            (1e300, 1e-5, 5e-3),
+            (1e-292, 1e-300, 1e300),
+        ] {
+            let p = Params {
+                horizon,
+                dt,
+                dt_sample,
+                ..Params::default()
+            };
+            assert_eq!(p.validate().unwrap_err().name, "horizon", "{horizon}");
+        }
     }
 
     #[test]

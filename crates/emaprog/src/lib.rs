@@ -10,6 +10,7 @@ pub mod health;
 pub mod identifiability;
 pub mod model_based;
 pub mod network;
+mod parquet_guard;
 pub mod plot;
 pub mod provenance;
 pub mod report;

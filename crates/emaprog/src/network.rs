@@ -169,8 +169,11 @@ impl Network {
         if id.channels.is_empty() {
             return Err("`data_identity.channels` is empty".into());
         }
-        let samples = id.params.n_samples() * id.channels.len();
+        id.command
+            .validate()
+            .map_err(|e| format!("`data_identity.command`: {e}"))?;
         let inputs = self.model.network.shape().n_in;
+        let samples = id.params.n_samples().saturating_mul(id.channels.len());
         if samples != inputs {
             return Err(format!(
                 "the data identity describes {} channel(s) × {} samples = {samples} inputs, the network has {inputs}",
@@ -225,15 +228,23 @@ fn json_field(prefix: &str, path: &serde_path_to_error::Path) -> String {
 
 /// The fault indices named by the model's outputs (`k1` → 0, ...).
 fn output_indices(model: &Model, path: &str) -> Result<Vec<usize>, NetError> {
-    model
+    let refuse = |message: String| NetError::Identity {
+        path: path.to_string(),
+        message,
+    };
+    let indices = model
         .output_names
         .iter()
         .map(|name| fault_index(name))
         .collect::<Result<Vec<usize>, _>>()
-        .map_err(|e| NetError::Identity {
-            path: path.to_string(),
-            message: e.to_string(),
-        })
+        .map_err(|e| refuse(format!("`output_names`: {e}")))?;
+    if let Some(twice) = (0..indices.len()).find(|&i| indices[..i].contains(&indices[i])) {
+        return Err(refuse(format!(
+            "`output_names` names {} twice",
+            K_NAMES[indices[twice]]
+        )));
+    }
+    Ok(indices)
 }
 
 impl Estimator for Network {

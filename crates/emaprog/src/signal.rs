@@ -2,6 +2,7 @@
 //! …), 100 samples at 5 ms or a fine trace that is resampled the way the network's training data
 //! was.
 
+use crate::parquet_guard::decoding;
 use arrow_array::{Array, Float64Array, RecordBatchReader};
 use ema_sim::{Channel, Sampling};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -221,7 +222,8 @@ fn read_parquet(path: &Path, name: &str, channels: &[Channel]) -> Result<RawSign
         path: name.into(),
         source,
     })?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file)
+    let builder = decoding(|| ParquetRecordBatchReaderBuilder::try_new(file))
+        .map_err(format)?
         .map_err(|e| format(format!("not a Parquet file: {e}")))?;
     let declared: BTreeMap<String, String> = builder
         .metadata()
@@ -233,7 +235,9 @@ fn read_parquet(path: &Path, name: &str, channels: &[Channel]) -> Result<RawSign
                 .collect()
         })
         .unwrap_or_default();
-    let reader = builder.build().map_err(|e| format(e.to_string()))?;
+    let mut reader = decoding(|| builder.build())
+        .map_err(format)?
+        .map_err(|e| format(format!("cannot decode the Parquet file: {e}")))?;
     let schema = reader.schema();
     let wanted = channels
         .iter()
@@ -247,8 +251,8 @@ fn read_parquet(path: &Path, name: &str, channels: &[Channel]) -> Result<RawSign
     let t_col = schema.index_of("t").ok();
     let mut values: Vec<Vec<f64>> = vec![Vec::new(); channels.len()];
     let mut t = t_col.map(|_| Vec::new());
-    for batch in reader {
-        let batch = batch.map_err(|e| format(e.to_string()))?;
+    while let Some(batch) = decoding(|| reader.next()).map_err(format)? {
+        let batch = batch.map_err(|e| format(format!("cannot decode the Parquet data: {e}")))?;
         let column = |index: usize, label: &str| -> Result<Vec<f64>, SignalError> {
             let array = batch
                 .column(index)
@@ -364,6 +368,11 @@ impl RawSignal {
                         .collect();
                     let n = window.len() as f64;
                     match spec.sampling {
+                        // A window that holds no sample (a trace sparser than the period) takes
+                        // the interpolated value: an RMS takes its magnitude, never a sign.
+                        Sampling::WindowRms if window.is_empty() => {
+                            interpolate(t, values, tn).abs()
+                        }
                         _ if window.is_empty() => interpolate(t, values, tn),
                         Sampling::WindowRms => {
                             (window.iter().map(|i| i * i).sum::<f64>() / n).sqrt()

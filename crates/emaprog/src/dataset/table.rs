@@ -2,6 +2,7 @@
 
 use super::{DatasetError, Metadata, verify::Manifest};
 use crate::doe::{PartKind, Sampler};
+use crate::parquet_guard::decoding;
 use arrow_array::cast::AsArray;
 use arrow_array::types::{Float64Type, UInt64Type};
 use arrow_array::{Array, ArrayRef, Float64Array, RecordBatch, StringArray, UInt64Array};
@@ -296,8 +297,9 @@ pub(crate) fn for_each_batch(
     mut f: impl FnMut(&Metadata, Batch) -> Result<(), DatasetError>,
 ) -> Result<Metadata, DatasetError> {
     let file = File::open(path).map_err(|e| DatasetError::io(path, e))?;
-    let builder =
-        ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| parquet_err(path, e))?;
+    let builder = decoding(|| ParquetRecordBatchReaderBuilder::try_new(file))
+        .map_err(|e| parquet_err(path, e))?
+        .map_err(|e| parquet_err(path, e))?;
     let meta = file_metadata(
         path,
         builder.metadata().file_metadata().key_value_metadata(),
@@ -339,13 +341,12 @@ pub(crate) fn for_each_batch(
             ),
         });
     }
-    let reader = builder
-        .with_batch_size(meta.chunk_rows as usize)
-        .build()
+    let mut reader = decoding(|| builder.with_batch_size(meta.chunk_rows as usize).build())
+        .map_err(|e| parquet_err(path, e))?
         .map_err(|e| parquet_err(path, e))?;
     let n = meta.signal_width();
     let mut next = meta.index_start;
-    for batch in reader {
+    while let Some(batch) = decoding(|| reader.next()).map_err(|e| parquet_err(path, e))? {
         let batch = batch.map_err(|e| parquet_err(path, e))?;
         if let Some(c) = batch.columns().iter().position(|c| c.null_count() > 0) {
             return Err(DatasetError::Schema {
@@ -568,8 +569,9 @@ pub fn read_info(path: &Path) -> Result<DatasetInfo, DatasetError> {
         .metadata()
         .map_err(|e| DatasetError::io(path, e))?
         .len();
-    let builder =
-        ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| parquet_err(path, e))?;
+    let builder = decoding(|| ParquetRecordBatchReaderBuilder::try_new(file))
+        .map_err(|e| parquet_err(path, e))?
+        .map_err(|e| parquet_err(path, e))?;
     let pq = builder.metadata();
     let meta = file_metadata(path, pq.file_metadata().key_value_metadata())?;
     Ok(DatasetInfo {
