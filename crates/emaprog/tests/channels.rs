@@ -7,7 +7,7 @@ use emaprog::dataset::{self, Dataset, DatasetSpec, GenerateOptions, GenerateOutc
 use emaprog::doe::DesignFile;
 use emaprog::training::train_on_file;
 use std::ops::ControlFlow;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 const DESIGN: &str = "faults = [\"k1\", \"k3\"]\n[[parts]]\nkind = \"lhs\"\ncount = 60\n";
@@ -26,6 +26,23 @@ fn spec(channels: &[Channel]) -> DatasetSpec {
 fn generate(spec: &DatasetSpec, path: &Path) {
     let outcome = dataset::generate(spec, path, &GenerateOptions::default()).unwrap();
     assert!(matches!(outcome, GenerateOutcome::Complete(_)));
+}
+
+/// A 3-neuron network trained for 2 LM epochs on `data`, in `dir/model`, and loaded.
+fn train_small(data: &Path, dir: &Path) -> (PathBuf, emaprog::network::Network) {
+    let config = TrainConfig {
+        hidden: 3,
+        max_epochs: 2,
+        method: Method::Lm(LmParams::default()),
+        ..TrainConfig::default()
+    };
+    let model = dir.join("model");
+    train_on_file(data, &config, &model, false, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let net = emaprog::network::Network::load(&model).unwrap();
+    (model, net)
 }
 
 fn emaprog(args: &[&str]) -> Output {
@@ -123,18 +140,7 @@ fn a_network_on_several_channels_records_them_and_refuses_signals_without_them()
     let data = dir.path().join("two.parquet");
     let channels = [Channel::I, Channel::OmegaM];
     generate(&spec(&channels), &data);
-    let config = TrainConfig {
-        hidden: 3,
-        max_epochs: 2,
-        method: Method::Lm(LmParams::default()),
-        ..TrainConfig::default()
-    };
-    let model = dir.path().join("model");
-    train_on_file(&data, &config, &model, false, &mut |_| {
-        ControlFlow::Continue(())
-    })
-    .unwrap();
-    let net = emaprog::network::Network::load(&model).unwrap();
+    let (model, net) = train_small(&data, dir.path());
     assert_eq!(net.channels(), channels);
     assert_eq!(net.model.network.shape().n_in, 200);
 
@@ -209,18 +215,7 @@ fn identify_resamples_a_fine_trace_at_the_models_own_period() {
     let mut coarse = spec(&[Channel::I]);
     coarse.params.dt_sample = 0.01;
     generate(&coarse, &data);
-    let config = TrainConfig {
-        hidden: 3,
-        max_epochs: 2,
-        method: Method::Lm(LmParams::default()),
-        ..TrainConfig::default()
-    };
-    let model = dir.path().join("model");
-    train_on_file(&data, &config, &model, false, &mut |_| {
-        ControlFlow::Continue(())
-    })
-    .unwrap();
-    let net = emaprog::network::Network::load(&model).unwrap();
+    let (model, net) = train_small(&data, dir.path());
     assert_eq!(net.model.network.shape().n_in, 50);
     let sim = net.simulator().unwrap();
     let k = FaultVector::with_levels(&[0, 2], &[0.4, 0.6]).unwrap();
