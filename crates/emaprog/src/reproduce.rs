@@ -350,6 +350,13 @@ impl ReproduceConfig {
                 "evaluation.noise_percent {v}: levels must be finite and >= 0"
             ));
         }
+        // Every run the study plans, checked as the trainer will check it, so that a bad
+        // `val_fraction` or `max_fail` is refused now, not after the databases are built.
+        for plan in self.networks() {
+            if let Err(e) = self.train_config(&plan).validate() {
+                return bad(format!("the network {} of [training]: {e}", plan.label));
+            }
+        }
         Ok(())
     }
 
@@ -1255,6 +1262,8 @@ mod tests {
             .replace("jtj = \"structured_mixed\"", "curvature_samples = 512")
             .replace("jtj = \"structured\"", "");
         assert!(refusal(&bad).contains("training.curvature_samples applies to method"));
+        let bad = DEFAULT_CONFIG.replace("val_fraction = 0.05", "val_fraction = 0.9");
+        assert!(refusal(&bad).contains("val_fraction"), "{}", refusal(&bad));
         let bad = DEFAULT_CONFIG.replace("tests = 100", "tests = 100\ntypo = 1");
         assert!(refusal(&bad).contains("typo"));
     }
