@@ -84,7 +84,7 @@ pub struct RawSignal {
 
 /// The column names a channel may have in a file: its own name, and for `i` also `current`
 /// (`current_a`), the name single-channel files have always used.
-fn column_names(channel: Channel) -> &'static [&'static str] {
+pub fn column_names(channel: Channel) -> &'static [&'static str] {
     match channel {
         Channel::I => &["current", "current_a", "i"],
         Channel::IA => &["i_a"],

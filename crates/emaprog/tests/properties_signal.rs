@@ -11,7 +11,7 @@ mod prop_support;
 use arrow_array::{ArrayRef, BooleanArray, Float32Array, Float64Array, Int64Array, StringArray};
 use arrow_schema::{DataType, Field, Schema};
 use ema_sim::{Channel, Sampling};
-use emaprog::signal::{RawSignal, SignalError, SignalSpec, read_signal};
+use emaprog::signal::{RawSignal, SignalError, SignalSpec, column_names, read_signal};
 use parquet::arrow::ArrowWriter;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
@@ -36,18 +36,6 @@ fn spec(sampling: Sampling, identity: &[(&str, &str)]) -> SignalSpec {
 
 fn sampling() -> impl Strategy<Value = Sampling> {
     prop::sample::select(vec![Sampling::Point, Sampling::Window, Sampling::WindowRms])
-}
-
-/// The names a file may give a channel's column (see `signal::column_names`).
-fn aliases(channel: Channel) -> &'static [&'static str] {
-    match channel {
-        Channel::I => &["current", "current_a", "i"],
-        Channel::IA => &["i_a"],
-        Channel::IB => &["i_b"],
-        Channel::IC => &["i_c"],
-        Channel::ThetaU => &["theta_u"],
-        Channel::OmegaM => &["omega_m"],
-    }
 }
 
 /// Deterministic values for a column: `seed` picks the pattern, `scale` the magnitude.
@@ -116,7 +104,7 @@ prop_compose! {
         let mut header: Vec<String> = asked
             .iter()
             .map(|&c| {
-                let name = alias.get(aliases(c)).to_string();
+                let name = alias.get(column_names(c)).to_string();
                 if upper { name.to_uppercase() } else { name }
             })
             .chain(extra.iter().map(|s| s.to_string()))
@@ -321,7 +309,7 @@ proptest! {
         };
         let channel = *which.get(&file.asked);
         let lowered: Vec<String> = file.header.iter().map(|h| h.to_ascii_lowercase()).collect();
-        let col = lowered.iter().position(|h| aliases(channel).contains(&h.as_str())).unwrap();
+        let col = lowered.iter().position(|h| column_names(channel).contains(&h.as_str())).unwrap();
         let r = row.index(file.rows.len());
         file.rows[r][col] = cell.clone();
         let path = scratch("cell.csv");
