@@ -1,21 +1,20 @@
-//! `emaprog`: the application around the monitoring model — design of experiments, training
-//! databases, evaluation, reports and plots. The `emaprog` binary is a thin CLI over this library.
+//! `emaprog`: the application around the monitoring model — training studies, evaluation,
+//! identification, reports and plots — over the data layer of `ema-data` (designs, databases,
+//! signal files), re-exported here. The `emaprog` binary is a thin CLI over this library.
 
-pub mod dataset;
+// The data layer lives in its own crate; its modules keep their `emaprog::` paths.
+pub use ema_data::{dataset, doe, provenance, signal};
+
 pub mod document;
-pub mod doe;
 pub mod evaluate;
 pub mod fault_box;
 pub mod health;
 pub mod identifiability;
 pub mod model_based;
 pub mod network;
-mod parquet_guard;
 pub mod plot;
-pub mod provenance;
 pub mod report;
 pub mod reproduce;
-pub mod signal;
 pub mod stats;
 pub mod training;
 pub mod warnings;

@@ -1,7 +1,8 @@
 //! What every artefact records about where it came from.
 
-/// This program's version, recorded in every dataset, model and report.
-pub const CODE_VERSION: &str = concat!(env!("CARGO_PKG_NAME"), " ", env!("CARGO_PKG_VERSION"));
+/// This program's version, recorded in every dataset, model and report. Every crate of the
+/// workspace shares one version, so the name is the project's, not this crate's.
+pub const CODE_VERSION: &str = concat!("emaprog ", env!("CARGO_PKG_VERSION"));
 
 /// The machine's CPU model (from /proc/cpuinfo), for benchmark reports.
 pub fn cpu_model() -> String {

@@ -7,7 +7,7 @@
 //! thread counts can never change a database. Build a [`Sampler`] once to evaluate many points.
 //!
 //! ```
-//! use emaprog::doe::Design;
+//! use ema_data::doe::Design;
 //! let design = Design::simple();
 //! assert_eq!(design.len(), 6_125);
 //! let sampler = design.sampler(0);
