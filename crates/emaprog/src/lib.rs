@@ -3,7 +3,7 @@
 //! signal files), re-exported here. The `emaprog` binary is a thin CLI over this library.
 
 // The data layer lives in its own crate; its modules keep their `emaprog::` paths.
-pub use ema_data::{dataset, doe, provenance, signal};
+pub use ema_data::{dataset, doe, history, provenance, scenario, signal};
 
 pub mod document;
 pub mod evaluate;
@@ -13,6 +13,7 @@ pub mod identifiability;
 pub mod model_based;
 pub mod network;
 pub mod plot;
+pub mod prognosis;
 pub mod report;
 pub mod reproduce;
 pub mod stats;
