@@ -29,6 +29,11 @@ enum Command {
     Identify(cli::identify::Args),
     /// The Cramér–Rao bound of each k: how precisely the signal can determine it at a noise.
     Identifiability(cli::identifiability::Args),
+    /// Degradation scenarios with known truth: one simulated signal per flight cycle.
+    #[command(subcommand)]
+    Scenario(cli::scenario::Scenario),
+    /// Track each fault over a history of flights and predict its remaining useful life.
+    Prognose(cli::prognose::Args),
     /// Benchmark programs (JSON output with --json).
     #[command(subcommand)]
     Bench(cli::bench::Bench),
@@ -47,6 +52,8 @@ fn main() -> std::process::ExitCode {
         Command::Evaluate(args) => cli::evaluate::run(args),
         Command::Identify(args) => cli::identify::run(args),
         Command::Identifiability(args) => cli::identifiability::run(args),
+        Command::Scenario(scenario) => cli::scenario::run(scenario),
+        Command::Prognose(args) => cli::prognose::run(args),
         Command::Bench(bench) => cli::bench::run(bench),
     };
     match result {

@@ -5,6 +5,8 @@ pub mod dataset;
 pub mod evaluate;
 pub mod identifiability;
 pub mod identify;
+pub mod prognose;
 pub mod reproduce;
+pub mod scenario;
 pub mod simulate;
 pub mod train;

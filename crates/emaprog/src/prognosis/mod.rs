@@ -4,3 +4,549 @@
 
 pub mod growth;
 pub mod metrics;
+
+use crate::evaluate::{EstimateError, Estimator};
+use crate::network::Network;
+use ema_data::history::History;
+use ema_data::scenario::Scenarios;
+use ema_sim::K_NAMES;
+use growth::{GrowthError, GrowthFit, RulPrediction};
+use metrics::Prediction;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Why a prognosis cannot be made.
+#[derive(Debug, thiserror::Error)]
+pub enum PrognosisError {
+    /// A setting out of range.
+    #[error("{name} = {value}: {allowed}")]
+    Setting {
+        /// The setting.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// What is allowed.
+        allowed: &'static str,
+    },
+    /// Signals of another length than the network reads.
+    #[error("the history's signals have {got} values; the network reads {expected}")]
+    SignalWidth {
+        /// Values per signal in the history.
+        got: usize,
+        /// Values per signal the network reads.
+        expected: usize,
+    },
+    /// Scenarios simulated with other settings than the network's training data.
+    #[error(
+        "the scenarios were simulated with {what} {found}, the network was trained on {expected}"
+    )]
+    Mismatch {
+        /// The setting.
+        what: &'static str,
+        /// The scenarios'.
+        found: String,
+        /// The network's.
+        expected: String,
+    },
+    /// The network could not estimate a signal.
+    #[error(transparent)]
+    Estimate(#[from] EstimateError),
+    /// A fault's track could not be fitted.
+    #[error("{fault}: {source}")]
+    Track {
+        /// The fault.
+        fault: &'static str,
+        /// Why.
+        source: GrowthError,
+    },
+}
+
+/// How tracks are turned into predictions.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Settings {
+    /// The level whose crossing ends the useful life (the paper's "act" zone starts at 0.7).
+    pub threshold: f64,
+    /// Central probability of the RUL intervals.
+    pub level: f64,
+    /// How far ahead a crossing is looked for, in multiples of the history's length.
+    pub horizon_factor: f64,
+    /// The estimates' standard deviation assumed at least (k units); the tracks' own scatter
+    /// takes over when it is larger.
+    pub sigma_floor: f64,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            threshold: 0.7,
+            level: 0.9,
+            horizon_factor: 10.0,
+            sigma_floor: 1e-3,
+        }
+    }
+}
+
+impl Settings {
+    fn validate(&self) -> Result<(), PrognosisError> {
+        let bad = |name, value, allowed| {
+            Err(PrognosisError::Setting {
+                name,
+                value,
+                allowed,
+            })
+        };
+        if !(self.threshold > 0.0 && self.threshold <= 1.0) {
+            return bad("threshold", self.threshold, "a fault level in (0, 1]");
+        }
+        if !(self.level > 0.0 && self.level < 1.0) {
+            return bad("level", self.level, "a probability in (0, 1)");
+        }
+        if !(self.horizon_factor.is_finite() && self.horizon_factor > 0.0) {
+            return bad("horizon_factor", self.horizon_factor, "a finite number > 0");
+        }
+        if !(self.sigma_floor.is_finite() && self.sigma_floor > 0.0) {
+            return bad("sigma_floor", self.sigma_floor, "a finite number > 0");
+        }
+        Ok(())
+    }
+}
+
+/// One fault's state and predicted crossing.
+#[derive(Debug, Clone, Serialize)]
+pub struct FaultPrognosis {
+    /// The fault's name.
+    pub k: &'static str,
+    /// The fitted level at the last cycle.
+    pub k_now: f64,
+    /// The fitted growth rate at the last cycle, k per cycle.
+    pub rate: f64,
+    /// Cycles after the last one until the threshold (`None`: not predicted to cross within the
+    /// horizon).
+    pub rul_cycles: Option<RulPrediction>,
+    /// The estimates' standard deviation the fit used.
+    pub sigma: f64,
+    /// Posterior probability that the track bends (the curved law).
+    pub curvature_probability: f64,
+    /// The estimate at every cycle, for plots.
+    #[serde(skip)]
+    pub track: Vec<f64>,
+    #[serde(skip)]
+    fit: GrowthFit,
+}
+
+/// The fault predicted to cross first and when.
+#[derive(Debug, Clone, Serialize)]
+pub struct FirstCrossing {
+    /// Its name.
+    pub k: &'static str,
+    /// Cycles until the first crossing of any fault: the minimum over faults of each draw.
+    pub rul_cycles: RulPrediction,
+}
+
+/// A history's prognosis.
+#[derive(Debug, Clone, Serialize)]
+pub struct Prognosis {
+    /// The history's cycles.
+    pub cycles: Vec<u64>,
+    /// The settings used.
+    pub settings: Settings,
+    /// Per fault, in the network's output order.
+    pub per_k: Vec<FaultPrognosis>,
+    /// The fault predicted to cross first (`None` if none is predicted to cross).
+    pub first: Option<FirstCrossing>,
+}
+
+impl FaultPrognosis {
+    /// The fitted level at `cycle`.
+    pub fn level_at(&self, cycle: f64) -> f64 {
+        self.fit.level_at(cycle)
+    }
+}
+
+/// Identifies every cycle of `history` with `network`, fits each fault's track and predicts its
+/// crossing of the threshold.
+pub fn prognose(
+    network: &Network,
+    history: &History,
+    settings: &Settings,
+) -> Result<Prognosis, PrognosisError> {
+    settings.validate()?;
+    let width = network.model.network.shape().n_in;
+    if history.signal_width() != width {
+        return Err(PrognosisError::SignalWidth {
+            got: history.signal_width(),
+            expected: width,
+        });
+    }
+    let estimates = network.estimate_batch(&history.signals, width)?;
+    let cycles: Vec<f64> = history.cycles.iter().map(|&c| c as f64).collect();
+    predict(network.fault_indices(), &cycles, &estimates, settings).map(|(per_k, first)| {
+        Prognosis {
+            cycles: history.cycles.clone(),
+            settings: *settings,
+            per_k,
+            first,
+        }
+    })
+}
+
+/// Fits the tracks (`estimates` row-major: one row per cycle, one column per fault of `faults`)
+/// and predicts each crossing and the first.
+fn predict(
+    faults: &[usize],
+    cycles: &[f64],
+    estimates: &[f64],
+    settings: &Settings,
+) -> Result<(Vec<FaultPrognosis>, Option<FirstCrossing>), PrognosisError> {
+    let n = faults.len();
+    let last = cycles[cycles.len() - 1];
+    let horizon = settings.horizon_factor * (cycles.len() as f64);
+    let mut per_k = Vec::with_capacity(n);
+    let mut first_draws: Option<Vec<f64>> = None;
+    for (j, &fault) in faults.iter().enumerate() {
+        let name = K_NAMES[fault];
+        let track: Vec<f64> = estimates.iter().skip(j).step_by(n).copied().collect();
+        let fit = GrowthFit::fit(cycles, &track, settings.sigma_floor).map_err(|source| {
+            PrognosisError::Track {
+                fault: name,
+                source,
+            }
+        })?;
+        let draws = fit.crossing_draws(settings.threshold, horizon, fault as u64);
+        first_draws = Some(match first_draws {
+            None => draws.clone(),
+            Some(min) => min.iter().zip(&draws).map(|(a, b)| a.min(*b)).collect(),
+        });
+        let rul = RulPrediction::of(draws, settings.level);
+        per_k.push(FaultPrognosis {
+            k: name,
+            k_now: fit.level_at(last),
+            rate: fit.rate_at(last),
+            rul_cycles: rul.median.is_some().then_some(rul),
+            sigma: fit.sigma(),
+            curvature_probability: fit.curvature_probability(),
+            track,
+            fit,
+        });
+    }
+    let first = per_k
+        .iter()
+        .filter_map(|p| p.rul_cycles.and_then(|r| r.median).map(|m| (m, p.k)))
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, k)| FirstCrossing {
+            k,
+            rul_cycles: RulPrediction::of(first_draws.unwrap_or_default(), settings.level),
+        });
+    Ok((per_k, first))
+}
+
+/// How scenarios are scored.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvaluationSettings {
+    /// The prognosis settings.
+    pub prognosis: Settings,
+    /// α of the α-λ accuracy and the prognostic horizon.
+    pub alpha: f64,
+    /// The λ at which α-λ accuracy, relative accuracy and coverage are read.
+    pub lambdas: Vec<f64>,
+    /// The first prediction is made after this many cycles of history.
+    pub first_prediction: usize,
+    /// Predictions per scenario for the prognostic horizon (evenly spaced from the first
+    /// prediction to the end of life).
+    pub predictions: usize,
+}
+
+impl Default for EvaluationSettings {
+    fn default() -> Self {
+        Self {
+            prognosis: Settings::default(),
+            alpha: 0.2,
+            lambdas: vec![0.25, 0.5, 0.75],
+            first_prediction: 10,
+            predictions: 40,
+        }
+    }
+}
+
+/// One scenario's truth and predictions of the first crossing.
+#[derive(Debug, Clone, Serialize)]
+pub struct ScenarioScore {
+    /// The scenario's number.
+    pub scenario: usize,
+    /// The first cycle at which a true level reached the threshold.
+    pub eol: f64,
+    /// The fault that truly crossed first.
+    pub first_fault: &'static str,
+    /// The predictions of the first crossing, in cycle order.
+    pub predictions: Vec<Prediction>,
+    /// The prediction at each λ.
+    pub at_lambda: Vec<Prediction>,
+    /// Prognostic horizon (cycles before the end of life), if any.
+    pub horizon: Option<f64>,
+}
+
+/// The field's metrics at one λ over all scored scenarios.
+#[derive(Debug, Clone, Serialize)]
+pub struct LambdaMetrics {
+    /// λ.
+    pub lambda: f64,
+    /// Fraction of scenarios whose median RUL lies within ±α of the truth.
+    pub alpha_lambda_accuracy: f64,
+    /// Mean relative accuracy.
+    pub relative_accuracy: f64,
+    /// Fraction of scenarios whose RUL interval contains the truth.
+    pub interval_coverage: f64,
+    /// Mean width of the RUL intervals, cycles (scenarios with an open interval left out).
+    pub mean_interval_width: f64,
+}
+
+/// The evaluation over a scenario file.
+#[derive(Debug, Clone, Serialize)]
+pub struct ScenarioEvaluation {
+    /// The settings.
+    pub settings: EvaluationSettings,
+    /// Scenarios in the file.
+    pub scenarios: usize,
+    /// Scenarios scored (those in which a fault crossed the threshold after the first
+    /// prediction).
+    pub scored: usize,
+    /// Metrics per λ.
+    pub per_lambda: Vec<LambdaMetrics>,
+    /// Median prognostic horizon as a fraction of the end of life (0 where there is none).
+    pub median_horizon_fraction: f64,
+    /// Every scored scenario.
+    pub per_scenario: Vec<ScenarioScore>,
+}
+
+/// Scores `network`'s prognosis of the first crossing on every scenario of a file.
+pub fn evaluate(
+    network: &Network,
+    scenarios: &Scenarios,
+    settings: &EvaluationSettings,
+) -> Result<ScenarioEvaluation, PrognosisError> {
+    settings.prognosis.validate()?;
+    check_compatible(network, scenarios)?;
+    let width = network.model.network.shape().n_in;
+    let faults = network.fault_indices();
+    let estimates = network.estimate_batch(&scenarios.signals, width)?;
+    let n = faults.len();
+    let per_scenario: Vec<ScenarioScore> = (0..scenarios.spec.scenarios)
+        .into_par_iter()
+        .map(|s| {
+            let rows = scenarios.rows_of(s);
+            let truth = &scenarios.k[rows.clone()];
+            let est = &estimates[rows.start * n..rows.end * n];
+            score_scenario(s, faults, truth, est, settings)
+        })
+        .collect::<Result<Vec<_>, _>>()?
+        .into_iter()
+        .flatten()
+        .collect();
+    Ok(summarise(scenarios.spec.scenarios, per_scenario, settings))
+}
+
+fn check_compatible(network: &Network, scenarios: &Scenarios) -> Result<(), PrognosisError> {
+    let (id, spec) = (&network.identity, &scenarios.spec);
+    let checks = [
+        (
+            "parameters (hash)",
+            spec.params.hash(),
+            id.params_hash.clone(),
+        ),
+        ("command", spec.command.label(), id.command.label()),
+        (
+            "sampling",
+            spec.sampling.to_string(),
+            id.sampling.to_string(),
+        ),
+        (
+            "channels",
+            ema_sim::Channel::join(&spec.channels),
+            ema_sim::Channel::join(&id.channels),
+        ),
+    ];
+    for (what, found, expected) in checks {
+        if found != expected {
+            return Err(PrognosisError::Mismatch {
+                what,
+                found,
+                expected,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// One scenario's predictions of the first crossing (`None` when no fault of the network crosses
+/// after the first prediction).
+fn score_scenario(
+    scenario: usize,
+    faults: &[usize],
+    truth: &[[f64; ema_sim::N_FAULTS]],
+    estimates: &[f64],
+    settings: &EvaluationSettings,
+) -> Result<Option<ScenarioScore>, PrognosisError> {
+    let threshold = settings.prognosis.threshold;
+    let crossing = truth
+        .iter()
+        .enumerate()
+        .find_map(|(c, k)| faults.iter().find(|&&f| k[f] >= threshold).map(|&f| (c, f)));
+    let Some((eol, first_fault)) = crossing else {
+        return Ok(None);
+    };
+    let start = settings.first_prediction.max(3);
+    if eol <= start {
+        return Ok(None);
+    }
+    let n = faults.len();
+    let prediction_at = |cycle: usize| -> Result<Prediction, PrognosisError> {
+        let cycles: Vec<f64> = (0..=cycle).map(|c| c as f64).collect();
+        let (_, first) = predict(
+            faults,
+            &cycles,
+            &estimates[..(cycle + 1) * n],
+            &settings.prognosis,
+        )?;
+        let rul = first.map(|f| f.rul_cycles);
+        Ok(Prediction {
+            cycle: cycle as f64,
+            median: rul.and_then(|r| r.median),
+            lo: rul.and_then(|r| r.lo),
+            hi: rul.and_then(|r| r.hi),
+        })
+    };
+    // Evenly spaced from the first prediction to the cycle before the end of life.
+    let count = settings.predictions.max(2);
+    let last = eol - 1;
+    let mut predicted: Vec<usize> = (0..count)
+        .map(|i| start + ((last - start) as f64 * i as f64 / (count - 1) as f64).round() as usize)
+        .collect();
+    predicted.dedup();
+    let eol = eol as f64;
+    let predictions = predicted
+        .into_iter()
+        .map(prediction_at)
+        .collect::<Result<Vec<_>, _>>()?;
+    let at_lambda = settings
+        .lambdas
+        .iter()
+        .map(|&l| prediction_at(metrics::lambda_cycle(start as f64, eol, l).floor() as usize))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Some(ScenarioScore {
+        scenario,
+        eol,
+        first_fault: K_NAMES[first_fault],
+        horizon: metrics::prognostic_horizon(&predictions, eol, settings.alpha),
+        predictions,
+        at_lambda,
+    }))
+}
+
+fn summarise(
+    scenarios: usize,
+    per_scenario: Vec<ScenarioScore>,
+    settings: &EvaluationSettings,
+) -> ScenarioEvaluation {
+    let count = per_scenario.len().max(1) as f64;
+    let per_lambda = settings
+        .lambdas
+        .iter()
+        .enumerate()
+        .map(|(i, &lambda)| {
+            let at = |s: &ScenarioScore| (s.at_lambda[i], s.eol);
+            let fraction = |hit: &dyn Fn(&Prediction, f64) -> bool| {
+                per_scenario
+                    .iter()
+                    .map(at)
+                    .filter(|(p, eol)| hit(p, *eol))
+                    .count() as f64
+                    / count
+            };
+            let widths: Vec<f64> = per_scenario
+                .iter()
+                .filter_map(|s| Some(s.at_lambda[i].hi? - s.at_lambda[i].lo?))
+                .collect();
+            LambdaMetrics {
+                lambda,
+                alpha_lambda_accuracy: fraction(&|p, eol| {
+                    metrics::alpha_lambda_hit(p, eol, settings.alpha)
+                }),
+                relative_accuracy: per_scenario
+                    .iter()
+                    .map(|s| metrics::relative_accuracy(&s.at_lambda[i], s.eol))
+                    .sum::<f64>()
+                    / count,
+                interval_coverage: fraction(&metrics::interval_covers),
+                mean_interval_width: widths.iter().sum::<f64>() / widths.len().max(1) as f64,
+            }
+        })
+        .collect();
+    let mut horizons: Vec<f64> = per_scenario
+        .iter()
+        .map(|s| s.horizon.map_or(0.0, |h| h / s.eol))
+        .collect();
+    horizons.sort_by(f64::total_cmp);
+    ScenarioEvaluation {
+        settings: settings.clone(),
+        scenarios,
+        scored: per_scenario.len(),
+        per_lambda,
+        median_horizon_fraction: crate::stats::quantile(&horizons, 0.5),
+        per_scenario,
+    }
+}
+
+/// The chart of a prognosis: each fault's estimates, its fitted law carried on to its predicted
+/// crossing, the threshold, and the first crossing's interval drawn along the threshold.
+pub fn chart(prognosis: &Prognosis) -> crate::plot::Chart {
+    use crate::plot::{Chart, Mark, Series};
+    let cycles: Vec<f64> = prognosis.cycles.iter().map(|&c| c as f64).collect();
+    let last = cycles[cycles.len() - 1];
+    let mut series = Vec::new();
+    let mut right = last;
+    for p in &prognosis.per_k {
+        series.push(Series::new(
+            format!("{} estimate", p.k),
+            &cycles,
+            &p.track,
+            Mark::Dots,
+        ));
+        let end = last + p.rul_cycles.and_then(|r| r.median).unwrap_or(0.0);
+        right = right.max(end);
+        let fitted: Vec<f64> = (0..=100)
+            .map(|i| cycles[0] + (end - cycles[0]) * i as f64 / 100.0)
+            .collect();
+        let levels: Vec<f64> = fitted.iter().map(|&c| p.level_at(c)).collect();
+        series.push(Series::new(
+            format!("{} fitted law", p.k),
+            &fitted,
+            &levels,
+            Mark::Line,
+        ));
+    }
+    let threshold = prognosis.settings.threshold;
+    if let Some(first) = &prognosis.first {
+        let lo = last + first.rul_cycles.lo.unwrap_or(0.0);
+        let hi = last + first.rul_cycles.hi.unwrap_or(right - last);
+        right = right.max(hi);
+        let level = (prognosis.settings.level * 100.0).round();
+        series.push(Series::new(
+            format!("first crossing ({}), {level} % interval", first.k),
+            &[lo, hi],
+            &[threshold, threshold],
+            Mark::LineWithDots,
+        ));
+    }
+    series.push(Series::new(
+        "threshold",
+        &[cycles[0], right],
+        &[threshold, threshold],
+        Mark::Line,
+    ));
+    Chart {
+        title: "Fault tracks and predicted crossings".into(),
+        x_label: "flight cycle".into(),
+        y_label: "k".into(),
+        series,
+    }
+}

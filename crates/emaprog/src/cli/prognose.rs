@@ -1,0 +1,205 @@
+//! `emaprog prognose`: a history of signals in, each fault's track and remaining useful life out;
+//! or, with `--evaluate`, the field's metrics over a scenario file.
+
+use anyhow::{Context, Result, bail};
+use emaprog::history::History;
+use emaprog::network::Network;
+use emaprog::prognosis::{self, EvaluationSettings, Prognosis, ScenarioEvaluation, Settings};
+use emaprog::scenario::Scenarios;
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+
+/// Arguments of `emaprog prognose`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The model folder written by `emaprog train`.
+    #[arg(long, value_name = "DIR")]
+    model: PathBuf,
+    /// One actuator's history: CSV `cycle,t,current` (one signal per cycle) or a scenario file.
+    #[arg(
+        long,
+        value_name = "FILE",
+        required_unless_present = "evaluate",
+        conflicts_with = "evaluate"
+    )]
+    history: Option<PathBuf>,
+    /// The scenario of a scenario file to read as the history.
+    #[arg(long, value_name = "N")]
+    scenario: Option<usize>,
+    /// Score the predictions over every scenario of this file instead.
+    #[arg(long, value_name = "SCENARIOS.parquet")]
+    evaluate: Option<PathBuf>,
+    /// The fault level whose crossing ends the useful life.
+    #[arg(long, default_value_t = 0.7)]
+    threshold: f64,
+    /// Central probability of the RUL intervals.
+    #[arg(long, default_value_t = 0.9)]
+    level: f64,
+    /// α of the α-λ accuracy and the prognostic horizon (with --evaluate).
+    #[arg(long, default_value_t = 0.2)]
+    alpha: f64,
+    /// Draw the tracks and the predicted crossings (.svg or .png).
+    #[arg(long, value_name = "FILE")]
+    plot: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `emaprog prognose`.
+pub fn run(args: Args) -> Result<()> {
+    let network =
+        Network::load(&args.model).with_context(|| format!("--model {}", args.model.display()))?;
+    let settings = Settings {
+        threshold: args.threshold,
+        level: args.level,
+        ..Settings::default()
+    };
+    if let Some(path) = &args.evaluate {
+        if !(args.alpha > 0.0 && args.alpha < 1.0) {
+            bail!("--alpha {} must be in (0, 1)", args.alpha);
+        }
+        let scenarios = Scenarios::read(path)?;
+        let evaluation_settings = EvaluationSettings {
+            prognosis: settings,
+            alpha: args.alpha,
+            ..EvaluationSettings::default()
+        };
+        let evaluation = prognosis::evaluate(&network, &scenarios, &evaluation_settings)?;
+        print_evaluation(&evaluation, args.json)?;
+        return Ok(());
+    }
+    let path = args.history.as_deref().context("--history is required")?;
+    let history = read_history(path, args.scenario, &network)?;
+    let started = std::time::Instant::now();
+    let result = prognosis::prognose(&network, &history, &settings)?;
+    let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
+    if let Some(plot) = &args.plot {
+        prognosis::chart(&result).save(plot)?;
+    }
+    if args.json {
+        let mut value = to_json(&result);
+        value["elapsed_ms"] = json!(elapsed_ms);
+        println!("{}", serde_json::to_string_pretty(&value)?);
+    } else {
+        print_table(&result, elapsed_ms);
+    }
+    Ok(())
+}
+
+fn read_history(path: &Path, scenario: Option<usize>, network: &Network) -> Result<History> {
+    let is_parquet = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
+    if !is_parquet {
+        let samples = network.identity.params.n_samples();
+        return Ok(History::read_csv(path, network.channels(), samples)?);
+    }
+    let scenarios = Scenarios::read(path)?;
+    let chosen = match (scenario, scenarios.spec.scenarios) {
+        (Some(s), _) => s,
+        (None, 1) => 0,
+        (None, n) => bail!(
+            "{} holds {n} scenarios: choose one with --scenario 0..{}",
+            path.display(),
+            n - 1
+        ),
+    };
+    Ok(History::from_scenarios(&scenarios, chosen)?)
+}
+
+/// The JSON of a prognosis: `per_k` keyed by fault name, `first`, and the settings.
+fn to_json(p: &Prognosis) -> Value {
+    let per_k: serde_json::Map<String, Value> = p
+        .per_k
+        .iter()
+        .map(|f| {
+            let value = json!({
+                "k_now": f.k_now,
+                "rate": f.rate,
+                "rul_cycles": f.rul_cycles,
+                "sigma": f.sigma,
+                "curvature_probability": f.curvature_probability,
+            });
+            (f.k.to_string(), value)
+        })
+        .collect();
+    json!({
+        "cycles": p.cycles.len(),
+        "last_cycle": p.cycles.last(),
+        "settings": p.settings,
+        "per_k": per_k,
+        "first": p.first,
+    })
+}
+
+fn cycles(value: Option<f64>) -> String {
+    value.map_or("—".into(), |v| format!("{v:.0}"))
+}
+
+fn print_table(p: &Prognosis, elapsed_ms: f64) {
+    let level = (p.settings.level * 100.0).round();
+    println!(
+        "{} cycles up to cycle {}; threshold {}; RUL in cycles after the last, {level} % interval",
+        p.cycles.len(),
+        p.cycles.last().copied().unwrap_or(0),
+        p.settings.threshold
+    );
+    println!(
+        "{:<4} {:>8} {:>12} {:>10} {:>10} {:>10}",
+        "k", "k_now", "rate/cycle", "RUL", "lo", "hi"
+    );
+    for f in &p.per_k {
+        let rul = f.rul_cycles;
+        println!(
+            "{:<4} {:>8.4} {:>12.3e} {:>10} {:>10} {:>10}",
+            f.k,
+            f.k_now,
+            f.rate,
+            cycles(rul.and_then(|r| r.median)),
+            cycles(rul.and_then(|r| r.lo)),
+            cycles(rul.and_then(|r| r.hi)),
+        );
+    }
+    match &p.first {
+        Some(first) => println!(
+            "first to cross: {} in {} cycles ({}–{})",
+            first.k,
+            cycles(first.rul_cycles.median),
+            cycles(first.rul_cycles.lo),
+            cycles(first.rul_cycles.hi)
+        ),
+        None => println!("no fault is predicted to cross within the horizon"),
+    }
+    println!("({elapsed_ms:.1} ms)");
+}
+
+fn print_evaluation(e: &ScenarioEvaluation, as_json: bool) -> Result<()> {
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(e)?);
+        return Ok(());
+    }
+    println!(
+        "{} of {} scenarios scored (a fault crossed {} after the first prediction); α = {}",
+        e.scored, e.scenarios, e.settings.prognosis.threshold, e.settings.alpha
+    );
+    println!(
+        "{:>6} {:>10} {:>10} {:>10} {:>12}",
+        "λ", "α-λ acc.", "RA", "coverage", "mean width"
+    );
+    for m in &e.per_lambda {
+        println!(
+            "{:>6} {:>10.3} {:>10.3} {:>10.3} {:>12.1}",
+            m.lambda,
+            m.alpha_lambda_accuracy,
+            m.relative_accuracy,
+            m.interval_coverage,
+            m.mean_interval_width
+        );
+    }
+    println!(
+        "median prognostic horizon: {:.3} of the end of life",
+        e.median_horizon_fraction
+    );
+    Ok(())
+}

@@ -1,0 +1,293 @@
+//! `emaprog scenario generate` and `emaprog prognose` from the outside, on a small trained
+//! network: the JSON contract, the evaluation's metrics and the bad-history paths.
+
+use ema_nn::{LmParams, Method, TrainConfig};
+use emaprog::dataset::{self, DatasetSpec, GenerateOptions, GenerateOutcome};
+use emaprog::doe::DesignFile;
+use emaprog::training::train_on_file;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+/// A k1..k2 network and a scenario file, made once for all tests of this file.
+fn fixture() -> &'static (PathBuf, PathBuf) {
+    static FIXTURE: OnceLock<(PathBuf, PathBuf)> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let root = std::env::temp_dir().join(format!("emaprog-prognose-test-{}", std::process::id()));
+        let design = DesignFile::from_toml(
+            "faults = [\"k1\", \"k2\"]\nlo = 0.2\nhi = 0.9\n[[parts]]\nkind = \"grid\"\nlevels = 6\n[[parts]]\nkind = \"lhs\"\ncount = 60\n",
+            "test",
+        )
+        .unwrap()
+        .design()
+        .unwrap();
+        let data = root.join("db.parquet");
+        let outcome = dataset::generate(&DatasetSpec::new(design), &data, &GenerateOptions::default()).unwrap();
+        assert!(matches!(outcome, GenerateOutcome::Complete(_)));
+        let config = TrainConfig {
+            hidden: 6,
+            max_epochs: 30,
+            method: Method::Lm(LmParams::default()),
+            ..TrainConfig::default()
+        };
+        let model = root.join("model");
+        train_on_file(&data, &config, &model, false, &mut |_| ControlFlow::Continue(())).unwrap();
+        let scenarios = root.join("scenarios.parquet");
+        let out = emaprog(&[
+            "scenario", "generate", "--faults", "k1,k2", "--cycles", "60", "--scenarios", "4",
+            "--law", "linear", "--seed", "3", "--noise-percent", "0.5", "--out",
+            scenarios.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        (model, scenarios)
+    })
+}
+
+fn emaprog(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_emaprog"))
+        .args(args)
+        .output()
+        .expect("emaprog runs")
+}
+
+fn model() -> &'static str {
+    fixture().0.to_str().unwrap()
+}
+
+fn json_of(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn prognose_answers_per_k_and_first_crossing() {
+    let scenarios = fixture().1.to_str().unwrap();
+    let out = emaprog(&[
+        "prognose",
+        "--model",
+        model(),
+        "--history",
+        scenarios,
+        "--scenario",
+        "1",
+        "--json",
+    ]);
+    let v = json_of(&out);
+    assert_eq!(v["cycles"], 60);
+    for k in ["k1", "k2"] {
+        let f = &v["per_k"][k];
+        assert!(f["k_now"].as_f64().unwrap().is_finite(), "{f}");
+        assert!(
+            f["rate"].as_f64().unwrap() > 0.0,
+            "a growing fault has a positive rate: {f}"
+        );
+        let rul = &f["rul_cycles"];
+        if !rul.is_null() {
+            let (lo, median) = (rul["lo"].as_f64().unwrap(), rul["median"].as_f64().unwrap());
+            assert!(
+                lo <= median && rul["hi"].as_f64().is_none_or(|hi| median <= hi),
+                "{rul}"
+            );
+        }
+    }
+    let first = &v["first"];
+    assert!(
+        ["k1", "k2"].contains(&first["k"].as_str().unwrap()),
+        "{first}"
+    );
+    // The whole file without --scenario is refused with the choice to make.
+    let out = emaprog(&["prognose", "--model", model(), "--history", scenarios]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("choose one with --scenario 0..3"));
+}
+
+#[test]
+fn a_csv_history_gives_the_same_prognosis_as_its_scenario() {
+    let scenarios = emaprog::scenario::Scenarios::read(&fixture().1).unwrap();
+    let dir = fixture().0.parent().unwrap();
+    let csv = dir.join("history.csv");
+    let mut text = String::from("cycle,t,current\n");
+    for (c, row) in scenarios.rows_of(2).enumerate() {
+        for (t, value) in scenarios.sample_times.iter().zip(scenarios.signal(row)) {
+            text += &format!("{c},{t},{value:e}\n");
+        }
+    }
+    std::fs::write(&csv, text).unwrap();
+    let plot = dir.join("tracks.svg");
+    let from_csv = json_of(&emaprog(&[
+        "prognose",
+        "--model",
+        model(),
+        "--history",
+        csv.to_str().unwrap(),
+        "--json",
+        "--plot",
+        plot.to_str().unwrap(),
+    ]));
+    let from_parquet = json_of(&emaprog(&[
+        "prognose",
+        "--model",
+        model(),
+        "--history",
+        fixture().1.to_str().unwrap(),
+        "--scenario",
+        "2",
+        "--json",
+    ]));
+    assert_eq!(from_csv["per_k"], from_parquet["per_k"]);
+    assert!(
+        std::fs::read_to_string(&plot)
+            .unwrap()
+            .contains("first crossing")
+    );
+}
+
+#[test]
+fn prognose_evaluates_a_scenario_file_the_fields_way() {
+    let v = json_of(&emaprog(&[
+        "prognose",
+        "--model",
+        model(),
+        "--evaluate",
+        fixture().1.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(v["scenarios"], 4);
+    assert!(v["scored"].as_u64().unwrap() >= 1);
+    let lambdas: Vec<f64> = v["per_lambda"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["lambda"].as_f64().unwrap())
+        .collect();
+    assert_eq!(lambdas, [0.25, 0.5, 0.75]);
+    for m in v["per_lambda"].as_array().unwrap() {
+        for key in ["alpha_lambda_accuracy", "interval_coverage"] {
+            assert!((0.0..=1.0).contains(&m[key].as_f64().unwrap()), "{m}");
+        }
+    }
+}
+
+fn refusal(args: &[&str]) -> String {
+    let out = emaprog(args);
+    assert!(!out.status.success(), "{args:?} should fail");
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn bad_histories_and_settings_are_refused_clearly() {
+    let dir = fixture().0.parent().unwrap();
+    let write = |name: &str, text: &str| -> PathBuf {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let rows = |cycle: u64, n: usize| -> String {
+        (0..n)
+            .map(|s| format!("{cycle},{},1.0\n", 0.005 * (s + 1) as f64))
+            .collect()
+    };
+    let cases = [
+        (
+            format!(
+                "cycle,t,current\n{}{}{}",
+                rows(0, 100),
+                rows(1, 100),
+                rows(3, 100)
+            ),
+            "cycles 2..=2 are missing",
+        ),
+        (
+            format!(
+                "cycle,t,current\n{}{}{}",
+                rows(0, 100),
+                rows(1, 100),
+                rows(0, 100)
+            ),
+            "cycle 0 appears twice",
+        ),
+        (
+            format!("cycle,t,current\n{}{}", rows(0, 100), rows(1, 99)),
+            "has 99 samples; the network reads 100",
+        ),
+        (
+            format!(
+                "cycle,t,current\n{}",
+                rows(0, 100).replacen("1.0", "NaN", 1)
+            ),
+            "not finite",
+        ),
+        (
+            format!("cycle,t,current\n{}{}", rows(0, 100), rows(1, 100)),
+            "at least 3 cycles",
+        ),
+    ];
+    for (i, (text, expected)) in cases.iter().enumerate() {
+        let path = write(&format!("bad{i}.csv"), text);
+        let message = refusal(&[
+            "prognose",
+            "--model",
+            model(),
+            "--history",
+            path.to_str().unwrap(),
+        ]);
+        assert!(message.contains(expected), "case {i}: {message}");
+    }
+    let scenarios = fixture().1.to_str().unwrap();
+    let message = refusal(&[
+        "prognose",
+        "--model",
+        model(),
+        "--history",
+        scenarios,
+        "--scenario",
+        "0",
+        "--threshold",
+        "1.5",
+    ]);
+    assert!(message.contains("threshold = 1.5"), "{message}");
+    let message = refusal(&[
+        "prognose",
+        "--model",
+        model(),
+        "--history",
+        scenarios,
+        "--scenario",
+        "9",
+    ]);
+    assert!(message.contains("scenario 9 does not exist"), "{message}");
+    let message = refusal(&[
+        "scenario",
+        "generate",
+        "--faults",
+        "k1,k9",
+        "--out",
+        "x.parquet",
+    ]);
+    assert!(message.contains("k9"), "{message}");
+    let message = refusal(&[
+        "scenario",
+        "generate",
+        "--faults",
+        "k1",
+        "--law",
+        "cubic",
+        "--out",
+        "x.parquet",
+    ]);
+    assert!(message.contains("linear, exponential, power"), "{message}");
+    let path: &Path = fixture().0.as_path();
+    let message = refusal(&[
+        "prognose",
+        "--model",
+        path.to_str().unwrap(),
+        "--evaluate",
+        path.join("model.json").to_str().unwrap(),
+    ]);
+    assert!(message.contains("not a Parquet file"), "{message}");
+}
