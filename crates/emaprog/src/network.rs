@@ -40,6 +40,22 @@ pub struct DataIdentity {
     pub dataset_sha256: String,
     /// Program that wrote the database.
     pub code_version: String,
+    /// The noisy copies of the signals the network was trained on besides the clean ones
+    /// (absent: clean signals only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_augmentation: Option<NoiseAugmentation>,
+}
+
+/// Noisy copies of a database's signals added to its training rows: for every level, `copies`
+/// copies of every signal with Gaussian noise of that % of each channel's RMS, seeded per row.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NoiseAugmentation {
+    /// Noise levels, % of each channel's RMS.
+    pub percents: Vec<f64>,
+    /// Copies per level.
+    pub copies: usize,
+    /// Seed of the noise.
+    pub seed: u64,
 }
 
 fn current_only() -> Vec<Channel> {

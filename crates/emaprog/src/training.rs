@@ -2,7 +2,7 @@
 //! shared by `emaprog train` and `emaprog reproduce`.
 
 use crate::dataset::{Dataset, DatasetError, Manifest};
-use crate::network::DataIdentity;
+use crate::network::{DataIdentity, NoiseAugmentation};
 use ema_nn::{EpochRecord, ModelMeta, NnError, RunOptions, TrainConfig, TrainOutput};
 use ema_sim::K_NAMES;
 use std::ops::ControlFlow;
@@ -22,6 +22,14 @@ pub enum TrainError {
     /// The trainer refused the data or the configuration, or failed.
     #[error(transparent)]
     Nn(#[from] NnError),
+    /// A noise augmentation out of range.
+    #[error("{value}: {allowed}")]
+    Augmentation {
+        /// The levels and copies given.
+        value: String,
+        /// What is allowed.
+        allowed: &'static str,
+    },
     /// The output folder could not be made.
     #[error("cannot create {path}: {source}")]
     Io {
@@ -51,6 +59,75 @@ pub fn data_identity(dataset: &Dataset, sha256: &str) -> DataIdentity {
         rows: dataset.rows() as u64,
         dataset_sha256: sha256.to_string(),
         code_version: meta.code_version.clone(),
+        noise_augmentation: None,
+    }
+}
+
+/// Most noisy rows an augmentation may add per clean row (levels × copies).
+pub const MAX_NOISY_COPIES: usize = 64;
+
+impl NoiseAugmentation {
+    /// Checks levels and copies.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let bad =
+            |value: String, allowed: &'static str| Err(TrainError::Augmentation { value, allowed });
+        if self.percents.is_empty()
+            || self
+                .percents
+                .iter()
+                .any(|p| !(p.is_finite() && *p > 0.0 && *p <= 100.0))
+        {
+            return bad(
+                format!("noise levels {:?}", self.percents),
+                "at least one level, each a % in (0, 100]",
+            );
+        }
+        if self.copies == 0 || self.copies * self.percents.len() > MAX_NOISY_COPIES {
+            return bad(
+                format!("{} copies of {} levels", self.copies, self.percents.len()),
+                "at least 1 copy, at most 64 noisy rows per clean row in all",
+            );
+        }
+        Ok(())
+    }
+
+    /// The clean rows followed by, level after level and copy after copy, every row with its
+    /// noise. The noise of (level ℓ, copy c, row r, channel h) is the stream
+    /// ((ℓ·copies + c)·rows + r)·channels + h of the seed, so it is the same whatever the thread
+    /// count.
+    pub fn apply(
+        &self,
+        signals: &[f64],
+        targets: &[f64],
+        channels: usize,
+        samples: usize,
+    ) -> (Vec<f64>, Vec<f64>) {
+        use rayon::prelude::*;
+        let width = channels * samples;
+        let rows = signals.len() / width;
+        let copies = self.percents.len() * self.copies;
+        let mut inputs = Vec::with_capacity(signals.len() * (copies + 1));
+        inputs.extend_from_slice(signals);
+        for (level, &percent) in self.percents.iter().enumerate() {
+            for copy in 0..self.copies {
+                let first_stream = ((level * self.copies + copy) * rows) as u64;
+                let mut noisy = signals.to_vec();
+                noisy
+                    .par_chunks_mut(samples)
+                    .enumerate()
+                    .for_each(|(i, channel)| {
+                        let std = percent / 100.0 * ema_sim::rms(channel);
+                        ema_sim::add_measurement_noise(
+                            channel,
+                            std,
+                            self.seed,
+                            first_stream * channels as u64 + i as u64,
+                        );
+                    });
+                inputs.extend_from_slice(&noisy);
+            }
+        }
+        (inputs, targets.repeat(copies + 1))
     }
 }
 
@@ -63,9 +140,13 @@ pub fn train_on_file(
     resume: bool,
     observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
 ) -> Result<TrainOutput, TrainError> {
-    let dataset = Dataset::open(data)?;
-    let sha256 = Manifest::read(data)?.sha256;
+    let (dataset, sha256) = open_database(data)?;
     train_on_dataset(&dataset, &sha256, config, out, resume, observer)
+}
+
+/// A database and the SHA-256 its manifest records.
+pub fn open_database(path: &Path) -> Result<(Dataset, String), TrainError> {
+    Ok((Dataset::open(path)?, Manifest::read(path)?.sha256))
 }
 
 /// Like [`train_on_file`] with the database already in memory.
@@ -77,18 +158,41 @@ pub fn train_on_dataset(
     resume: bool,
     observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
 ) -> Result<TrainOutput, TrainError> {
+    train_with_noise(dataset, sha256, config, None, out, resume, observer)
+}
+
+/// Like [`train_on_dataset`], on the clean rows and the noisy copies `noise` adds (recorded in
+/// the model's data identity).
+pub fn train_with_noise(
+    dataset: &Dataset,
+    sha256: &str,
+    config: &TrainConfig,
+    noise: Option<&NoiseAugmentation>,
+    out: &Path,
+    resume: bool,
+    observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
+) -> Result<TrainOutput, TrainError> {
     std::fs::create_dir_all(out).map_err(|source| TrainError::Io {
         path: out.display().to_string(),
         source,
     })?;
-    let identity = data_identity(dataset, sha256);
+    let mut identity = data_identity(dataset, sha256);
     let faults = dataset.chosen_faults().len();
-    let data = ema_nn::Dataset::new(
-        dataset.signals().to_vec(),
-        dataset.k_chosen(),
-        dataset.signal_width(),
-        faults,
-    )?;
+    let (inputs, targets) = match noise {
+        Some(noise) => {
+            noise.validate()?;
+            identity.noise_augmentation = Some(noise.clone());
+            let channels = dataset.channels().len();
+            noise.apply(
+                dataset.signals(),
+                &dataset.k_chosen(),
+                channels,
+                dataset.n_samples(),
+            )
+        }
+        None => (dataset.signals().to_vec(), dataset.k_chosen()),
+    };
+    let data = ema_nn::Dataset::new(inputs, targets, dataset.signal_width(), faults)?;
     let meta = ModelMeta {
         output_names: identity.faults.clone(),
         data_identity: serde_json::to_value(&identity).unwrap_or(serde_json::Value::Null),
@@ -101,4 +205,76 @@ pub fn train_on_dataset(
     let output = ema_nn::train(config, &data, meta, &options, observer)?;
     output.model.save(out)?;
     Ok(output)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noisy_copies_follow_the_clean_rows_at_their_level() {
+        let samples = 400;
+        let signals: Vec<f64> = (0..2 * samples)
+            .map(|i| (i as f64 * 0.01).sin() + 2.0)
+            .collect();
+        let targets = vec![0.1, 0.2];
+        let noise = NoiseAugmentation {
+            percents: vec![1.0, 5.0],
+            copies: 2,
+            seed: 9,
+        };
+        noise.validate().unwrap();
+        let (inputs, k) = noise.apply(&signals, &targets, 1, samples);
+        assert_eq!(inputs.len(), 5 * signals.len());
+        assert_eq!(k, targets.repeat(5));
+        assert_eq!(inputs[..signals.len()], signals[..]);
+        // Row 0 of each block of two rows: level 1 % twice, then 5 % twice, each its own noise.
+        let rms0 = ema_sim::rms(&signals[..samples]);
+        for (copy, percent) in [(2, 1.0), (4, 1.0), (6, 5.0), (8, 5.0)] {
+            let noisy = &inputs[copy * samples..(copy + 1) * samples];
+            let std = (noisy
+                .iter()
+                .zip(&signals[..samples])
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>()
+                / samples as f64)
+                .sqrt();
+            assert!(
+                (std / (percent / 100.0 * rms0) - 1.0).abs() < 0.15,
+                "copy {copy}: {std}"
+            );
+        }
+        assert_ne!(
+            inputs[2 * samples..3 * samples],
+            inputs[6 * samples..7 * samples]
+        );
+        let single = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        assert_eq!(
+            single
+                .install(|| noise.apply(&signals, &targets, 1, samples))
+                .0,
+            inputs
+        );
+    }
+
+    #[test]
+    fn an_augmentation_out_of_range_is_refused() {
+        let bad = |percents: Vec<f64>, copies| {
+            NoiseAugmentation {
+                percents,
+                copies,
+                seed: 0,
+            }
+            .validate()
+            .unwrap_err()
+            .to_string()
+        };
+        assert!(bad(vec![], 1).contains("at least one level"));
+        assert!(bad(vec![-1.0], 1).contains("(0, 100]"));
+        assert!(bad(vec![1.0], 0).contains("at least 1 copy"));
+        assert!(bad(vec![1.0; 8], 9).contains("at most 64"));
+    }
 }

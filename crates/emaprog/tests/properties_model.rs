@@ -127,6 +127,7 @@ fn emaprog_model(two_channels: bool) -> &'static Files {
             rows: 20,
             dataset_sha256: "0".repeat(64),
             code_version: "properties".into(),
+            noise_augmentation: None,
         };
         let rows = 20;
         let signals: Vec<f64> = (0..rows * n_in).map(|i| ((i % 97) as f64 * 0.3).cos()).collect();

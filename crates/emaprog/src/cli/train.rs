@@ -2,7 +2,8 @@
 
 use anyhow::{Context, Result, bail};
 use ema_nn::{EpochRecord, JtjForm, LmParams, LmSolve, Method, MethodKind, SolveKind, TrainConfig};
-use emaprog::training::train_on_file;
+use emaprog::network::NoiseAugmentation;
+use emaprog::training::{open_database, train_with_noise};
 use std::io::IsTerminal;
 use std::ops::ControlFlow;
 use std::path::PathBuf;
@@ -58,6 +59,13 @@ pub struct Args {
     /// With --solve pcg: products per solve at most.
     #[arg(long, requires = "solve")]
     cg_max_iterations: Option<usize>,
+    /// Also train on noisy copies of every signal at these levels, % of each channel's RMS,
+    /// comma-separated (the model records them).
+    #[arg(long, value_name = "P,...")]
+    noise_percent: Option<String>,
+    /// With --noise-percent: noisy copies per level.
+    #[arg(long, default_value_t = 1, requires = "noise_percent")]
+    noise_copies: usize,
     /// Continue an interrupted run from its checkpoint.
     #[arg(long)]
     resume: bool,
@@ -84,6 +92,25 @@ fn solve(args: &Args) -> Result<LmSolve> {
             max_iterations: args.cg_max_iterations.unwrap_or(max_iterations),
         }),
     }
+}
+
+/// The noisy copies `--noise-percent` and `--noise-copies` ask for (seeded by `--seed`).
+fn noise_augmentation(args: &Args) -> Result<Option<NoiseAugmentation>> {
+    let Some(list) = &args.noise_percent else {
+        return Ok(None);
+    };
+    let percents = list
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(|| format!("--noise-percent {list:?} must be numbers separated by commas"))?;
+    let noise = NoiseAugmentation {
+        percents,
+        copies: args.noise_copies,
+        seed: args.seed,
+    };
+    noise.validate().context("--noise-percent/--noise-copies")?;
+    Ok(Some(noise))
 }
 
 /// Runs `emaprog train`.
@@ -138,11 +165,22 @@ pub fn run(args: Args) -> Result<()> {
         config.max_epochs,
         args.out.display()
     );
+    let noise = noise_augmentation(&args)?;
     let mut show = EpochDisplay::new(config.max_epochs);
-    let output = train_on_file(&args.data, &config, &args.out, args.resume, &mut |r| {
-        show.update(r)
-    })
-    .with_context(|| format!("training on {}", args.data.display()))?;
+    let output = open_database(&args.data)
+        .and_then(|(dataset, sha256)| {
+            let observer = &mut |r: &EpochRecord| show.update(r);
+            train_with_noise(
+                &dataset,
+                &sha256,
+                &config,
+                noise.as_ref(),
+                &args.out,
+                args.resume,
+                observer,
+            )
+        })
+        .with_context(|| format!("training on {}", args.data.display()))?;
     show.finish();
     let s = &output.summary;
     println!(

@@ -69,6 +69,10 @@ impl Law {
 /// at most, so 1 is weak without being flat (a flat prior would make the evidence meaningless).
 const PRIOR_STD: f64 = 1.0;
 
+/// The largest lag-1 autocorrelation of the residuals taken into account (its inflation of the
+/// standard deviation, √((1 + ρ)/(1 − ρ)), is then 4.4).
+const MAX_AUTOCORRELATION: f64 = 0.9;
+
 /// Coefficient draws behind each crossing distribution.
 const DRAWS: usize = 4000;
 
@@ -139,7 +143,7 @@ impl GrowthFit {
         } else {
             &[Law::Linear]
         };
-        let sigma = sigma.max(residual_std(&t, estimates, sigma, laws));
+        let sigma = effective_sigma(&t, estimates, sigma, laws);
         let fits: Vec<Posterior> = laws
             .iter()
             .map(|&law| posterior(law, &t, estimates, sigma))
@@ -273,17 +277,28 @@ fn check_track(cycles: &[f64], estimates: &[f64], sigma: f64) -> Result<(), Grow
     Ok(())
 }
 
-/// The residuals' standard deviation about the most flexible law the track allows (unbiased:
-/// divided by n − terms).
-fn residual_std(t: &[f64], y: &[f64], sigma: f64, laws: &[Law]) -> f64 {
+/// The standard deviation the fit uses: the larger of the declared one and the residuals' about
+/// the most flexible law the track allows (unbiased: divided by n − terms), inflated for the
+/// residuals' lag-1 autocorrelation ρ by √((1 + ρ)/(1 − ρ)). An estimator's error is not white
+/// from cycle to cycle — its bias moves with k — and correlated errors carry less information
+/// than as many independent ones; the factor is the AR(1) variance inflation of a mean.
+fn effective_sigma(t: &[f64], y: &[f64], sigma: f64, laws: &[Law]) -> f64 {
     let law = laws[laws.len() - 1];
     let fit = posterior(law, t, y, sigma);
-    let rss: f64 = t
+    let residuals: Vec<f64> = t
         .iter()
         .zip(y)
-        .map(|(&ti, &yi)| (yi - polynomial(&fit.mean, ti)).powi(2))
-        .sum();
-    (rss / (t.len() - law.terms()) as f64).sqrt()
+        .map(|(&ti, &yi)| yi - polynomial(&fit.mean, ti))
+        .collect();
+    let rss: f64 = residuals.iter().map(|r| r * r).sum();
+    let spread = (rss / (t.len() - law.terms()) as f64).sqrt();
+    let lagged: f64 = residuals.windows(2).map(|w| w[0] * w[1]).sum();
+    let rho = if rss > 0.0 {
+        (lagged / rss).clamp(0.0, MAX_AUTOCORRELATION)
+    } else {
+        0.0
+    };
+    sigma.max(spread) * ((1.0 + rho) / (1.0 - rho)).sqrt()
 }
 
 /// Gaussian posterior and evidence of `law` for y = Φβ + ε, ε ~ N(0, σ²), β ~ N(0, PRIOR_STD²).
