@@ -1,0 +1,107 @@
+//! What makes a second run reuse the first one's work: every database and model is named by a
+//! hash of everything it depends on, so a name that exists holds exactly what this run would make.
+
+use crate::dataset::DatasetSpec;
+use crate::network::Network;
+use crate::provenance::CODE_VERSION;
+use crate::report::{ReportError, write_atomic};
+use ema_nn::{HistorySummary, TrainConfig};
+use ema_sim::MODEL_VERSION;
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+/// The first 6 bytes of the SHA-256 of `parts` in hex; each part is NUL-terminated so that
+/// `["ab", "c"]` and `["a", "bc"]` differ.
+fn short_hash(parts: &[&str]) -> String {
+    let mut hasher = Sha256::new();
+    for part in parts {
+        hasher.update(part.as_bytes());
+        hasher.update([0u8]);
+    }
+    hasher.finalize()[..6]
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// The file of the database `spec` describes, under `out/data`: named by the design and the
+/// sampling for the reader, and by a hash of the model version, parameters, command, sampling,
+/// design and seed for the reuse.
+pub(super) fn database_path(out: &Path, spec: &DatasetSpec) -> PathBuf {
+    let (design, sampling) = (&spec.design, spec.sampling);
+    let identity = short_hash(&[
+        MODEL_VERSION,
+        &spec.params.hash(),
+        &spec.command.label(),
+        sampling.as_str(),
+        &design.to_json(),
+        &spec.seed.to_string(),
+    ]);
+    out.join("data")
+        .join(format!("{}-{sampling}-{identity}.parquet", design.name()))
+}
+
+/// The seconds a database took to generate. A generated one's are `elapsed`, recorded in
+/// `timing_path` beside it; a reused one's are read back from there, since the report shows
+/// the cost of the study, not of this run.
+pub(super) fn generation_seconds(
+    timing_path: &Path,
+    reused: bool,
+    elapsed: f64,
+) -> Result<f64, ReportError> {
+    let recorded = if reused {
+        std::fs::read_to_string(timing_path)
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+    } else {
+        None
+    };
+    if let Some(seconds) = recorded {
+        return Ok(seconds);
+    }
+    // A reused database without a time is one whose run was killed after the database was
+    // complete but before its time was recorded: the time is lost. The file says so (NaN)
+    // rather than staying missing, so the study's files are those of an uninterrupted run.
+    let seconds = if reused { f64::NAN } else { elapsed };
+    write_atomic(timing_path, format!("{seconds}\n").as_bytes())?;
+    Ok(seconds)
+}
+
+/// The folder of the network `label`, under `out/models`: named by a hash of its database, its
+/// training configuration and the code version.
+pub(super) fn model_dir(
+    out: &Path,
+    label: &str,
+    database_sha256: &str,
+    config: &TrainConfig,
+) -> PathBuf {
+    let config_json =
+        serde_json::to_string(config).expect("a training configuration always serialises");
+    let identity = short_hash(&[database_sha256, &config_json, CODE_VERSION]);
+    out.join("models").join(format!("N{label}-{identity}"))
+}
+
+/// The model in `dir` and how its training went, if it finished training with exactly `config`
+/// on the database `database_sha256`.
+pub(super) fn finished_model(
+    dir: &Path,
+    config: &TrainConfig,
+    database_sha256: &str,
+) -> Option<(Network, HistorySummary)> {
+    let net = Network::load(dir).ok()?;
+    let info = net.model.training.as_ref()?;
+    let same = info.config == *config && net.identity.dataset_sha256 == database_sha256;
+    let summary = info.summary.clone();
+    same.then_some((net, summary))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_parts_of_a_hash_cannot_run_into_each_other() {
+        assert_eq!(short_hash(&["ab", "c"]).len(), 12);
+        assert_ne!(short_hash(&["ab", "c"]), short_hash(&["a", "bc"]));
+    }
+}

@@ -1,0 +1,639 @@
+//! The study's configuration: the TOML schema with its defaults, its validation, the embedded
+//! studies, and the plan of databases and networks it implies.
+
+use super::ReproduceError;
+use crate::dataset::{DatasetSpec, Preset};
+use crate::doe::{Design, DesignFile};
+use ema_nn::{JtjForm, LmParams, Method, MethodKind, SolveKind, TrainConfig};
+use ema_sim::Sampling;
+use serde::{Deserialize, Serialize};
+
+/// The embedded default configuration (the paper's simple case).
+pub const DEFAULT_CONFIG: &str = include_str!("../../configs/reproduce-simple.toml");
+/// The embedded configuration of `--case complete` (the paper's Table 2).
+pub const COMPLETE_CONFIG: &str = include_str!("../../configs/reproduce-complete.toml");
+
+/// Which study.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Case {
+    /// k1..k5, 6,125 simulations.
+    Simple,
+    /// k1..k8, 790,625 simulations.
+    Complete,
+    /// The design given in `[design]`.
+    Custom,
+}
+
+/// `[training]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingSection {
+    /// The optimiser.
+    pub method: MethodKind,
+    /// Hidden sizes trained on the main sampling.
+    pub hidden: Vec<usize>,
+    /// Seed of the initialisation and split.
+    pub seed: u64,
+    /// Validation fraction.
+    pub val_fraction: f64,
+    /// Consecutive validation increases that stop training.
+    pub max_fail: usize,
+    /// Epochs at most.
+    pub max_epochs: usize,
+    /// LM only: L2 penalty λ on the weights (SSE + λ‖w‖²); 0, the default, is plain trainlm.
+    #[serde(default)]
+    pub weight_decay: f64,
+    /// LM only: how JᵀJ is accumulated [default: structured, all f64].
+    #[serde(default)]
+    pub jtj: JtjForm,
+    /// LM only: signals JᵀJ is built from each epoch [default: all, plain trainlm].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curvature_samples: Option<CurvatureSamples>,
+    /// LM only: how each damped step is solved [default: cholesky, plain trainlm].
+    #[serde(default, skip_serializing_if = "is_cholesky")]
+    pub solve: SolveKind,
+}
+
+fn is_cholesky(solve: &SolveKind) -> bool {
+    *solve == SolveKind::Cholesky
+}
+
+/// `curvature_samples`: a number of signals, or `"all"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum CurvatureSamples {
+    /// Every training signal (plain trainlm).
+    All(AllSignals),
+    /// A fresh random subset of this many signals each epoch.
+    Count(usize),
+}
+
+/// The word `"all"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AllSignals {
+    /// Every signal.
+    All,
+}
+
+impl CurvatureSamples {
+    /// As [`LmParams::curvature_samples`]: `None` for every signal.
+    pub fn count(self) -> Option<usize> {
+        match self {
+            CurvatureSamples::All(_) => None,
+            CurvatureSamples::Count(m) => Some(m),
+        }
+    }
+}
+
+/// `[window]` or `[topup]`: networks beside the paper's, each section with its own training
+/// settings. `[window]` trains on 5 ms window means; `[topup]` on the main sampling of the design
+/// topped up with `sobol` Sobol points, to show what more data buys.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ExtraSection {
+    /// Hidden sizes (empty: none).
+    pub hidden: Vec<usize>,
+    /// `[topup]` only: Owen-scrambled Sobol points appended to the design (at least 1).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub sobol: u64,
+    /// LM only: the L2 penalty of these networks [default: training.weight_decay].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weight_decay: Option<f64>,
+    /// Epochs at most for these networks [default: training.max_epochs].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_epochs: Option<usize>,
+    /// LM only: how these networks accumulate JᵀJ [default: training.jtj].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jtj: Option<JtjForm>,
+    /// LM only: signals their JᵀJ is built from [default: training.curvature_samples].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curvature_samples: Option<CurvatureSamples>,
+    /// LM only: how their damped steps are solved [default: training.solve].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solve: Option<SolveKind>,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
+}
+
+/// `[evaluation]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationSection {
+    /// Test signals of the table.
+    pub tests: usize,
+    /// Held-out signals.
+    pub heldout: usize,
+    /// Seed of the test sets.
+    pub seed: u64,
+    /// Noise levels, % of the signal RMS.
+    pub noise_percent: Vec<f64>,
+    /// Latency repetitions per test signal.
+    pub latency_repeats: usize,
+    /// Random fault vectors of the Cramér–Rao analysis per sampling (0: no analysis).
+    #[serde(default = "default_bound_points")]
+    pub bound_points: usize,
+}
+
+fn default_bound_points() -> usize {
+    BOUND_POINTS
+}
+
+/// A whole study.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReproduceConfig {
+    /// Which study.
+    pub case: Case,
+    /// The design, for `case = "custom"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub design: Option<DesignFile>,
+    /// Seed of the design.
+    pub seed: u64,
+    /// Sampling of the main networks.
+    pub sampling: Sampling,
+    /// Training.
+    pub training: TrainingSection,
+    /// Extra window-mean networks.
+    #[serde(default)]
+    pub window: ExtraSection,
+    /// Extra networks on the topped-up design.
+    #[serde(default)]
+    pub topup: ExtraSection,
+    /// Evaluation.
+    pub evaluation: EvaluationSection,
+}
+
+impl ReproduceConfig {
+    /// Parses and checks a configuration.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ReproduceError> {
+        let config: Self = toml::from_str(text).map_err(|e| ReproduceError::Config {
+            origin: origin.into(),
+            message: e.to_string(),
+        })?;
+        config.validate(origin)?;
+        Ok(config)
+    }
+
+    /// The embedded default.
+    pub fn embedded() -> Self {
+        Self::from_toml(DEFAULT_CONFIG, "embedded default")
+            .expect("the embedded configuration is valid")
+    }
+
+    /// The embedded configuration of the complete case.
+    pub fn embedded_complete() -> Self {
+        Self::from_toml(COMPLETE_CONFIG, "embedded complete case")
+            .expect("the embedded configuration is valid")
+    }
+
+    fn validate(&self, origin: &str) -> Result<(), ReproduceError> {
+        self.check().map_err(|message| ReproduceError::Config {
+            origin: origin.into(),
+            message,
+        })
+    }
+
+    /// The first problem of the configuration, in the order a reader meets the sections.
+    fn check(&self) -> Result<(), String> {
+        self.check_design()?;
+        self.check_hidden()?;
+        self.check_sobol()?;
+        self.check_weight_decays()?;
+        self.check_lm_forms()?;
+        self.check_curvature()?;
+        self.check_epochs()?;
+        self.check_evaluation()?;
+        self.check_plans()
+    }
+
+    /// The sections beside `[training]`, by name.
+    fn extras(&self) -> [(&'static str, &ExtraSection); 2] {
+        [("window", &self.window), ("topup", &self.topup)]
+    }
+
+    fn check_design(&self) -> Result<(), String> {
+        if self.case == Case::Custom && self.design.is_none() {
+            return Err("case = \"custom\" needs a [design] table (the design-file schema)".into());
+        }
+        if self.case != Case::Custom && self.design.is_some() {
+            return Err(format!(
+                "[design] is only allowed with case = \"custom\" (case is {:?})",
+                self.case
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_hidden(&self) -> Result<(), String> {
+        let mut hidden = self
+            .training
+            .hidden
+            .iter()
+            .chain(self.extras().into_iter().flat_map(|(_, x)| &x.hidden));
+        if hidden.clone().next().is_none() {
+            return Err(
+                "training.hidden (or window.hidden, topup.hidden) must name at least one hidden size"
+                    .into(),
+            );
+        }
+        if let Some(h) = hidden.find(|&&h| h == 0) {
+            return Err(format!("hidden size {h} is not allowed: at least 1"));
+        }
+        Ok(())
+    }
+
+    fn check_sobol(&self) -> Result<(), String> {
+        if self.window.sobol != 0 {
+            return Err("window.sobol: only [topup] tops the design up".into());
+        }
+        if !self.topup.hidden.is_empty() && self.topup.sobol == 0 {
+            return Err("topup.sobol = 0: a topped-up design needs at least 1 Sobol point".into());
+        }
+        Ok(())
+    }
+
+    fn check_weight_decays(&self) -> Result<(), String> {
+        let t = &self.training;
+        let decays = self.extras().map(|(name, x)| (name, x.weight_decay));
+        for (name, decay) in [("training", Some(t.weight_decay))]
+            .into_iter()
+            .chain(decays)
+        {
+            let Some(decay) = decay else { continue };
+            if !(decay.is_finite() && decay >= 0.0) {
+                return Err(format!(
+                    "{name}.weight_decay = {decay}: must be finite and >= 0"
+                ));
+            }
+            if decay != 0.0 && t.method != MethodKind::Lm {
+                return Err(format!(
+                    "{name}.weight_decay = {decay} applies to method = \"lm\" only"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// `jtj` and `solve`, which only LM reads, left at their defaults for the other methods.
+    fn check_lm_forms(&self) -> Result<(), String> {
+        let t = &self.training;
+        if t.method == MethodKind::Lm {
+            return Ok(());
+        }
+        let extras = self.extras();
+        let mut forms = extras.iter().filter_map(|(_, x)| x.jtj).chain([t.jtj]);
+        if forms.any(|f| f != JtjForm::default()) {
+            return Err(
+                "jtj applies to method = \"lm\" only (leave it out or set \"structured\")".into(),
+            );
+        }
+        let mut solves = extras.iter().filter_map(|(_, x)| x.solve).chain([t.solve]);
+        if solves.any(|s| s != SolveKind::Cholesky) {
+            return Err("solve applies to method = \"lm\" only (leave it out)".into());
+        }
+        Ok(())
+    }
+
+    fn check_curvature(&self) -> Result<(), String> {
+        let t = &self.training;
+        let curvatures = [("training", t.curvature_samples)]
+            .into_iter()
+            .chain(self.extras().map(|(name, x)| (name, x.curvature_samples)));
+        for (name, curvature) in curvatures {
+            match curvature.map(CurvatureSamples::count) {
+                Some(Some(0)) => {
+                    return Err(format!(
+                        "{name}.curvature_samples = 0: at least 1 signal, or \"all\""
+                    ));
+                }
+                Some(Some(_)) if t.method != MethodKind::Lm => {
+                    return Err(format!(
+                        "{name}.curvature_samples applies to method = \"lm\" only"
+                    ));
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    fn check_epochs(&self) -> Result<(), String> {
+        let extras = self.extras();
+        if self.training.max_epochs == 0 || extras.iter().any(|(_, x)| x.max_epochs == Some(0)) {
+            return Err(
+                "training.max_epochs, window.max_epochs and topup.max_epochs must be at least 1"
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+
+    fn check_evaluation(&self) -> Result<(), String> {
+        if self.evaluation.tests == 0 {
+            return Err("evaluation.tests must be at least 1".into());
+        }
+        if let Some(v) = self
+            .evaluation
+            .noise_percent
+            .iter()
+            .find(|v| !(v.is_finite() && **v >= 0.0))
+        {
+            return Err(format!(
+                "evaluation.noise_percent {v}: levels must be finite and >= 0"
+            ));
+        }
+        Ok(())
+    }
+
+    /// Every run the study plans, checked as the trainer will check it, so that a bad
+    /// `val_fraction` or `max_fail` is refused now, not after the databases are built.
+    fn check_plans(&self) -> Result<(), String> {
+        for plan in self.networks() {
+            if let Err(e) = self.train_config(&plan).validate() {
+                return Err(format!("the network {} of [training]: {e}", plan.label));
+            }
+        }
+        Ok(())
+    }
+
+    /// The design of the study.
+    pub fn design(&self) -> Result<Design, ReproduceError> {
+        Ok(match (&self.case, &self.design) {
+            (Case::Simple, _) => DatasetSpec::preset(Preset::Simple).design,
+            (Case::Complete, _) => DatasetSpec::preset(Preset::Complete).design,
+            (Case::Custom, Some(file)) => file.design()?,
+            (Case::Custom, None) => unreachable!("validated: custom has a design"),
+        })
+    }
+
+    /// The trainer's configuration of one planned network.
+    pub(super) fn train_config(&self, plan: &NetworkPlan) -> TrainConfig {
+        let t = &self.training;
+        TrainConfig {
+            hidden: plan.hidden,
+            seed: t.seed,
+            val_fraction: t.val_fraction,
+            max_epochs: plan.max_epochs,
+            max_fail: t.max_fail,
+            method: match t.method {
+                MethodKind::Lm => Method::Lm(LmParams {
+                    weight_decay: plan.weight_decay,
+                    jtj: plan.jtj,
+                    curvature_samples: plan.curvature_samples,
+                    solve: plan.solve.with_defaults(),
+                    ..LmParams::default()
+                }),
+                other => other.with_defaults(),
+            },
+            ..TrainConfig::default()
+        }
+    }
+
+    /// The networks of the study, in training order.
+    pub fn networks(&self) -> Vec<NetworkPlan> {
+        let main = ExtraSection {
+            hidden: self.training.hidden.clone(),
+            ..ExtraSection::default()
+        };
+        let topped_up = DatabasePlan {
+            topup_sobol: self.topup.sobol,
+            ..DatabasePlan::of(self.sampling)
+        };
+        let mut plans = self.plans(&main, "", DatabasePlan::of(self.sampling));
+        plans.extend(self.plans(&self.window, "-window", DatabasePlan::of(Sampling::Window)));
+        plans.extend(self.plans(&self.topup, "-topup", topped_up));
+        plans
+    }
+
+    /// The networks of one section, its settings falling back on `[training]`'s.
+    fn plans(
+        &self,
+        section: &ExtraSection,
+        suffix: &str,
+        database: DatabasePlan,
+    ) -> Vec<NetworkPlan> {
+        let t = &self.training;
+        section
+            .hidden
+            .iter()
+            .map(|&hidden| NetworkPlan {
+                label: format!("{hidden}{suffix}"),
+                hidden,
+                database,
+                weight_decay: section.weight_decay.unwrap_or(t.weight_decay),
+                max_epochs: section.max_epochs.unwrap_or(t.max_epochs),
+                jtj: section.jtj.unwrap_or(t.jtj),
+                curvature_samples: section
+                    .curvature_samples
+                    .or(t.curvature_samples)
+                    .and_then(CurvatureSamples::count),
+                solve: section.solve.unwrap_or(t.solve),
+            })
+            .collect()
+    }
+}
+
+/// The database a network trains on: the study's design, or the design topped up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DatabasePlan {
+    /// Sampling of its signals.
+    pub sampling: Sampling,
+    /// Sobol points appended to the design (0: the design as it is).
+    pub topup_sobol: u64,
+}
+
+impl DatabasePlan {
+    /// The study's design at `sampling`.
+    pub fn of(sampling: Sampling) -> Self {
+        Self {
+            sampling,
+            topup_sobol: 0,
+        }
+    }
+
+    /// Its key in `run.json`'s `databases`: the sampling, with `-topup` for a topped-up design.
+    pub fn key(&self) -> String {
+        match self.topup_sobol {
+            0 => self.sampling.as_str().to_string(),
+            _ => format!("{}-topup", self.sampling),
+        }
+    }
+
+    /// The design it simulates.
+    pub(super) fn design(&self, design: &Design) -> Result<Design, ReproduceError> {
+        Ok(match self.topup_sobol {
+            0 => design.clone(),
+            n => design.topped_up(n)?,
+        })
+    }
+}
+
+/// One network of a study.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetworkPlan {
+    /// Its key in `results.json`: the hidden size, with `-window` for window-mean networks and
+    /// `-topup` for those on the topped-up design.
+    pub label: String,
+    /// Hidden neurons.
+    pub hidden: usize,
+    /// Its training database.
+    pub database: DatabasePlan,
+    /// LM's L2 penalty λ.
+    pub weight_decay: f64,
+    /// Epochs at most.
+    pub max_epochs: usize,
+    /// LM's JᵀJ accumulation.
+    pub jtj: JtjForm,
+    /// LM's sub-sampled curvature (`None`: every signal).
+    pub curvature_samples: Option<usize>,
+    /// LM's solve of the damped step.
+    pub solve: SolveKind,
+}
+
+/// The noise of the identifiability analysis, % of the signal's RMS.
+pub const BOUND_NOISE_PERCENT: f64 = 1.0;
+/// Its random fault vectors unless `[evaluation] bound_points` says otherwise.
+pub const BOUND_POINTS: usize = 200;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reproduce::trainer_words;
+    use ema_nn::LmSolve;
+
+    #[test]
+    fn the_embedded_configuration_is_the_papers_simple_case() {
+        let c = ReproduceConfig::embedded();
+        assert_eq!(c.case, Case::Simple);
+        assert_eq!(c.training.hidden, [40, 60, 80]);
+        assert_eq!(c.training.method, MethodKind::Lm);
+        assert_eq!(c.sampling, Sampling::Point);
+        assert_eq!(c.window.hidden, [80]);
+        assert_eq!(c.design().unwrap().len(), 6_125);
+        let plans = c.networks();
+        let labels: Vec<&str> = plans.iter().map(|n| n.label.as_str()).collect();
+        assert_eq!(labels, ["40", "60", "80", "80-window", "80-topup"]);
+        // The paper's networks are plain trainlm; the window one has its own penalty and cap.
+        let decays: Vec<f64> = plans.iter().map(|n| n.weight_decay).collect();
+        assert_eq!(decays, [0.0, 0.0, 0.0, 3e-3, 0.0]);
+        let epochs: Vec<usize> = plans.iter().map(|n| n.max_epochs).collect();
+        assert_eq!(epochs, [40, 40, 40, 100, 25]);
+        // f32 JᵀJ everywhere but the window network, whose damping falls to where it matters.
+        let mixed: Vec<bool> = plans
+            .iter()
+            .map(|n| n.jtj == JtjForm::StructuredMixed)
+            .collect();
+        assert_eq!(mixed, [true, true, true, false, true]);
+        let keys: Vec<String> = plans.iter().map(|n| n.database.key()).collect();
+        assert_eq!(keys, ["point", "point", "point", "window", "point-topup"]);
+        assert!(plans.iter().all(|n| n.curvature_samples.is_none()));
+        let topped = plans[4].database.design(&c.design().unwrap()).unwrap();
+        assert_eq!(topped.len(), 6_125 + 16_384);
+    }
+
+    #[test]
+    fn the_embedded_complete_configuration_is_the_papers_table2_study() {
+        let c = ReproduceConfig::embedded_complete();
+        assert_eq!(c.case, Case::Complete);
+        assert_eq!(c.design().unwrap().len(), 790_625);
+        assert_eq!(c.design().unwrap().faults(), [0, 1, 2, 3, 4, 5, 6, 7]);
+        let plans = c.networks();
+        let labels: Vec<&str> = plans.iter().map(|n| n.label.as_str()).collect();
+        assert_eq!(labels, ["50", "70", "90", "90-window"]);
+        let keys: Vec<String> = plans.iter().map(|n| n.database.key()).collect();
+        assert_eq!(keys, ["point", "point", "point", "window"]);
+        // Sub-sampled curvature and adaptive precision everywhere, no penalty: plain trainlm's
+        // loop on a random 16,384 of the 751,094 training signals' curvature.
+        assert!(plans.iter().all(|n| n.curvature_samples == Some(16_384)
+            && n.jtj == JtjForm::Adaptive
+            && n.weight_decay == 0.0));
+        assert_eq!(c.evaluation.tests, 100);
+    }
+
+    #[test]
+    fn curvature_samples_is_a_count_or_all_and_sections_inherit_it() {
+        let text = DEFAULT_CONFIG
+            .replace("[window]\n", "[window]\ncurvature_samples = \"all\"\n")
+            .replace("jtj = \"structured_mixed\"", "curvature_samples = 2048");
+        let c = ReproduceConfig::from_toml(&text, "t").unwrap();
+        let m: Vec<Option<usize>> = c.networks().iter().map(|n| n.curvature_samples).collect();
+        assert_eq!(m, [Some(2048), Some(2048), Some(2048), None, Some(2048)]);
+        let Method::Lm(lm) = c.train_config(&c.networks()[0]).method else {
+            panic!("lm")
+        };
+        assert_eq!(lm.curvature_samples, Some(2048));
+        assert!(trainer_words(&c.train_config(&c.networks()[0])).contains("2048 random signals"));
+    }
+
+    #[test]
+    fn the_solve_is_chosen_per_section() {
+        let text = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsolve = \"pcg\"\n");
+        let c = ReproduceConfig::from_toml(&text, "t").unwrap();
+        let solves: Vec<SolveKind> = c.networks().iter().map(|n| n.solve).collect();
+        use SolveKind::{Cholesky, Pcg};
+        assert_eq!(solves, [Cholesky, Cholesky, Cholesky, Pcg, Cholesky]);
+        let window = c.train_config(&c.networks()[3]);
+        let Method::Lm(lm) = &window.method else {
+            panic!("lm")
+        };
+        assert_eq!(lm.solve, LmSolve::PCG);
+        assert!(trainer_words(&window).contains("further damping trials by CG"));
+        let bad = DEFAULT_CONFIG
+            .replace("method = \"lm\"", "method = \"adam\"")
+            .replace("jtj = \"structured_mixed\"", "solve = \"pcg\"")
+            .replace("jtj = \"structured\"", "")
+            .replace("weight_decay = 3e-3", "");
+        assert!(
+            refusal(&bad).contains("solve applies to method"),
+            "{}",
+            refusal(&bad)
+        );
+    }
+
+    /// The error that `toml` is refused with.
+    fn refusal(toml: &str) -> String {
+        ReproduceConfig::from_toml(toml, "t")
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn bad_configurations_name_the_problem() {
+        let bad = DEFAULT_CONFIG.replace("hidden = [40, 60, 80]", "hidden = [0]");
+        assert!(refusal(&bad).contains("hidden size 0"));
+        let bad = DEFAULT_CONFIG.replace("case = \"simple\"", "case = \"custom\"");
+        assert!(refusal(&bad).contains("[design]"));
+        let bad = DEFAULT_CONFIG
+            .replace("method = \"lm\"", "method = \"adam\"")
+            .replace("weight_decay = 0.0", "weight_decay = 0.1");
+        assert!(refusal(&bad).contains("weight_decay"));
+        let bad = DEFAULT_CONFIG.replace("weight_decay = 3e-3", "weight_decay = -1.0");
+        assert!(refusal(&bad).contains("window.weight_decay = -1"));
+        let bad = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsobol = 8\n");
+        assert!(refusal(&bad).contains("window.sobol"));
+        let bad = DEFAULT_CONFIG.replace("sobol = 16384", "sobol = 0");
+        assert!(refusal(&bad).contains("topup.sobol = 0"));
+        let bad = DEFAULT_CONFIG
+            .replace("method = \"lm\"", "method = \"lbfgs\"")
+            .replace("weight_decay = 3e-3", "weight_decay = 0.0");
+        assert!(refusal(&bad).contains("jtj applies to method = \"lm\" only"));
+        let bad = DEFAULT_CONFIG.replace("max_epochs = 25", "max_epochs = 0");
+        assert!(refusal(&bad).contains("topup.max_epochs"));
+        let bad = DEFAULT_CONFIG.replace("[topup]\n", "[topup]\ncurvature_samples = 0\n");
+        assert!(refusal(&bad).contains("topup.curvature_samples = 0"));
+        let bad = DEFAULT_CONFIG
+            .replace("method = \"lm\"", "method = \"adam\"")
+            .replace("weight_decay = 3e-3", "weight_decay = 0.0")
+            .replace("jtj = \"structured_mixed\"", "curvature_samples = 512")
+            .replace("jtj = \"structured\"", "");
+        assert!(refusal(&bad).contains("training.curvature_samples applies to method"));
+        let bad = DEFAULT_CONFIG.replace("val_fraction = 0.05", "val_fraction = 0.9");
+        assert!(refusal(&bad).contains("val_fraction"), "{}", refusal(&bad));
+        let bad = DEFAULT_CONFIG.replace("tests = 100", "tests = 100\ntypo = 1");
+        assert!(refusal(&bad).contains("typo"));
+    }
+}

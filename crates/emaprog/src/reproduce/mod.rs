@@ -1,0 +1,180 @@
+//! `emaprog reproduce`: database → training of every hidden size → evaluation → report, as one
+//! repeatable study. Everything it makes is named by a hash of what it depends on, so a second run
+//! with the same configuration reuses the databases and models instead of recomputing them.
+//!
+//! Its parts: `config` (the TOML schema, its validation and the plan of databases and networks),
+//! `cache` (the names that make a rerun reuse), `run` (the steps) and `prose` (the report's
+//! words).
+
+mod cache;
+mod config;
+mod prose;
+mod run;
+
+pub use config::{
+    AllSignals, BOUND_NOISE_PERCENT, BOUND_POINTS, COMPLETE_CONFIG, Case, CurvatureSamples,
+    DEFAULT_CONFIG, DatabasePlan, EvaluationSection, ExtraSection, NetworkPlan, ReproduceConfig,
+    TrainingSection,
+};
+pub use prose::trainer_words;
+
+use crate::dataset::{DatasetError, Progress};
+use crate::doe::DesignError;
+use crate::evaluate::{EstimateError, Evaluation};
+use crate::identifiability::{Identifiability, IdentifiabilityError};
+use crate::network::NetError;
+use crate::report::ReportError;
+use crate::training::TrainError;
+use ema_nn::{EpochRecord, HistorySummary};
+use ema_sim::Sampling;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Runs the study into `out` and writes `report.md`, `report.html`, `results.json`, `run.json`,
+/// the tables, figures, models, logs and `config.toml`.
+pub fn reproduce(
+    config: &ReproduceConfig,
+    out: &Path,
+    reporter: &mut dyn Reporter,
+) -> Result<StudyResults, ReproduceError> {
+    let clock = Instant::now();
+    let config_text = run::write_config(config, out)?;
+    let design = config.design()?;
+    let plans = config.networks();
+    let databases = run::databases(config, &design, &plans, out, reporter)?;
+    let trained = run::networks(config, &plans, &databases, out, reporter)?;
+    let mut evaluator = run::Evaluator::new(config, &design);
+    let mut networks = BTreeMap::new();
+    for net in &trained {
+        let record = evaluator.network(net, out, reporter)?;
+        networks.insert(net.label().to_string(), record);
+    }
+    let results = StudyResults {
+        config: config.clone(),
+        provenance: run::provenance(),
+        databases,
+        networks,
+        identifiability: evaluator.bounds,
+        seconds: clock.elapsed().as_secs_f64(),
+    };
+    run::write_results(&results, evaluator.sections, &config_text, out)?;
+    Ok(results)
+}
+
+/// Why a study could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ReproduceError {
+    /// The configuration is malformed.
+    #[error("configuration {origin}: {message}")]
+    Config {
+        /// Where it came from.
+        origin: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The design is malformed.
+    #[error(transparent)]
+    Design(#[from] DesignError),
+    /// Database generation or reading failed.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// Training failed.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// A model could not be used.
+    #[error(transparent)]
+    Net(#[from] NetError),
+    /// The report could not be written.
+    #[error(transparent)]
+    Report(#[from] ReportError),
+    /// The identifiability analysis refused its settings.
+    #[error(transparent)]
+    Identifiability(#[from] IdentifiabilityError),
+    /// A network gave no estimate on a test signal.
+    #[error(transparent)]
+    Estimate(#[from] EstimateError),
+    /// The run was interrupted before a database was complete.
+    #[error("database generation was interrupted; run the same command again to continue")]
+    Interrupted,
+}
+
+/// Hooks for progress on the terminal (the library prints nothing itself).
+pub trait Reporter: Send {
+    /// A new stage begins.
+    fn stage(&mut self, message: &str);
+    /// A database is being generated; the returned guard stops the display when dropped.
+    fn generating(&mut self, progress: Arc<Progress>) -> Box<dyn FnOnce()>;
+    /// One training epoch finished.
+    fn epoch(&mut self, label: &str, record: &EpochRecord, max_epochs: usize);
+}
+
+/// A reporter that shows nothing (tests, `--quiet`).
+pub struct Silent;
+
+impl Reporter for Silent {
+    fn stage(&mut self, _: &str) {}
+    fn generating(&mut self, _: Arc<Progress>) -> Box<dyn FnOnce()> {
+        Box::new(|| {})
+    }
+    fn epoch(&mut self, _: &str, _: &EpochRecord, _: usize) {}
+}
+
+/// A database of the study.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DatabaseRecord {
+    /// The file.
+    pub path: String,
+    /// Rows.
+    pub rows: u64,
+    /// SHA-256.
+    pub sha256: String,
+    /// Seconds it took to generate (when it was generated; kept across reuse).
+    pub generation_seconds: f64,
+    /// Whether this run reused it.
+    pub reused: bool,
+}
+
+/// A network of the study: its training and its evaluation.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct NetworkRecord {
+    /// Hidden neurons.
+    pub hidden: usize,
+    /// Sampling of its signals.
+    pub sampling: Sampling,
+    /// Its training database: a key of [`StudyResults::databases`].
+    pub database: String,
+    /// The model folder.
+    pub model_dir: String,
+    /// The trainer, in words (method, JᵀJ precision, curvature subset, penalty).
+    #[serde(default)]
+    pub trainer: String,
+    /// How training went.
+    pub training: HistorySummary,
+    /// Whether this run reused the model.
+    pub reused: bool,
+    /// The evaluation (the object `emaprog evaluate --json` prints).
+    #[serde(flatten)]
+    pub evaluation: Evaluation,
+}
+
+/// What a study produced.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StudyResults {
+    /// The configuration used.
+    pub config: ReproduceConfig,
+    /// Program and model versions, machine.
+    pub provenance: BTreeMap<String, String>,
+    /// Databases by sampling.
+    pub databases: BTreeMap<String, DatabaseRecord>,
+    /// Networks by label (`"40"`, `"80-window"`, ...).
+    pub networks: BTreeMap<String, NetworkRecord>,
+    /// The Cramér–Rao bound of each k by sampling, at [`BOUND_NOISE_PERCENT`] (it scales with
+    /// the noise), over `[evaluation] bound_points` points of the test box.
+    #[serde(default)]
+    pub identifiability: BTreeMap<String, Identifiability>,
+    /// Wall time of this run, s.
+    pub seconds: f64,
+}

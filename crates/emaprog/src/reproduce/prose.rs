@@ -1,0 +1,336 @@
+//! The report's words: the trainer in prose, the paper's tables, and the sections of
+//! `report.md` that frame each network's evaluation.
+
+use super::{Case, DatabasePlan, NetworkRecord, StudyResults};
+use crate::document::Document;
+use crate::identifiability::Identifiability;
+use crate::report::num;
+use ema_nn::{JtjForm, LmSolve, Method, TrainConfig};
+use ema_sim::{MODEL_VERSION, Params};
+
+/// The whole report: the summary, then `sections` (each network's evaluation), then the
+/// provenance with the exact configuration.
+pub(super) fn report(results: &StudyResults, sections: Document, config_text: &str) -> Document {
+    let mut doc = Document::default();
+    summary_section(&mut doc, results);
+    doc.blocks.extend(sections.blocks);
+    provenance_section(&mut doc, results, config_text);
+    doc
+}
+
+/// How a network is trained, in the report's words.
+pub fn trainer_words(config: &TrainConfig) -> String {
+    let Method::Lm(lm) = &config.method else {
+        return config.method.name().to_string();
+    };
+    let mut words = vec![match lm.jtj {
+        JtjForm::Structured => "LM, JᵀJ in f64".to_string(),
+        JtjForm::StructuredMixed => "LM, JᵀJ by f32 SYRK".to_string(),
+        JtjForm::Adaptive => "LM, JᵀJ in f32 while mu swamps its rounding, else f64".to_string(),
+        JtjForm::Textbook => "LM, textbook JᵀJ".to_string(),
+    }];
+    words.push(match lm.curvature_samples {
+        None => "curvature from every signal (trainlm)".to_string(),
+        Some(m) => format!("curvature from {m} random signals an epoch"),
+    });
+    if let LmSolve::Pcg { tolerance, .. } = lm.solve {
+        words.push(format!(
+            "one Cholesky an epoch, further damping trials by CG to {tolerance:e}"
+        ));
+    }
+    if lm.weight_decay > 0.0 {
+        words.push(format!("L2 penalty λ = {}", lm.weight_decay));
+    }
+    words.join(", ")
+}
+
+/// The paper's Table 1 (simple case), max |error| per k over its 100 tests.
+const PAPER_TABLE1: [(usize, [f64; 5]); 3] = [
+    (40, [0.0027, 0.0332, 0.0032, 0.0044, 0.0036]),
+    (60, [0.0042, 0.0226, 0.0026, 0.0037, 0.0041]),
+    (80, [0.0039, 0.0116, 0.0019, 0.0037, 0.0063]),
+];
+
+/// The paper's Table 2 (complete case), max |error| per k over its 100 tests.
+const PAPER_TABLE2: [(usize, [f64; 8]); 3] = [
+    (
+        50,
+        [
+            0.0082, 0.0236, 0.0084, 0.0092, 0.0103, 0.0210, 0.0146, 0.0222,
+        ],
+    ),
+    (
+        70,
+        [
+            0.0069, 0.0178, 0.0064, 0.0072, 0.0117, 0.0165, 0.0108, 0.0139,
+        ],
+    ),
+    (
+        90,
+        [
+            0.0079, 0.0195, 0.0063, 0.0074, 0.0079, 0.0174, 0.0108, 0.0089,
+        ],
+    ),
+];
+
+/// The paper's row for a network of this study, if it has one.
+fn paper_row(case: Case, hidden: usize) -> Option<&'static [f64]> {
+    fn row<const K: usize>(
+        table: &'static [(usize, [f64; K])],
+        hidden: usize,
+    ) -> Option<&'static [f64]> {
+        table
+            .iter()
+            .find(|(h, _)| *h == hidden)
+            .map(|(_, row)| &row[..])
+    }
+    match case {
+        Case::Simple => row(&PAPER_TABLE1, hidden),
+        Case::Complete => row(&PAPER_TABLE2, hidden),
+        Case::Custom => None,
+    }
+}
+
+fn summary_section(doc: &mut Document, results: &StudyResults) {
+    introduction(doc, results);
+    doc.heading(
+        2,
+        "Max |error| per k over the test signals, next to the paper",
+    );
+    error_table(doc, results);
+    bound_section(doc, results);
+    doc.heading(2, "Computational cost");
+    cost_table(doc, results);
+    doc.heading(2, "Networks");
+}
+
+/// The title, what was trained and tested, and what the label suffixes mean.
+fn introduction(doc: &mut Document, results: &StudyResults) {
+    let c = &results.config;
+    let case = match c.case {
+        Case::Simple => "simple",
+        Case::Complete => "complete",
+        Case::Custom => "custom",
+    };
+    doc.heading(1, format!("emaprog reproduce — the {case} case"));
+    doc.paragraph(format!(
+        "Monitoring model `{}` (parameter hash `{}`), {} sampling for the main networks, {} trained with {}; \
+         {} test signals with k uniform in the design box, the same for every network. Error = estimated − true.",
+        MODEL_VERSION,
+        Params::default().hash(),
+        c.sampling,
+        results.networks.keys().map(|label| format!("N = {label}")).collect::<Vec<_>>().join(", "),
+        c.training.method.label(),
+        c.evaluation.tests
+    ));
+    let mut suffixes = Vec::new();
+    if !c.window.hidden.is_empty() {
+        suffixes.push("`-window`: trained on 5 ms window means (anti-aliased)".to_string());
+    }
+    if !c.topup.hidden.is_empty() {
+        let rows = results
+            .databases
+            .get(&DatabasePlan::of(c.sampling).key())
+            .map_or(String::new(), |db| format!(" ({} rows)", db.rows));
+        suffixes.push(format!(
+            "`-topup`: {} samples of the design{rows} topped up with {} Owen-scrambled Sobol points",
+            c.sampling, c.topup.sobol
+        ));
+    }
+    if !suffixes.is_empty() {
+        doc.paragraph(format!("{}.", suffixes.join("; ")));
+    }
+}
+
+/// Each network's max |error| per k, with the paper's row under each network of the main
+/// database that the paper also trained.
+fn error_table(doc: &mut Document, results: &StudyResults) {
+    let c = &results.config;
+    let names: Vec<String> = results
+        .networks
+        .values()
+        .next()
+        .map(|n| n.evaluation.k_names.clone())
+        .unwrap_or_default();
+    let mut header = vec!["network".to_string()];
+    header.extend(names.iter().cloned());
+    let mut rows = Vec::new();
+    for (label, net) in &results.networks {
+        let mut row = vec![format!("ours N = {label}")];
+        row.extend(names.iter().map(|k| {
+            net.evaluation
+                .per_k
+                .get(k)
+                .map_or("–".into(), |s| num(s.max_abs))
+        }));
+        rows.push(row);
+        if net.database == DatabasePlan::of(c.sampling).key()
+            && let Some(paper) = paper_row(c.case, net.hidden)
+        {
+            let mut row = vec![format!("paper N = {}", net.hidden)];
+            row.extend(paper.iter().map(|v| num(*v)));
+            rows.push(row);
+        }
+    }
+    doc.table(header, rows);
+}
+
+/// The time of every database, training and inference, and of the whole run.
+fn cost_table(doc: &mut Document, results: &StudyResults) {
+    let mut rows: Vec<Vec<String>> = results
+        .databases
+        .iter()
+        .map(|(sampling, db)| {
+            vec![
+                format!("database ({sampling}, {} rows)", db.rows),
+                format!("{:.1} s", db.generation_seconds),
+                if db.reused {
+                    "reused".into()
+                } else {
+                    "generated".into()
+                },
+            ]
+        })
+        .collect();
+    for (label, net) in &results.networks {
+        rows.extend(network_costs(label, net));
+    }
+    rows.push(vec![
+        "this run, wall time".into(),
+        format!("{:.1} s", results.seconds),
+        String::new(),
+    ]);
+    doc.table(vec!["step".into(), "time".into(), "this run".into()], rows);
+}
+
+/// A network's rows of the cost table: its training, then its inference.
+fn network_costs(label: &str, net: &NetworkRecord) -> [Vec<String>; 2] {
+    [
+        vec![
+            format!(
+                "training N = {label} ({}; {} epochs, best {}, stop: {:?})",
+                net.trainer, net.training.epochs, net.training.best_epoch, net.training.stop_reason
+            ),
+            format!("{:.1} s", net.training.seconds),
+            if net.reused {
+                "reused".into()
+            } else {
+                "trained".into()
+            },
+        ],
+        vec![
+            format!("inference N = {label}, one signal, one thread"),
+            format!(
+                "median {:.2} µs, max {:.2} µs",
+                net.evaluation.latency_us.median, net.evaluation.latency_us.max
+            ),
+            "measured".into(),
+        ],
+    ]
+}
+
+/// Each network's error next to the Cramér–Rao bound at the robustness noise levels.
+fn bound_section(doc: &mut Document, results: &StudyResults) {
+    let Some(first) = results.identifiability.values().next() else {
+        return;
+    };
+    doc.heading(2, "Error against what the signal allows (Cramér–Rao bound)");
+    doc.paragraph(format!(
+        "At {} random fault vectors in the test box, the sensitivity of the sampled current to \
+         each k (central differences, step {}), the Fisher information under white noise whose \
+         std is the stated % of each signal's RMS, and the bound on the standard deviation of \
+         any unbiased estimate of each k (median over the points; `run.json` holds the 90th \
+         percentiles). The signal jumps where stick/slip and commutation instants cross sample \
+         times, so the step is a resolution, not a limit to 0: {}. Each cell: the network's \
+         error std over the test signals at that noise / the bound (ratio). Near 1×, the error \
+         is the signal's limit; far above, the network's shortfall. Without noise the bound is \
+         0 and the error is the network's alone.",
+        first.settings.points,
+        first.settings.step,
+        results
+            .identifiability
+            .values()
+            .map(step_sensitivity)
+            .collect::<Vec<_>>()
+            .join("; "),
+    ));
+    for (label, net) in &results.networks {
+        if let Some(bound) = results.identifiability.get(net.sampling.as_str()) {
+            bound_table(doc, label, net, bound);
+        }
+    }
+}
+
+/// How much the bound of one sampling moves over the steps of its step study.
+fn step_sensitivity(b: &Identifiability) -> String {
+    let (first, last) = (b.step_study.first(), b.step_study.last());
+    let (ratio, k) = b.step_sensitivity().unwrap_or((f64::NAN, "–".into()));
+    format!(
+        "{} sampling: between steps {} and {} the median bound of every k stays within a \
+         factor {ratio:.2} (largest for {k})",
+        b.settings.sampling,
+        first.map_or(f64::NAN, |s| s.step),
+        last.map_or(f64::NAN, |s| s.step),
+    )
+}
+
+/// One network's error std / bound per k at each non-zero noise level.
+fn bound_table(doc: &mut Document, label: &str, net: &NetworkRecord, bound: &Identifiability) {
+    let levels: Vec<_> = net
+        .evaluation
+        .robustness
+        .iter()
+        .filter(|l| l.percent_of_rms > 0.0)
+        .collect();
+    let mut header = vec![format!("N = {label}")];
+    header.extend(
+        levels
+            .iter()
+            .map(|l| format!("{} % noise", l.percent_of_rms)),
+    );
+    let rows = net
+        .evaluation
+        .k_names
+        .iter()
+        .map(|k| {
+            let mut row = vec![k.clone()];
+            row.extend(levels.iter().map(|l| {
+                let std = l.per_k.get(k).map_or(f64::NAN, |s| s.std);
+                let crb = bound.crb_median_at(l.percent_of_rms, k).unwrap_or(f64::NAN);
+                format!("{} / {} ({:.1}×)", num(std), num(crb), std / crb)
+            }));
+            row
+        })
+        .collect();
+    doc.table(header, rows);
+}
+
+fn provenance_section(doc: &mut Document, results: &StudyResults, config_text: &str) {
+    doc.heading(2, "Provenance");
+    let mut rows: Vec<Vec<String>> = results
+        .provenance
+        .iter()
+        .map(|(k, v)| vec![k.clone(), v.clone()])
+        .collect();
+    for (sampling, db) in &results.databases {
+        rows.push(vec![
+            format!("database ({sampling})"),
+            format!("{} (sha256 {})", db.path, db.sha256),
+        ]);
+    }
+    doc.table(vec!["what".into(), "value".into()], rows);
+    doc.paragraph("The exact configuration (also in `config.toml`):");
+    doc.code(config_text);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_papers_rows_have_one_value_per_k_of_their_case() {
+        assert!(paper_row(Case::Simple, 40).is_some_and(|row| row.len() == 5));
+        assert!(paper_row(Case::Complete, 90).is_some_and(|row| row.len() == 8));
+        assert!(paper_row(Case::Custom, 40).is_none());
+    }
+}

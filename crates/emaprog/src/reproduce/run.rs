@@ -1,0 +1,326 @@
+//! The study's steps: the databases, the networks, their evaluation on shared test signals, and
+//! the files that hold the results.
+
+use super::cache::{database_path, finished_model, generation_seconds, model_dir};
+use super::{
+    BOUND_NOISE_PERCENT, DatabaseRecord, NetworkPlan, NetworkRecord, Reporter, ReproduceConfig,
+    ReproduceError, StudyResults, prose, trainer_words,
+};
+use crate::dataset::{self, DatasetSpec, GenerateOptions, GenerateOutcome, Progress};
+use crate::document::Document;
+use crate::doe::Design;
+use crate::evaluate::{Estimator, EvalConfig, TestSets, draw_sets, evaluate};
+use crate::fault_box::FaultBox;
+use crate::identifiability::{self, Identifiability};
+use crate::network::Network;
+use crate::provenance::{CODE_VERSION, cpu_model};
+use crate::report::{write_atomic, write_evaluation};
+use crate::training::train_on_dataset;
+use ema_nn::{EpochRecord, HistorySummary};
+use ema_sim::{MODEL_VERSION, Params, Sampling, Simulator};
+use std::collections::BTreeMap;
+use std::collections::btree_map::Entry;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// A network ready for evaluation.
+pub(super) struct Trained<'a> {
+    plan: &'a NetworkPlan,
+    net: Network,
+    summary: HistorySummary,
+    /// Whether an earlier run had already trained it.
+    reused: bool,
+    dir: PathBuf,
+}
+
+impl Trained<'_> {
+    /// Its label (`"40"`, `"80-window"`, ...).
+    pub(super) fn label(&self) -> &str {
+        &self.plan.label
+    }
+}
+
+/// Writes the configuration as it was understood to `out/config.toml` and returns its text.
+pub(super) fn write_config(config: &ReproduceConfig, out: &Path) -> Result<String, ReproduceError> {
+    let config_text = toml::to_string_pretty(config).map_err(|e| ReproduceError::Config {
+        origin: "config".into(),
+        message: e.to_string(),
+    })?;
+    write_atomic(&out.join("config.toml"), config_text.as_bytes())?;
+    Ok(config_text)
+}
+
+/// Every database the networks train on, once each, by [`super::DatabasePlan::key`].
+pub(super) fn databases(
+    config: &ReproduceConfig,
+    design: &Design,
+    networks: &[NetworkPlan],
+    out: &Path,
+    reporter: &mut dyn Reporter,
+) -> Result<BTreeMap<String, DatabaseRecord>, ReproduceError> {
+    let mut databases = BTreeMap::new();
+    for plan in networks.iter().map(|n| n.database) {
+        if let Entry::Vacant(slot) = databases.entry(plan.key()) {
+            let design = plan.design(design)?;
+            slot.insert(database(config, &design, plan.sampling, out, reporter)?);
+        }
+    }
+    Ok(databases)
+}
+
+/// The database for `sampling`, generated unless an identical one is already complete.
+fn database(
+    config: &ReproduceConfig,
+    design: &Design,
+    sampling: Sampling,
+    out: &Path,
+    reporter: &mut dyn Reporter,
+) -> Result<DatabaseRecord, ReproduceError> {
+    let spec = DatasetSpec {
+        seed: config.seed,
+        sampling,
+        ..DatasetSpec::new(design.clone())
+    };
+    let path = database_path(out, &spec);
+    reporter.stage(&format!(
+        "database {} ({} simulations, {sampling} sampling)",
+        path.display(),
+        design.len()
+    ));
+    let progress = Arc::new(Progress::new());
+    let options = GenerateOptions {
+        progress: Some(progress.clone()),
+        ..GenerateOptions::default()
+    };
+    let clock = Instant::now();
+    let stop_display = reporter.generating(progress);
+    let outcome = dataset::generate(&spec, &path, &options);
+    stop_display();
+    let report = match outcome? {
+        GenerateOutcome::Complete(report) => report,
+        GenerateOutcome::Interrupted { .. } => return Err(ReproduceError::Interrupted),
+    };
+    let timing_path = path.with_extension("timing.json");
+    let elapsed = clock.elapsed().as_secs_f64();
+    let generation_seconds = generation_seconds(&timing_path, report.up_to_date, elapsed)?;
+    Ok(DatabaseRecord {
+        path: path.display().to_string(),
+        rows: report.rows,
+        sha256: report.sha256,
+        generation_seconds,
+        reused: report.up_to_date,
+    })
+}
+
+/// Every network of the study, in training order.
+pub(super) fn networks<'a>(
+    config: &ReproduceConfig,
+    plans: &'a [NetworkPlan],
+    databases: &BTreeMap<String, DatabaseRecord>,
+    out: &Path,
+    reporter: &mut dyn Reporter,
+) -> Result<Vec<Trained<'a>>, ReproduceError> {
+    let mut trained = Vec::new();
+    for (i, plan) in plans.iter().enumerate() {
+        let db = &databases[&plan.database.key()];
+        let position = format!("{}/{}", i + 1, plans.len());
+        trained.push(network(config, plan, &position, db, out, reporter)?);
+    }
+    Ok(trained)
+}
+
+/// The trained network, loaded from its folder when an identical training already finished.
+fn network<'a>(
+    config: &ReproduceConfig,
+    plan: &'a NetworkPlan,
+    position: &str,
+    database: &DatabaseRecord,
+    out: &Path,
+    reporter: &mut dyn Reporter,
+) -> Result<Trained<'a>, ReproduceError> {
+    let label = plan.label.as_str();
+    let train_config = config.train_config(plan);
+    let dir = model_dir(out, label, &database.sha256, &train_config);
+    if let Some((net, summary)) = finished_model(&dir, &train_config, &database.sha256) {
+        reporter.stage(&format!(
+            "network {position} N = {label}: reusing {}",
+            dir.display()
+        ));
+        return Ok(Trained {
+            plan,
+            net,
+            summary,
+            reused: true,
+            dir,
+        });
+    }
+    reporter.stage(&format!(
+        "network {position} N = {label}: training {} ({} epochs at most)",
+        train_config.method.name(),
+        train_config.max_epochs
+    ));
+    let dataset = dataset::Dataset::open(Path::new(&database.path))?;
+    let mut observer = |record: &EpochRecord| {
+        reporter.epoch(label, record, train_config.max_epochs);
+        ControlFlow::Continue(())
+    };
+    // An interrupted training resumes from its checkpoint in the same folder.
+    let output = train_on_dataset(
+        &dataset,
+        &database.sha256,
+        &train_config,
+        &dir,
+        true,
+        &mut observer,
+    )?;
+    Ok(Trained {
+        plan,
+        net: Network::load(&dir)?,
+        summary: output.summary,
+        reused: false,
+        dir,
+    })
+}
+
+/// The evaluation of every network on test signals drawn once per sampling, so that networks
+/// of one sampling are compared on the same signals.
+pub(super) struct Evaluator<'a> {
+    config: &'a ReproduceConfig,
+    eval_config: EvalConfig,
+    test_box: FaultBox,
+    sets: BTreeMap<&'static str, TestSets>,
+    /// The Cramér–Rao bounds of each sampling (none with `bound_points = 0`).
+    pub(super) bounds: BTreeMap<String, Identifiability>,
+    /// Each network's section of the report, in training order.
+    pub(super) sections: Document,
+}
+
+impl<'a> Evaluator<'a> {
+    /// An evaluation in the design's box, with the settings of `[evaluation]`.
+    pub(super) fn new(config: &'a ReproduceConfig, design: &Design) -> Self {
+        let e = &config.evaluation;
+        Self {
+            config,
+            eval_config: EvalConfig {
+                tests: e.tests,
+                heldout: e.heldout,
+                seed: e.seed,
+                noise_percent: e.noise_percent.clone(),
+                latency_repeats: e.latency_repeats,
+            },
+            test_box: FaultBox::of_design(design),
+            sets: BTreeMap::new(),
+            bounds: BTreeMap::new(),
+            sections: Document::default(),
+        }
+    }
+
+    /// Evaluates one network, writes its tables and figures into `out` and its section of the
+    /// report.
+    pub(super) fn network(
+        &mut self,
+        trained: &Trained<'_>,
+        out: &Path,
+        reporter: &mut dyn Reporter,
+    ) -> Result<NetworkRecord, ReproduceError> {
+        let Trained { plan, net, .. } = trained;
+        let (label, sampling) = (&plan.label, plan.database.sampling);
+        let sim = net.simulator()?;
+        self.draw(net, &sim, sampling, reporter)?;
+        let drawn = &self.sets[sampling.as_str()];
+        reporter.stage(&format!("evaluating N = {label}"));
+        let (evaluation, traces) = evaluate(net, &sim, &self.eval_config, drawn)?;
+        let title = format!("N={label}");
+        write_evaluation(&mut self.sections, &title, &evaluation, &traces, out, out)?;
+        Ok(NetworkRecord {
+            hidden: plan.hidden,
+            sampling,
+            database: plan.database.key(),
+            model_dir: trained.dir.display().to_string(),
+            trainer: trainer_words(&self.config.train_config(plan)),
+            training: trained.summary.clone(),
+            reused: trained.reused,
+            evaluation,
+        })
+    }
+
+    /// The test signals of `sampling`, and its bounds, unless an earlier network drew them.
+    fn draw(
+        &mut self,
+        net: &Network,
+        sim: &Simulator,
+        sampling: Sampling,
+        reporter: &mut dyn Reporter,
+    ) -> Result<(), ReproduceError> {
+        if self.sets.contains_key(sampling.as_str()) {
+            return Ok(());
+        }
+        let e = &self.config.evaluation;
+        reporter.stage(&format!(
+            "simulating {} test and {} held-out signals ({sampling})",
+            e.tests, e.heldout
+        ));
+        let sets = draw_sets(sim, net.channels(), &self.test_box, &self.eval_config);
+        self.sets.insert(sampling.as_str(), sets);
+        if e.bound_points == 0 {
+            return Ok(());
+        }
+        reporter.stage(&format!(
+            "identifiability: Cramér–Rao bounds at {} points ({sampling})",
+            e.bound_points
+        ));
+        let settings = identifiability::Settings {
+            noise_percent: BOUND_NOISE_PERCENT,
+            points: e.bound_points,
+            seed: e.seed,
+            lo: self.test_box.lo().to_vec(),
+            hi: self.test_box.hi().to_vec(),
+            ..identifiability::Settings::new(net.fault_indices().to_vec(), sampling)
+        };
+        let bound = identifiability::analyse(sim, &settings)?;
+        self.bounds.insert(sampling.as_str().to_string(), bound);
+        Ok(())
+    }
+}
+
+/// The program, model and machine the study ran with.
+pub(super) fn provenance() -> BTreeMap<String, String> {
+    [
+        ("code_version", CODE_VERSION.to_string()),
+        ("model_version", MODEL_VERSION.to_string()),
+        ("params_hash", Params::default().hash()),
+        ("cpu", cpu_model()),
+        ("threads", rayon::current_num_threads().to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect()
+}
+
+/// Writes `report.md`, `report.html`, `results.json` (the networks by label) and `run.json`
+/// (everything).
+pub(super) fn write_results(
+    results: &StudyResults,
+    sections: Document,
+    config_text: &str,
+    out: &Path,
+) -> Result<(), ReproduceError> {
+    let doc = prose::report(results, sections, config_text);
+    write_atomic(&out.join("report.md"), doc.to_markdown().as_bytes())?;
+    write_atomic(
+        &out.join("report.html"),
+        doc.to_html("emaprog reproduce").as_bytes(),
+    )?;
+    let by_hidden: BTreeMap<&String, &NetworkRecord> = results.networks.iter().collect();
+    write_atomic(
+        &out.join("results.json"),
+        &serde_json::to_vec_pretty(&by_hidden).expect("results serialise"),
+    )?;
+    write_atomic(
+        &out.join("run.json"),
+        &serde_json::to_vec_pretty(&results).expect("results serialise"),
+    )?;
+    Ok(())
+}
