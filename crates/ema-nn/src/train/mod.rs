@@ -285,195 +285,389 @@ pub fn run_loop<T: Trainer>(
     options: &RunOptions,
     observer: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
 ) -> Result<LoopOutput> {
-    let cfg = setup.config;
-    let par = par(cfg.threads);
-    let chunk = cfg.chunk_size.max(1);
-    let shape = setup.shape;
-    let val = setup.validation.filter(|v| v.n_samples() > 0);
-    let val_mse = |p: &[f64]| val.map(|v| mse(shape, p, v, chunk, par));
-    let fingerprint = run_fingerprint(cfg, setup.data_fingerprint);
-    let ctx = |epoch: usize| EpochContext {
-        shape,
-        train: setup.train,
-        epoch,
-        max_epochs: cfg.max_epochs,
-        seed: cfg.seed,
-        par,
-        chunk,
+    let env = LoopEnv::new(setup);
+    let checkpoint = read_checkpoint(trainer, &env, options)?;
+    let resumed = checkpoint.is_some();
+    let resumed_at = checkpoint.as_ref().map(|c| c.epoch);
+    let (log, history) = open_log(options.log_path.as_deref(), resumed_at)?;
+    let mut run = match checkpoint {
+        Some(c) => RunState::from(c),
+        None => RunState::fresh(trainer, &env)?,
     };
+    let mut sinks = Sinks {
+        log,
+        checkpoint: options.checkpoint_path.as_deref(),
+        history,
+        observer,
+    };
+    let session = Instant::now();
+    // Resumed from a run that had already stopped (a kill after its last checkpoint, or a
+    // rerun of a finished run): end with the same reason, even when no epoch is left to run
+    // (the epochs would say MaxEpochs), and without running another epoch.
+    let stop = match run.already_stopped(setup.config.max_fail) {
+        Some(reason) => reason,
+        None => run_epochs(trainer, &env, &mut run, &mut sinks, session)?,
+    };
+    let summary = run.summary(trainer.name(), &env, stop, session);
+    Ok(LoopOutput {
+        best_params: run.best_params,
+        last_params: run.params,
+        history: sinks.history,
+        summary,
+        resumed,
+    })
+}
 
+/// What every epoch of a run shares, derived once from its [`LoopSetup`].
+struct LoopEnv<'a> {
+    setup: LoopSetup<'a>,
+    par: Par,
+    chunk: usize,
+    /// The validation set; `None` when there is none or it is empty.
+    validation: Option<&'a Dataset>,
+    /// The run's identity in its checkpoints ([`run_fingerprint`]).
+    fingerprint: String,
+}
+
+impl<'a> LoopEnv<'a> {
+    fn new(setup: LoopSetup<'a>) -> Self {
+        let cfg = setup.config;
+        Self {
+            setup,
+            par: par(cfg.threads),
+            chunk: cfg.chunk_size.max(1),
+            validation: setup.validation.filter(|v| v.n_samples() > 0),
+            fingerprint: run_fingerprint(cfg, setup.data_fingerprint),
+        }
+    }
+
+    /// The context of the 0-based epoch `epoch`.
+    fn ctx(&self, epoch: usize) -> EpochContext<'a> {
+        EpochContext {
+            shape: self.setup.shape,
+            train: self.setup.train,
+            epoch,
+            max_epochs: self.setup.config.max_epochs,
+            seed: self.setup.config.seed,
+            par: self.par,
+            chunk: self.chunk,
+        }
+    }
+
+    fn val_mse(&self, params: &[f64]) -> Option<f64> {
+        let (shape, chunk, par) = (self.setup.shape, self.chunk, self.par);
+        self.validation.map(|v| mse(shape, params, v, chunk, par))
+    }
+
+    fn train_mse(&self, params: &[f64]) -> f64 {
+        mse(
+            self.setup.shape,
+            params,
+            self.setup.train,
+            self.chunk,
+            self.par,
+        )
+    }
+}
+
+/// The checkpoint to continue from: `None` on a fresh run, or on a resume that finds none yet.
+fn read_checkpoint<T: Trainer>(
+    trainer: &T,
+    env: &LoopEnv<'_>,
+    options: &RunOptions,
+) -> Result<Option<Checkpoint<T::State>>> {
     if options.resume && options.checkpoint_path.is_none() {
         return Err(NnError::NoCheckpointPath);
     }
-    let ckpt: Option<Checkpoint<T::State>> = match &options.checkpoint_path {
-        Some(path) if options.resume && path.exists() => {
-            let bytes = std::fs::read(path).map_err(io_err(path))?;
-            let c: Checkpoint<T::State> = serde_json::from_slice(&bytes).map_err(json_err(path))?;
-            if c.format_version != CHECKPOINT_VERSION {
-                return Err(NnError::UnsupportedFormat {
-                    path: path.clone(),
-                    found: c.format_version,
-                    supported: CHECKPOINT_VERSION,
-                });
-            }
-            let mismatch = |reason: String| NnError::CheckpointMismatch {
-                path: path.clone(),
-                reason,
-            };
-            if c.method != trainer.name() {
-                return Err(mismatch(format!(
-                    "method `{}`, this run uses `{}`",
-                    c.method,
-                    trainer.name()
-                )));
-            }
-            if c.fingerprint != fingerprint {
-                let epochs = if cfg.method.schedule_spans_max_epochs() {
-                    " (the cosine schedule spans max_epochs, so it must match too)"
-                } else {
-                    ""
-                };
-                return Err(mismatch(format!(
-                    "configuration or training data differ{epochs}"
-                )));
-            }
-            let p = shape.n_params();
-            if c.params.len() != p || c.best_params.len() != p {
-                return Err(mismatch(format!(
-                    "parameter count {}, expected {p}",
-                    c.params.len()
-                )));
-            }
-            Some(c)
-        }
-        _ => None,
+    let Some(path) = options.checkpoint_path.as_ref() else {
+        return Ok(None);
     };
-    let resumed = ckpt.is_some();
+    if !(options.resume && path.exists()) {
+        return Ok(None);
+    }
+    let bytes = std::fs::read(path).map_err(io_err(path))?;
+    let c: Checkpoint<T::State> = serde_json::from_slice(&bytes).map_err(json_err(path))?;
+    if c.format_version != CHECKPOINT_VERSION {
+        return Err(NnError::UnsupportedFormat {
+            path: path.clone(),
+            found: c.format_version,
+            supported: CHECKPOINT_VERSION,
+        });
+    }
+    check_resumable(&c, trainer.name(), env).map_err(|reason| NnError::CheckpointMismatch {
+        path: path.clone(),
+        reason,
+    })?;
+    Ok(Some(c))
+}
 
-    let mut history: Vec<EpochRecord> = Vec::new();
-    let mut log = match &options.log_path {
-        Some(path) => {
-            if let Some(c) = &ckpt {
-                // Keep the records up to the checkpoint; later ones were never checkpointed.
-                if let Ok(f) = File::open(path) {
-                    for line in BufReader::new(f).lines().map_while(|l| l.ok()) {
-                        if let Ok(r) = serde_json::from_str::<EpochRecord>(&line) {
-                            if r.epoch <= c.epoch {
-                                history.push(r);
-                            }
-                        }
-                    }
-                }
-                let mut text = String::new();
-                for r in &history {
-                    text.push_str(&serde_json::to_string(r).map_err(json_err(path))?);
-                    text.push('\n');
-                }
-                atomic_write(path, text.as_bytes())?;
-                Some(
-                    OpenOptions::new()
-                        .append(true)
-                        .open(path)
-                        .map_err(io_err(path))?,
-                )
+/// Why the checkpoint `c` belongs to another run than this `method` on `env`, if it does.
+fn check_resumable<S>(
+    c: &Checkpoint<S>,
+    method: &str,
+    env: &LoopEnv<'_>,
+) -> std::result::Result<(), String> {
+    if c.method != method {
+        return Err(format!("method `{}`, this run uses `{method}`", c.method));
+    }
+    if c.fingerprint != env.fingerprint {
+        let epochs = if env.setup.config.method.schedule_spans_max_epochs() {
+            " (the cosine schedule spans max_epochs, so it must match too)"
+        } else {
+            ""
+        };
+        return Err(format!("configuration or training data differ{epochs}"));
+    }
+    let p = env.setup.shape.n_params();
+    if c.params.len() != p || c.best_params.len() != p {
+        return Err(format!("parameter count {}, expected {p}", c.params.len()));
+    }
+    Ok(())
+}
+
+/// The log, open for appending, and the records it already holds. A fresh run truncates it; a
+/// run resumed from the checkpoint of epoch `resumed_at` keeps the records up to that epoch
+/// (later ones were never checkpointed and will be run again) and rewrites the file with them.
+fn open_log(
+    path: Option<&Path>,
+    resumed_at: Option<usize>,
+) -> Result<(Option<LogFile<'_>>, Vec<EpochRecord>)> {
+    let Some(path) = path else {
+        return Ok((None, Vec::new()));
+    };
+    let Some(epoch) = resumed_at else {
+        let file = File::create(path).map_err(io_err(path))?;
+        return Ok((Some(LogFile { file, path }), Vec::new()));
+    };
+    let history = logged_records(path, epoch);
+    let mut text = String::new();
+    for r in &history {
+        text.push_str(&serde_json::to_string(r).map_err(json_err(path))?);
+        text.push('\n');
+    }
+    atomic_write(path, text.as_bytes())?;
+    let file = OpenOptions::new()
+        .append(true)
+        .open(path)
+        .map_err(io_err(path))?;
+    Ok((Some(LogFile { file, path }), history))
+}
+
+/// The records of epochs up to `epoch` in the log at `path`; unreadable lines (a line cut by a
+/// kill) and a missing log give none.
+fn logged_records(path: &Path, epoch: usize) -> Vec<EpochRecord> {
+    let Ok(f) = File::open(path) else {
+        return Vec::new();
+    };
+    BufReader::new(f)
+        .lines()
+        .map_while(|l| l.ok())
+        .filter_map(|line| serde_json::from_str::<EpochRecord>(&line).ok())
+        .filter(|r| r.epoch <= epoch)
+        .collect()
+}
+
+/// Where a run stands between epochs: everything its checkpoint keeps.
+struct RunState<S> {
+    params: Vec<f64>,
+    trainer: S,
+    best_params: Vec<f64>,
+    best_val: Option<f64>,
+    best_epoch: usize,
+    val_fail: usize,
+    /// Epochs done, across resumes.
+    epoch: usize,
+    /// Seconds of training before this session.
+    earlier_s: f64,
+    /// The trainer's stopping rule that had ended the run, when it was checkpointed.
+    stopped: Option<StopReason>,
+}
+
+impl<S> From<Checkpoint<S>> for RunState<S> {
+    fn from(c: Checkpoint<S>) -> Self {
+        Self {
+            params: c.params,
+            trainer: c.trainer,
+            best_params: c.best_params,
+            best_val: c.best_val,
+            best_epoch: c.best_epoch,
+            val_fail: c.val_fail,
+            epoch: c.epoch,
+            earlier_s: c.elapsed_s,
+            stopped: c.stop,
+        }
+    }
+}
+
+impl<S: Clone> RunState<S> {
+    /// The state before the first epoch: the initial parameters are the best so far.
+    fn fresh<T: Trainer<State = S>>(trainer: &mut T, env: &LoopEnv<'_>) -> Result<Self> {
+        let params = env.setup.init_params.to_vec();
+        let expected = env.setup.shape.n_params();
+        if params.len() != expected {
+            return Err(NnError::ShapeMismatch {
+                what: "initial parameters".into(),
+                expected,
+                got: params.len(),
+            });
+        }
+        let trainer = trainer.init(&env.ctx(0), &params)?;
+        Ok(Self {
+            best_val: env.val_mse(&params),
+            best_params: params.clone(),
+            params,
+            trainer,
+            best_epoch: 0,
+            val_fail: 0,
+            epoch: 0,
+            earlier_s: 0.0,
+            stopped: None,
+        })
+    }
+
+    /// The reason a resumed run had already stopped for, if it had.
+    fn already_stopped(&self, max_fail: usize) -> Option<StopReason> {
+        self.stopped
+            .or((self.val_fail >= max_fail).then_some(StopReason::ValidationFail))
+    }
+
+    /// Seconds of training across resumes, this session having begun at `session`.
+    fn elapsed_at(&self, session: Instant) -> f64 {
+        self.earlier_s + session.elapsed().as_secs_f64()
+    }
+
+    /// Counts the 1-based epoch `epoch` done and weighs its validation MSE `val`: new best
+    /// weights, or one more failure (a tie is neither). Without validation every epoch is the
+    /// best. Returns whether these weights are the best so far.
+    fn advance(&mut self, epoch: usize, val: Option<f64>) -> bool {
+        self.epoch = epoch;
+        if let (Some(v), Some(b)) = (val, self.best_val) {
+            if v < b {
+                self.val_fail = 0;
             } else {
-                Some(File::create(path).map_err(io_err(path))?)
+                if v > b || v.is_nan() {
+                    self.val_fail += 1;
+                }
+                return false;
             }
         }
-        None => None,
-    };
+        self.best_val = val;
+        self.best_params.copy_from_slice(&self.params);
+        self.best_epoch = epoch;
+        true
+    }
 
-    let (
-        mut params,
-        mut state,
-        mut best_params,
-        mut best_val,
-        mut best_epoch,
-        mut val_fail,
-        start,
-        elapsed0,
-        stopped,
-    ) = match ckpt {
-        Some(c) => (
-            c.params,
-            c.trainer,
-            c.best_params,
-            c.best_val,
-            c.best_epoch,
-            c.val_fail,
-            c.epoch,
-            c.elapsed_s,
-            c.stop,
-        ),
-        None => {
-            let params = setup.init_params.to_vec();
-            if params.len() != shape.n_params() {
-                return Err(NnError::ShapeMismatch {
-                    what: "initial parameters".into(),
-                    expected: shape.n_params(),
-                    got: params.len(),
-                });
-            }
-            let state = trainer.init(&ctx(0), &params)?;
-            let bv = val_mse(&params);
-            (params.clone(), state, params, bv, 0, 0, 0, 0.0, None)
+    /// The summary of the run, stopped for `stop`: its best weights and their errors.
+    fn summary(
+        &self,
+        method: &str,
+        env: &LoopEnv<'_>,
+        stop: StopReason,
+        session: Instant,
+    ) -> HistorySummary {
+        HistorySummary {
+            method: method.to_string(),
+            epochs: self.epoch,
+            best_epoch: self.best_epoch,
+            train_mse: env.train_mse(&self.best_params),
+            val_mse: self.best_val,
+            stop_reason: stop,
+            seconds: self.elapsed_at(session),
         }
-    };
+    }
 
-    let t_start = Instant::now();
-    let mut epochs_done = start;
-    let mut stop = StopReason::MaxEpochs;
-    // Resumed from a run that had already stopped (a kill after its last checkpoint, or a
-    // rerun of a finished run): end with the same reason, even when no epoch is left to run
-    // (the loop below would say MaxEpochs), and without running another epoch.
-    let already = stopped.or((val_fail >= cfg.max_fail).then_some(StopReason::ValidationFail));
-    let epochs = match already {
-        Some(reason) => {
-            stop = reason;
-            start..start
+    /// The checkpoint of this state, `elapsed_s` seconds into training.
+    fn checkpoint(
+        &self,
+        method: &str,
+        fingerprint: &str,
+        elapsed_s: f64,
+        stop: Option<StopReason>,
+    ) -> Checkpoint<S> {
+        Checkpoint {
+            format_version: CHECKPOINT_VERSION,
+            method: method.to_string(),
+            fingerprint: fingerprint.to_string(),
+            epoch: self.epoch,
+            params: self.params.clone(),
+            best_params: self.best_params.clone(),
+            best_val: self.best_val,
+            best_epoch: self.best_epoch,
+            val_fail: self.val_fail,
+            elapsed_s,
+            trainer: self.trainer.clone(),
+            stop,
         }
-        None => start..cfg.max_epochs,
-    };
-    for epoch in epochs {
+    }
+}
+
+/// The training log, open for appending.
+struct LogFile<'p> {
+    file: File,
+    path: &'p Path,
+}
+
+/// Where each epoch's record goes: the log, the checkpoint, the history and the observer.
+struct Sinks<'o> {
+    log: Option<LogFile<'o>>,
+    checkpoint: Option<&'o Path>,
+    history: Vec<EpochRecord>,
+    observer: &'o mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+}
+
+impl Sinks<'_> {
+    /// Appends `record` to the log, flushed.
+    fn write_log(&mut self, record: &EpochRecord) -> Result<()> {
+        let Some(LogFile { file, path }) = self.log.as_mut() else {
+            return Ok(());
+        };
+        let mut line = serde_json::to_string(record).map_err(json_err(*path))?;
+        line.push('\n');
+        file.write_all(line.as_bytes()).map_err(io_err(*path))?;
+        file.flush().map_err(io_err(*path))
+    }
+
+    /// Rewrites the checkpoint atomically with the one `make` builds (only when there is a
+    /// checkpoint file: building one copies the parameters).
+    fn write_checkpoint<S: Serialize + DeserializeOwned>(
+        &self,
+        make: impl FnOnce() -> Checkpoint<S>,
+    ) -> Result<()> {
+        let Some(path) = self.checkpoint else {
+            return Ok(());
+        };
+        let bytes = serde_json::to_vec(&make()).map_err(json_err(path))?;
+        atomic_write(path, &bytes)
+    }
+}
+
+/// Runs epochs from where `run` stands until a stopping rule fires; returns the rule.
+fn run_epochs<T: Trainer>(
+    trainer: &mut T,
+    env: &LoopEnv<'_>,
+    run: &mut RunState<T::State>,
+    sinks: &mut Sinks<'_>,
+    session: Instant,
+) -> Result<StopReason> {
+    let cfg = env.setup.config;
+    for epoch in run.epoch..cfg.max_epochs {
         if let Some(limit) = cfg.time_limit_s {
-            if elapsed0 + t_start.elapsed().as_secs_f64() >= limit {
-                stop = StopReason::TimeLimit;
-                break;
+            if run.elapsed_at(session) >= limit {
+                return Ok(StopReason::TimeLimit);
             }
         }
         let t0 = Instant::now();
-        let out = trainer.next_epoch(&ctx(epoch), &mut params, &mut state)?;
+        let out = trainer.next_epoch(&env.ctx(epoch), &mut run.params, &mut run.trainer)?;
         if !out.stepped {
-            stop = out.stop.unwrap_or(StopReason::MaxEpochs);
-            break;
+            return Ok(out.stop.unwrap_or(StopReason::MaxEpochs));
         }
-        epochs_done = epoch + 1;
-        let v = val_mse(&params);
-        let mut is_best = false;
-        match (v, best_val) {
-            (Some(v), Some(b)) => {
-                if v < b {
-                    best_val = Some(v);
-                    best_params.copy_from_slice(&params);
-                    best_epoch = epochs_done;
-                    val_fail = 0;
-                    is_best = true;
-                } else if v > b || v.is_nan() {
-                    val_fail += 1;
-                }
-            }
-            _ => {
-                best_val = v;
-                best_params.copy_from_slice(&params);
-                best_epoch = epochs_done;
-                is_best = true;
-            }
-        }
-        let elapsed = elapsed0 + t_start.elapsed().as_secs_f64();
+        let val_mse = env.val_mse(&run.params);
+        let best = run.advance(epoch + 1, val_mse);
+        let elapsed = run.elapsed_at(session);
         let record = EpochRecord {
-            epoch: epochs_done,
+            epoch: run.epoch,
             train_mse: out.train_mse,
-            val_mse: v,
+            val_mse,
             mu: out.mu,
             grad_norm: out.grad_norm,
             seconds: t0.elapsed().as_secs_f64(),
@@ -483,66 +677,28 @@ pub fn run_loop<T: Trainer>(
             curvature_samples: out.curvature_samples,
             cg_iterations: out.cg_iterations,
             step: out.step,
-            val_fail,
-            best: is_best,
+            val_fail: run.val_fail,
+            best,
         };
         // The log line goes first: a run killed between the two writes leaves a log ahead of
         // its checkpoint, whose extra records a resume drops and writes again. The other order
         // would leave a checkpoint ahead of its log, and the resumed log would lack an epoch.
-        if let (Some(f), Some(path)) = (log.as_mut(), &options.log_path) {
-            let mut line = serde_json::to_string(&record).map_err(json_err(path))?;
-            line.push('\n');
-            f.write_all(line.as_bytes()).map_err(io_err(path))?;
-            f.flush().map_err(io_err(path))?;
-        }
-        if let Some(path) = &options.checkpoint_path {
-            let c = Checkpoint {
-                format_version: CHECKPOINT_VERSION,
-                method: trainer.name().to_string(),
-                fingerprint: fingerprint.clone(),
-                epoch: epochs_done,
-                params: params.clone(),
-                best_params: best_params.clone(),
-                best_val,
-                best_epoch,
-                val_fail,
-                elapsed_s: elapsed,
-                trainer: state.clone(),
-                stop: out.stop,
-            };
-            let bytes = serde_json::to_vec(&c).map_err(json_err(path))?;
-            atomic_write(path, &bytes)?;
-        }
-        history.push(record.clone());
-        if observer(&record).is_break() {
-            stop = StopReason::Interrupted;
-            break;
+        sinks.write_log(&record)?;
+        sinks.write_checkpoint(|| {
+            run.checkpoint(trainer.name(), &env.fingerprint, elapsed, out.stop)
+        })?;
+        sinks.history.push(record.clone());
+        if (sinks.observer)(&record).is_break() {
+            return Ok(StopReason::Interrupted);
         }
         if let Some(s) = out.stop {
-            stop = s;
-            break;
+            return Ok(s);
         }
-        if val_fail >= cfg.max_fail {
-            stop = StopReason::ValidationFail;
-            break;
+        if run.val_fail >= cfg.max_fail {
+            return Ok(StopReason::ValidationFail);
         }
     }
-    let summary = HistorySummary {
-        method: trainer.name().to_string(),
-        epochs: epochs_done,
-        best_epoch,
-        train_mse: mse(shape, &best_params, setup.train, chunk, par),
-        val_mse: best_val,
-        stop_reason: stop,
-        seconds: elapsed0 + t_start.elapsed().as_secs_f64(),
-    };
-    Ok(LoopOutput {
-        best_params,
-        last_params: params,
-        history,
-        summary,
-        resumed,
-    })
+    Ok(StopReason::MaxEpochs)
 }
 
 /// Full `fitnet`-style training: seeded split, `mapminmax` scalers fitted on the training rows,
