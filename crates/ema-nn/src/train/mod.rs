@@ -745,34 +745,13 @@ fn train_in_pool(
         });
     }
     let shape = Shape::new(data.n_inputs(), config.hidden, data.n_outputs())?;
-    let sp = split(data.n_samples(), config.val_fraction, config.seed)?;
-    let train_raw = data.select(&sp.train);
-    let val_raw = data.select(&sp.validation);
-    let in_scaler = MinMaxScaler::fit(train_raw.inputs(), data.n_inputs())?;
-    let out_scaler = MinMaxScaler::fit(train_raw.targets(), data.n_outputs())?;
-    let scale = |d: &Dataset| -> Result<Dataset> {
-        if d.n_samples() == 0 {
-            return Ok(d.clone());
-        }
-        Dataset::new(
-            in_scaler.transform(d.inputs()),
-            out_scaler.transform(d.targets()),
-            d.n_inputs(),
-            d.n_outputs(),
-        )
-    };
-    let train_set = scale(&train_raw)?;
-    let val_set = if val_raw.n_samples() > 0 {
-        Some(scale(&val_raw)?)
-    } else {
-        None
-    };
+    let sets = ScaledSplit::new(config, data)?;
     let init = Network::nguyen_widrow(shape, config.seed)?;
     let fp = data.fingerprint();
     let setup = LoopSetup {
         shape,
-        train: &train_set,
-        validation: val_set.as_ref(),
+        train: &sets.train,
+        validation: sets.validation.as_ref(),
         init_params: init.params(),
         config,
         data_fingerprint: &fp,
@@ -782,35 +761,22 @@ fn train_in_pool(
         Method::Adam(p) => run_loop(&mut Adam::new(p.clone()), setup, options, observer)?,
         Method::Lbfgs(p) => run_loop(&mut Lbfgs::new(p.clone()), setup, options, observer)?,
     };
-    let network = Network::from_params(shape, out.best_params)?;
     let output_names = if meta.output_names.is_empty() {
         (1..=data.n_outputs()).map(|i| format!("y{i}")).collect()
     } else {
         meta.output_names
     };
     let model = Model {
-        network,
-        input_scaler: in_scaler,
-        target_scaler: out_scaler,
-        output_names,
-        data_identity: meta.data_identity,
+        network: Network::from_params(shape, out.best_params)?,
         training: Some(TrainingInfo {
             config: config.clone(),
             summary: out.summary.clone(),
-            curvature_subsets: match &config.method {
-                Method::Lm(lm) => lm
-                    .curvature_samples
-                    .filter(|&m| m < train_set.n_samples())
-                    .map(|samples| SubsetStream {
-                        rng: "ChaCha8".into(),
-                        seed: config.seed,
-                        first_stream: crate::STREAM_CURVATURE_BASE,
-                        samples,
-                        of_rows: train_set.n_samples(),
-                    }),
-                _ => None,
-            },
+            curvature_subsets: curvature_subsets(config, sets.train.n_samples()),
         }),
+        input_scaler: sets.in_scaler,
+        target_scaler: sets.out_scaler,
+        output_names,
+        data_identity: meta.data_identity,
     };
     Ok(TrainOutput {
         model,
@@ -818,4 +784,64 @@ fn train_in_pool(
         summary: out.summary,
         resumed: out.resumed,
     })
+}
+
+/// The seeded training/validation split of a dataset, scaled by `mapminmax` scalers fitted on
+/// the training rows alone.
+struct ScaledSplit {
+    train: Dataset,
+    /// `None` without validation rows.
+    validation: Option<Dataset>,
+    in_scaler: MinMaxScaler,
+    out_scaler: MinMaxScaler,
+}
+
+impl ScaledSplit {
+    fn new(config: &TrainConfig, data: &Dataset) -> Result<Self> {
+        let sp = split(data.n_samples(), config.val_fraction, config.seed)?;
+        let train_raw = data.select(&sp.train);
+        let val_raw = data.select(&sp.validation);
+        let in_scaler = MinMaxScaler::fit(train_raw.inputs(), data.n_inputs())?;
+        let out_scaler = MinMaxScaler::fit(train_raw.targets(), data.n_outputs())?;
+        let scale = |d: &Dataset| -> Result<Dataset> {
+            if d.n_samples() == 0 {
+                return Ok(d.clone());
+            }
+            Dataset::new(
+                in_scaler.transform(d.inputs()),
+                out_scaler.transform(d.targets()),
+                d.n_inputs(),
+                d.n_outputs(),
+            )
+        };
+        let train = scale(&train_raw)?;
+        let validation = if val_raw.n_samples() > 0 {
+            Some(scale(&val_raw)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            train,
+            validation,
+            in_scaler,
+            out_scaler,
+        })
+    }
+}
+
+/// Where LM's sub-sampled curvature rows of a run on `rows` training rows came from, so that
+/// they can be drawn again; `None` when every epoch used every row.
+fn curvature_subsets(config: &TrainConfig, rows: usize) -> Option<SubsetStream> {
+    let Method::Lm(lm) = &config.method else {
+        return None;
+    };
+    lm.curvature_samples
+        .filter(|&m| m < rows)
+        .map(|samples| SubsetStream {
+            rng: "ChaCha8".into(),
+            seed: config.seed,
+            first_stream: crate::STREAM_CURVATURE_BASE,
+            samples,
+            of_rows: rows,
+        })
 }
