@@ -23,6 +23,7 @@
 //! ```
 
 mod batch;
+pub mod bench;
 mod channel;
 mod command;
 mod fault;

@@ -16,6 +16,7 @@ pub mod provenance;
 pub mod report;
 pub mod reproduce;
 pub mod signal;
+pub mod simulation;
 pub mod stats;
 pub mod training;
 pub mod warnings;

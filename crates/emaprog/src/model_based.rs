@@ -1163,3 +1163,54 @@ pub fn compare(
     let baseline = summarise(net.name(), &net_estimates, 0, clock.elapsed().as_secs_f64());
     Ok(Comparison { baseline, method })
 }
+
+/// The settings of [`compare_methods`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CompareSettings {
+    /// Simulations allowed per de/pso identification.
+    pub search_budget: usize,
+    /// Simulations allowed per net+refine identification.
+    pub refine_budget: usize,
+    /// Test signals de and pso identify (each identification costs thousands of simulations);
+    /// net+refine identifies them all.
+    pub search_tests: usize,
+    /// Seed of the fits.
+    pub seed: u64,
+}
+
+/// Each fit among `methods` next to the network `net` on `tests` (see [`compare`]), in order;
+/// [`IdentifyMethod::Net`], which is no fit, is skipped. The fits search `search_box` with
+/// `sim`; net+refine refines `net`'s answers. `starting(cases, name)` is told before each fit.
+pub fn compare_methods(
+    methods: &[IdentifyMethod],
+    net: &dyn Estimator,
+    sim: &Simulator,
+    search_box: &FaultBox,
+    tests: &crate::evaluate::TestSet,
+    settings: &CompareSettings,
+    starting: &mut dyn FnMut(usize, &str),
+) -> Result<Vec<Comparison>, EstimateError> {
+    let mut comparisons = Vec::new();
+    for &method in methods {
+        let (budget, cases) = match method {
+            IdentifyMethod::NetRefine => (settings.refine_budget, tests.len()),
+            _ => (
+                settings.search_budget,
+                settings.search_tests.min(tests.len()),
+            ),
+        };
+        let fit = ModelBasedEstimator::for_method(
+            method,
+            sim,
+            search_box.clone(),
+            budget,
+            settings.seed,
+            Some(net),
+            RefineParams::default(),
+        );
+        let Some(estimator) = fit else { continue };
+        starting(cases, &estimator.name());
+        comparisons.push(compare(&estimator, net, tests, cases)?);
+    }
+    Ok(comparisons)
+}

@@ -37,6 +37,12 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<(), ReportError> {
     ema_nn::durable::write_atomic(path, contents).map_err(io)
 }
 
+/// Writes `doc` to `dir` as `report.md` and, titled `title`, as `report.html`.
+pub fn write_report(doc: &Document, dir: &Path, title: &str) -> Result<(), ReportError> {
+    write_atomic(&dir.join("report.md"), doc.to_markdown().as_bytes())?;
+    write_atomic(&dir.join("report.html"), doc.to_html(title).as_bytes())
+}
+
 /// Adds the table of model-based methods next to the network on the same test signals (accuracy
 /// per k, simulations and time per identification) and writes it as `tables/comparison.json`.
 pub fn write_comparison(

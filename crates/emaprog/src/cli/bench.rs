@@ -1,12 +1,9 @@
 //! `emaprog bench`: benchmark programs that print what they measured and on which machine.
 
 use anyhow::Result;
-use ema_sim::{FaultVector, Simulator};
+use ema_sim::bench::{SimBenchReport, sim_bench};
 use emaprog::provenance::{CODE_VERSION, cpu_model};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use std::time::Instant;
 
 /// Which benchmark to run.
 #[derive(clap::Subcommand, Debug)]
@@ -52,25 +49,14 @@ pub enum BenchCase {
     Complete,
 }
 
-/// What `bench sim` measured.
+/// What `bench sim` prints: the measurement tagged with its name, the code and the machine.
 #[derive(Serialize)]
 struct SimBench {
     benchmark: &'static str,
     code_version: &'static str,
     cpu: String,
-    threads: usize,
-    steps_per_simulation: usize,
-    /// Best of five passes over 20 random fault vectors in [0.25, 0.75]^8, one thread.
-    ns_per_step: f64,
-    /// Median single-thread pass, for the spread.
-    ns_per_step_median: f64,
-    /// Best of five passes of the lane-batched path (`run_batch_into`) over 64 random fault
-    /// vectors in [0.25, 0.75]^8 on a one-thread pool: ns per simulated step, throughput.
-    batched_ns_per_step: f64,
-    /// Median batched pass, for the spread.
-    batched_ns_per_step_median: f64,
-    sims_per_s: f64,
-    ms_per_simulation_one_thread: f64,
+    #[serde(flatten)]
+    report: SimBenchReport,
 }
 
 /// Runs a benchmark.
@@ -94,78 +80,27 @@ pub fn run(bench: Bench) -> Result<()> {
     }
 }
 
-fn random_faults(n: usize, seed: u64) -> Vec<FaultVector> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n)
-        .map(|_| {
-            let values: [f64; 8] = std::array::from_fn(|_| rng.random_range(0.25..0.75));
-            FaultVector::new(values).expect("levels drawn inside [0, 1]")
-        })
-        .collect()
-}
-
 fn sim(json: bool, batch: usize) -> Result<()> {
-    let sim = Simulator::nominal();
-    let steps = sim.n_steps();
-    let faults = random_faults(20, 1);
-    let mut out = vec![0.0; sim.n_samples()];
-    let mut passes: Vec<f64> = (0..5)
-        .map(|_| {
-            let start = Instant::now();
-            for k in &faults {
-                std::hint::black_box(sim.run_into(k, &mut out));
-            }
-            start.elapsed().as_secs_f64() * 1e9 / (faults.len() * steps) as f64
-        })
-        .collect();
-    passes.sort_by(f64::total_cmp);
-
-    // The batched path on one thread: a multiple of every plausible lane count, so no lane idles.
-    let lane_faults = random_faults(64, 3);
-    let mut lane_rows = vec![0.0; lane_faults.len() * sim.n_samples()];
-    let one_thread = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    let mut batched: Vec<f64> = (0..5)
-        .map(|_| {
-            let start = Instant::now();
-            one_thread.install(|| sim.run_batch_into(&lane_faults, &mut lane_rows));
-            std::hint::black_box(&lane_rows);
-            start.elapsed().as_secs_f64() * 1e9 / (lane_faults.len() * steps) as f64
-        })
-        .collect();
-    batched.sort_by(f64::total_cmp);
-
-    let many = random_faults(batch.max(1), 2);
-    let mut rows = vec![0.0; many.len() * sim.n_samples()];
-    let start = Instant::now();
-    sim.run_batch_into(&many, &mut rows);
-    let sims_per_s = many.len() as f64 / start.elapsed().as_secs_f64();
-
     let result = SimBench {
         benchmark: "sim",
         code_version: CODE_VERSION,
         cpu: cpu_model(),
-        threads: rayon::current_num_threads(),
-        steps_per_simulation: steps,
-        ns_per_step: passes[0],
-        ns_per_step_median: passes[passes.len() / 2],
-        batched_ns_per_step: batched[0],
-        batched_ns_per_step_median: batched[batched.len() / 2],
-        sims_per_s,
-        ms_per_simulation_one_thread: passes[0] * steps as f64 * 1e-6,
+        report: sim_bench(batch)?,
     };
     if json {
         println!("{}", serde_json::to_string(&result)?);
     } else {
-        println!("simulator on {} ({} threads)", result.cpu, result.threads);
+        let r = &result.report;
+        println!("simulator on {} ({} threads)", result.cpu, r.threads);
         println!(
             "  one thread : {:.2} ns/step (median {:.2}), {:.3} ms per 0.5 s simulation",
-            result.ns_per_step, result.ns_per_step_median, result.ms_per_simulation_one_thread
+            r.ns_per_step, r.ns_per_step_median, r.ms_per_simulation_one_thread
         );
         println!(
             "  one thread, batched lanes: {:.2} ns/step (median {:.2})",
-            result.batched_ns_per_step, result.batched_ns_per_step_median
+            r.batched_ns_per_step, r.batched_ns_per_step_median
         );
-        println!("  all threads: {:.0} simulations/s", result.sims_per_s);
+        println!("  all threads: {:.0} simulations/s", r.sims_per_s);
     }
     Ok(())
 }

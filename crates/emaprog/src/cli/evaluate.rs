@@ -3,13 +3,13 @@
 use anyhow::{Result, bail};
 use ema_sim::Channel;
 use emaprog::document::Document;
-use emaprog::evaluate::{Estimator, EvalConfig, draw_sets, evaluate};
+use emaprog::evaluate::{EvalConfig, Evaluation, draw_sets, evaluate};
 use emaprog::model_based::{
-    IdentifyMethod, ModelBasedEstimator, REFINE_BUDGET, RefineParams, SEARCH_BUDGET, compare,
+    CompareSettings, Comparison, IdentifyMethod, REFINE_BUDGET, SEARCH_BUDGET, compare_methods,
 };
 use emaprog::network::Network;
-use emaprog::report::{table1, write_atomic, write_comparison, write_evaluation};
-use std::path::PathBuf;
+use emaprog::report::{table1, write_comparison, write_evaluation, write_report};
+use std::path::{Path, PathBuf};
 
 /// Arguments of `emaprog evaluate`.
 #[derive(clap::Args, Debug)]
@@ -91,7 +91,6 @@ pub fn run(args: Args) -> Result<()> {
         .copied()
         .filter(|m| *m != IdentifyMethod::Net)
         .collect();
-    let mut comparisons = Vec::new();
     if !others.is_empty() && network.channels() != [Channel::I] {
         bail!(
             "--method {:?}: model-based identification fits the pair current i alone, and this network reads {}",
@@ -99,50 +98,48 @@ pub fn run(args: Args) -> Result<()> {
             Channel::join(network.channels())
         );
     }
-    for &method in &others {
-        let budget = match method {
-            IdentifyMethod::NetRefine => args.refine_budget,
-            _ => args.budget,
-        };
-        let estimator = ModelBasedEstimator::for_method(
-            method,
-            &sim,
-            training_box.clone(),
-            budget,
-            args.seed,
-            Some(&network as &dyn Estimator),
-            RefineParams::default(),
-        )
-        .expect("the network's own evaluation is not among the others");
-        let cases = match method {
-            IdentifyMethod::NetRefine => tests.len(),
-            _ => args.search_tests.min(tests.len()),
-        };
+    let settings = CompareSettings {
+        search_budget: args.budget,
+        refine_budget: args.refine_budget,
+        search_tests: args.search_tests,
+        seed: args.seed,
+    };
+    let mut starting = |cases: usize, name: &str| {
         if !args.json {
-            eprintln!(
-                "identifying {cases} test signals with {} ...",
-                estimator.name()
-            );
+            eprintln!("identifying {cases} test signals with {name} ...");
         }
-        comparisons.push(compare(&estimator, &network, tests, cases)?);
-    }
+    };
+    let comparisons = compare_methods(
+        &others,
+        &network,
+        &sim,
+        &training_box,
+        tests,
+        &settings,
+        &mut starting,
+    )?;
     if !comparisons.is_empty() {
         write_comparison(&mut doc, &evaluation, &comparisons, &out)?;
     }
-    write_atomic(&out.join("report.md"), doc.to_markdown().as_bytes())?;
-    write_atomic(
-        &out.join("report.html"),
-        doc.to_html("emaprog evaluation").as_bytes(),
-    )?;
+    write_report(&doc, &out, "emaprog evaluation")?;
+    print_results(&args, &evaluation, &comparisons, &out)
+}
 
+/// The evaluation as one JSON object (with the comparisons), or Table 1 and where the files are.
+fn print_results(
+    args: &Args,
+    evaluation: &Evaluation,
+    comparisons: &[Comparison],
+    out: &Path,
+) -> Result<()> {
     if args.json {
-        let mut value = serde_json::to_value(&evaluation)?;
+        let mut value = serde_json::to_value(evaluation)?;
         if !comparisons.is_empty() {
-            value["comparison"] = serde_json::to_value(&comparisons)?;
+            value["comparison"] = serde_json::to_value(comparisons)?;
         }
         println!("{value}");
     } else {
-        println!("{} test signals, error = estimated − true:", config.tests);
+        println!("{} test signals, error = estimated − true:", args.tests);
         let (header, rows) = table1(&evaluation.per_k);
         println!("{}", header.join("\t"));
         for row in rows {

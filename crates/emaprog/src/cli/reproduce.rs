@@ -101,15 +101,10 @@ pub fn run(args: Args) -> Result<()> {
     println!("        {}", args.out.join("report.html").display());
     println!("results: {}", args.out.join("results.json").display());
     for (label, net) in &results.networks {
-        let worst = net
-            .evaluation
-            .per_k
-            .iter()
-            .max_by(|a, b| a.1.max_abs.total_cmp(&b.1.max_abs));
-        if let Some((k, s)) = worst {
+        if let Some((k, max_abs)) = net.worst_k() {
             println!(
-                "N = {label}: worst max |error| {:.4} on {k} ({} epochs, {:.0} s training)",
-                s.max_abs, net.training.epochs, net.training.seconds
+                "N = {label}: worst max |error| {max_abs:.4} on {k} ({} epochs, {:.0} s training)",
+                net.training.epochs, net.training.seconds
             );
         }
     }

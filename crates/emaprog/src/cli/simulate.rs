@@ -2,12 +2,10 @@
 
 use anyhow::{Context, Result, bail};
 use ema_sim::{
-    Channel, Command, CommandKind, FaultVector, FineTrace, MODEL_VERSION, Params, Sampling,
-    Simulator,
+    Channel, CommandKind, FaultVector, FineTrace, MODEL_VERSION, Params, Sampling, Simulator,
 };
-use emaprog::plot::{Chart, Mark, Series};
+use emaprog::simulation::{fine_and_coarse_chart, fine_csv, noisy_channels, read_series};
 use serde_json::json;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `emaprog simulate`.
@@ -63,52 +61,6 @@ pub fn parse_k(text: &str) -> Result<FaultVector> {
         })
         .collect::<Result<Vec<f64>>>()?;
     FaultVector::from_slice(&values).with_context(|| format!("--k {text:?}"))
-}
-
-/// Reads a `t,position` CSV into a command series.
-fn read_series(path: &Path) -> Result<Command> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: Vec<String> = lines
-        .next()
-        .unwrap_or_default()
-        .split(',')
-        .map(|h| h.trim().to_ascii_lowercase())
-        .collect();
-    let column = |name: &str| header.iter().position(|h| h == name);
-    let (Some(t_col), Some(p_col)) = (column("t"), column("position")) else {
-        bail!(
-            "{}: the header must name the columns `t` and `position`",
-            path.display()
-        );
-    };
-    let (mut times, mut positions) = (Vec::new(), Vec::new());
-    for (row, line) in lines.enumerate() {
-        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
-        let cell = |col: usize| -> Result<f64> {
-            cells
-                .get(col)
-                .with_context(|| {
-                    format!(
-                        "{}: data row {} is missing a column",
-                        path.display(),
-                        row + 1
-                    )
-                })?
-                .parse::<f64>()
-                .with_context(|| {
-                    format!(
-                        "{}: data row {} holds a non-number",
-                        path.display(),
-                        row + 1
-                    )
-                })
-        };
-        times.push(cell(t_col)?);
-        positions.push(cell(p_col)?);
-    }
-    Command::series(times, positions).with_context(|| format!("{}", path.display()))
 }
 
 /// Runs `emaprog simulate`.
@@ -179,15 +131,7 @@ fn print_channels(
     channels: &[Channel],
 ) -> Result<()> {
     let n = sim.n_samples();
-    let mut samples = vec![0.0; channels.len() * n];
-    let theta_u_final = sim.run_channels_into(k, channels, &mut samples);
-    for (c, channel) in channels.iter().enumerate() {
-        if channel.unit() == "A" {
-            let stream = c as u64;
-            let values = &mut samples[c * n..(c + 1) * n];
-            ema_sim::add_measurement_noise(values, args.noise, args.seed, stream);
-        }
-    }
+    let (samples, theta_u_final) = noisy_channels(sim, k, channels, args.noise, args.seed);
     let t = sim.sample_times();
     if args.fine.is_some() || args.plot.is_some() {
         // The fine trace and the chart show the pair current, as without --channels.
@@ -240,55 +184,8 @@ fn print_channels(
     Ok(())
 }
 
-/// The fine trace and the output samples on one chart, like the paper's Fig. 2.
-pub fn fine_and_coarse_chart(
-    k: &FaultVector,
-    sim: &Simulator,
-    fine: &FineTrace,
-    t: &[f64],
-    coarse: &[f64],
-) -> Chart {
-    Chart {
-        title: format!("EMA current, k = [{k}] ({} sampling)", sim.sampling()),
-        x_label: "t [s]".into(),
-        y_label: "current [A]".into(),
-        series: vec![
-            Series::new(
-                "fine (every 10 µs step)",
-                &fine.t,
-                &fine.current,
-                Mark::Line,
-            ),
-            Series::new(
-                format!("sampled every 5 ms ({})", sim.sampling()),
-                t,
-                coarse,
-                Mark::LineWithDots,
-            ),
-        ],
-    }
-}
-
-/// Writes every step of the fine trace as CSV (header row; SI units in the names).
-pub fn write_fine_csv(path: &Path, fine: &FineTrace) -> Result<()> {
-    let mut w = Vec::with_capacity(fine.t.len() * 160);
-    writeln!(
-        w,
-        "t_s,current_a,i_ref_a,voltage_v,theta_m_rad,omega_m_rad_s,theta_u_rad,omega_u_rad_s"
-    )?;
-    for s in 0..fine.t.len() {
-        writeln!(
-            w,
-            "{},{},{},{},{},{},{},{}",
-            fine.t[s],
-            fine.current[s],
-            fine.i_ref[s],
-            fine.voltage[s],
-            fine.theta_m[s],
-            fine.omega_m[s],
-            fine.theta_u[s],
-            fine.omega_u[s]
-        )?;
-    }
-    ema_nn::durable::write_atomic(path, &w).with_context(|| format!("writing {}", path.display()))
+/// Writes every step of the fine trace as CSV to `path`.
+fn write_fine_csv(path: &Path, fine: &FineTrace) -> Result<()> {
+    ema_nn::durable::write_atomic(path, fine_csv(fine).as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
 }

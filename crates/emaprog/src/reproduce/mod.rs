@@ -160,6 +160,17 @@ pub struct NetworkRecord {
     pub evaluation: Evaluation,
 }
 
+impl NetworkRecord {
+    /// The k with the largest max |error| over the test signals, and that error.
+    pub fn worst_k(&self) -> Option<(&str, f64)> {
+        self.evaluation
+            .per_k
+            .iter()
+            .max_by(|a, b| a.1.max_abs.total_cmp(&b.1.max_abs))
+            .map(|(k, s)| (k.as_str(), s.max_abs))
+    }
+}
+
 /// What a study produced.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StudyResults {

@@ -14,7 +14,7 @@ use crate::fault_box::FaultBox;
 use crate::identifiability::{self, Identifiability};
 use crate::network::Network;
 use crate::provenance::{CODE_VERSION, cpu_model};
-use crate::report::{write_atomic, write_evaluation};
+use crate::report::{write_atomic, write_evaluation, write_report};
 use crate::training::train_on_dataset;
 use ema_nn::{EpochRecord, HistorySummary};
 use ema_sim::{MODEL_VERSION, Params, Sampling, Simulator};
@@ -308,11 +308,7 @@ pub(super) fn write_results(
     out: &Path,
 ) -> Result<(), ReproduceError> {
     let doc = prose::report(results, sections, config_text);
-    write_atomic(&out.join("report.md"), doc.to_markdown().as_bytes())?;
-    write_atomic(
-        &out.join("report.html"),
-        doc.to_html("emaprog reproduce").as_bytes(),
-    )?;
+    write_report(&doc, out, "emaprog reproduce")?;
     let by_hidden: BTreeMap<&String, &NetworkRecord> = results.networks.iter().collect();
     write_atomic(
         &out.join("results.json"),
