@@ -16,6 +16,7 @@ pub mod plot;
 pub mod prognosis;
 pub mod report;
 pub mod reproduce;
+pub mod simulation;
 pub mod stats;
 pub mod training;
 pub mod warnings;
