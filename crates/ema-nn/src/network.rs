@@ -252,26 +252,9 @@ impl Network {
     }
 }
 
-/// Dot product with eight independent accumulators, so that the compiler can vectorise it.
-#[inline]
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f64; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    let mut tail = 0.0;
-    for (x, y) in ra.iter().zip(rb) {
-        tail += x * y;
-    }
-    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
-}
+/// The dot product of single-signal prediction: ema-infer's, so that a network exported for
+/// flight software adds in the order `Model::predict` (and so `emaprog identify`) does.
+pub(crate) use ema_infer::dot;
 
 /// Single-sample forward on the flat layout; buffers must have the right lengths.
 #[inline]
