@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod document;
 pub mod doe;
 pub mod evaluate;
+pub mod export;
 pub mod fault_box;
 pub mod health;
 pub mod identifiability;

@@ -2,6 +2,7 @@
 
 use anyhow::Result;
 use ema_sim::{FaultVector, Simulator};
+use emaprog::export::bench::{CBenchConfig, c_latency};
 use emaprog::provenance::{CODE_VERSION, cpu_model};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -40,6 +41,32 @@ pub enum Bench {
         /// Complete case: signals of the sub-sampled JᵀJ.
         #[arg(long, default_value_t = ema_nn::bench::COMPLETE_CURVATURE_SAMPLES)]
         curvature_samples: usize,
+    },
+    /// The exported C's latency per signal on one thread: a network of the simple case's shape
+    /// (100 → 80 → 5) or with `--case complete` the complete case's (100 → 90 → 8), exported
+    /// with `emaprog export --format c`, compiled with the C compiler and timed by a driver.
+    C {
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+        /// Which case's shape.
+        #[arg(long, value_enum, default_value = "simple")]
+        case: BenchCase,
+        /// Hidden neurons [default: 80 simple, 90 complete].
+        #[arg(long)]
+        hidden: Option<usize>,
+        /// The C compiler.
+        #[arg(long, default_value = "gcc")]
+        cc: String,
+        /// Its optimisation and standard flags, space-separated (-Wall -Wextra -Werror are added).
+        #[arg(long, default_value = "-std=c99 -O2", allow_hyphen_values = true)]
+        cflags: String,
+        /// Different random signals per timed pass.
+        #[arg(long, default_value_t = 1000)]
+        signals: usize,
+        /// Timed passes (best and median reported).
+        #[arg(long, default_value_t = 20)]
+        passes: usize,
     },
 }
 
@@ -91,6 +118,30 @@ pub fn run(bench: Bench) -> Result<()> {
             curvature_samples,
             ..
         } => lm_complete(json, hidden.unwrap_or(90), curvature_samples),
+        Bench::C {
+            json,
+            case,
+            hidden,
+            cc,
+            cflags,
+            signals,
+            passes,
+        } => {
+            let (n_hidden, n_out) = match case {
+                BenchCase::Simple => (80, 5),
+                BenchCase::Complete => (90, 8),
+            };
+            let config = CBenchConfig {
+                n_hidden: hidden.unwrap_or(n_hidden),
+                n_out,
+                cc,
+                flags: cflags.split_whitespace().map(str::to_string).collect(),
+                signals,
+                passes,
+                ..CBenchConfig::default()
+            };
+            c(json, &config)
+        }
     }
 }
 
@@ -166,6 +217,38 @@ fn sim(json: bool, batch: usize) -> Result<()> {
             result.batched_ns_per_step, result.batched_ns_per_step_median
         );
         println!("  all threads: {:.0} simulations/s", result.sims_per_s);
+    }
+    Ok(())
+}
+
+fn c(json: bool, config: &CBenchConfig) -> Result<()> {
+    let dir = std::env::temp_dir().join(format!("emaprog-bench-c-{}", std::process::id()));
+    let result = c_latency(config, &dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    let report = result?;
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "exported C, {} -> {} -> {}, on {} ({}, {})",
+            report.n_inputs,
+            report.n_hidden,
+            report.n_outputs,
+            report.cpu,
+            report.compiler,
+            report.flags.join(" ")
+        );
+        println!(
+            "  {:.0} ns per signal (median {:.0}), one thread; {} multiply-adds, {} tanh",
+            report.ns_per_signal, report.ns_per_signal_median, report.multiply_adds, report.tanh
+        );
+        let stack = report
+            .stack_bytes
+            .map_or("unknown".to_string(), |b| format!("{b} bytes"));
+        println!(
+            "  stack {stack} per call (-fstack-usage; of which buffers {} bytes)",
+            report.buffer_bytes
+        );
     }
     Ok(())
 }

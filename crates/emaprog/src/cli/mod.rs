@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod dataset;
 pub mod evaluate;
+pub mod export;
 pub mod identifiability;
 pub mod identify;
 pub mod reproduce;
