@@ -189,21 +189,28 @@ pub(super) fn render(layers: &Layers, about: &About) -> String {
 
 /// The forward pass: ema-infer's, line for line.
 const FUNCTIONS: &str = r#"
-/* Sum of a[i] * b[i]: eight interleaved partial sums, combined pairwise, then the tail. */
+/* Sum of a[i] * b[i]: eight interleaved partial sums (in scalars, which GCC vectorises at -O2),
+ * combined pairwise, then the tail. */
 static inline double emaprog_dot_(const double *a, const double *b, size_t n)
 {
-    double acc[8] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0, s5 = 0.0, s6 = 0.0, s7 = 0.0;
     double tail = 0.0;
-    size_t chunks = n / 8, c, j, i;
+    size_t chunks = n / 8, c, i;
     for (c = 0; c < chunks; c++) {
-        for (j = 0; j < 8; j++) {
-            acc[j] = acc[j] + a[8 * c + j] * b[8 * c + j];
-        }
+        const double *x = a + 8 * c, *y = b + 8 * c;
+        s0 = s0 + x[0] * y[0];
+        s1 = s1 + x[1] * y[1];
+        s2 = s2 + x[2] * y[2];
+        s3 = s3 + x[3] * y[3];
+        s4 = s4 + x[4] * y[4];
+        s5 = s5 + x[5] * y[5];
+        s6 = s6 + x[6] * y[6];
+        s7 = s7 + x[7] * y[7];
     }
     for (i = 8 * chunks; i < n; i++) {
         tail = tail + a[i] * b[i];
     }
-    return ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail;
+    return ((s0 + s4) + (s1 + s5)) + ((s2 + s6) + (s3 + s7)) + tail;
 }
 
 static inline int emaprog_predict(const double *signal, size_t n, double *k_out, size_t n_k)
