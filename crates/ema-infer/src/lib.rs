@@ -59,31 +59,25 @@ pub trait Real:
     fn is_finite(self) -> bool;
 }
 
-impl Real for f64 {
-    const ZERO: Self = 0.0;
-    const Y_MIN: Self = -1.0;
-    #[inline]
-    fn tanh(self) -> Self {
-        libm::tanh(self)
-    }
-    #[inline]
-    fn is_finite(self) -> bool {
-        f64::is_finite(self)
-    }
+macro_rules! real {
+    ($t:ty, $tanh:path) => {
+        impl Real for $t {
+            const ZERO: Self = 0.0;
+            const Y_MIN: Self = -1.0;
+            #[inline]
+            fn tanh(self) -> Self {
+                $tanh(self)
+            }
+            #[inline]
+            fn is_finite(self) -> bool {
+                <$t>::is_finite(self)
+            }
+        }
+    };
 }
 
-impl Real for f32 {
-    const ZERO: Self = 0.0;
-    const Y_MIN: Self = -1.0;
-    #[inline]
-    fn tanh(self) -> Self {
-        libm::tanhf(self)
-    }
-    #[inline]
-    fn is_finite(self) -> bool {
-        f32::is_finite(self)
-    }
-}
+real!(f64, libm::tanh);
+real!(f32, libm::tanhf);
 
 /// `Σ a[i]·b[i]` over the shorter length, summed in one fixed order: eight interleaved partial
 /// sums (independent, so the compiler can vectorise them), combined pairwise, then the tail of
@@ -393,17 +387,20 @@ mod tests {
 
     #[test]
     fn f32_follows_f64() {
-        static W32: Weights<f32, 3, 2, 2> = Weights {
-            input_offset: [0.5, -1.0, 2.0],
-            input_gain: [4.0, 1.0, 4.0],
-            w1: [[0.3, -0.2, 0.1], [-0.7, 0.4, 0.9]],
-            b1: [0.05, -0.1],
-            w2: [[1.5, -0.5], [0.25, 0.75]],
-            b2: [0.2, -0.3],
-            output_offset: [0.25, 0.3],
-            output_gain: [4.0, 5.0],
-        };
-        let net = Network::new(&W32);
+        let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<std::vec::Vec<f32>>();
+        let narrow = |v: &[f64]| -> [f32; 2] { f32s(v).try_into().unwrap() };
+        let w32: &'static Weights<f32, 3, 2, 2> =
+            std::boxed::Box::leak(std::boxed::Box::new(Weights {
+                input_offset: f32s(&W.input_offset).try_into().unwrap(),
+                input_gain: f32s(&W.input_gain).try_into().unwrap(),
+                w1: W.w1.map(|row| f32s(&row).try_into().unwrap()),
+                b1: narrow(&W.b1),
+                w2: W.w2.map(|row| narrow(&row)),
+                b2: narrow(&W.b2),
+                output_offset: narrow(&W.output_offset),
+                output_gain: narrow(&W.output_gain),
+            }));
+        let net = Network::new(w32);
         let s = [0.7f64, 3.0, -1.5];
         let got = net.predict(&s.map(|v| v as f32)).unwrap();
         for (g, w) in got.iter().zip(by_hand(s)) {

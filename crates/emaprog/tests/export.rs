@@ -11,37 +11,30 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 /// Signals compared per format.
 const SIGNALS: usize = 1000;
 
-fn emaprog(args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_emaprog"))
-        .args(args)
-        .output()
-        .expect("emaprog runs");
-    assert!(
-        out.status.success(),
-        "emaprog {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-/// Runs `command` with `stdin` as its input; its stdout.
-fn run_with_input(command: &mut Command, stdin: &Path) -> String {
-    let out = command
-        .stdin(std::fs::File::open(stdin).unwrap())
-        .stderr(Stdio::piped())
-        .output()
-        .expect("the program runs");
+/// Runs `command`, which must succeed.
+fn checked(command: &mut Command) -> Output {
+    let out = command.output().expect("the program runs");
     assert!(
         out.status.success(),
         "{command:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    out
+}
+
+fn emaprog(args: &[&str]) -> Output {
+    checked(Command::new(env!("CARGO_BIN_EXE_emaprog")).args(args))
+}
+
+/// Runs `command` with `stdin` as its input; its stdout.
+fn run_with_input(command: &mut Command, stdin: &Path) -> String {
+    let out = checked(command.stdin(std::fs::File::open(stdin).unwrap()));
     String::from_utf8(out.stdout).unwrap()
 }
 

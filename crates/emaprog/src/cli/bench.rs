@@ -29,12 +29,8 @@ pub enum Bench {
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
-        /// Which case's shape.
-        #[arg(long, value_enum, default_value = "simple")]
-        case: BenchCase,
-        /// Hidden neurons [default: 80 simple, 90 complete].
-        #[arg(long)]
-        hidden: Option<usize>,
+        #[command(flatten)]
+        shape: CaseShape,
         /// Skip the (slow) textbook epoch (simple case).
         #[arg(long)]
         no_textbook: bool,
@@ -49,12 +45,8 @@ pub enum Bench {
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
-        /// Which case's shape.
-        #[arg(long, value_enum, default_value = "simple")]
-        case: BenchCase,
-        /// Hidden neurons [default: 80 simple, 90 complete].
-        #[arg(long)]
-        hidden: Option<usize>,
+        #[command(flatten)]
+        shape: CaseShape,
         /// The C compiler.
         #[arg(long, default_value = "gcc")]
         cc: String,
@@ -70,7 +62,28 @@ pub enum Bench {
     },
 }
 
-/// The shapes `bench lm` measures.
+/// The case whose network shape a benchmark measures, and its hidden size.
+#[derive(clap::Args, Debug)]
+pub struct CaseShape {
+    /// Which case's shape.
+    #[arg(long, value_enum, default_value = "simple")]
+    case: BenchCase,
+    /// Hidden neurons [default: 80 simple, 90 complete].
+    #[arg(long)]
+    hidden: Option<usize>,
+}
+
+impl CaseShape {
+    /// `--hidden`, else the case's.
+    fn hidden(&self) -> usize {
+        self.hidden.unwrap_or(match self.case {
+            BenchCase::Simple => 80,
+            BenchCase::Complete => 90,
+        })
+    }
+}
+
+/// The shapes `bench lm` and `bench c` measure.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum BenchCase {
     /// 6,125 × 100 → 5.
@@ -106,33 +119,27 @@ pub fn run(bench: Bench) -> Result<()> {
         Bench::Sim { json, batch } => sim(json, batch),
         Bench::Lm {
             json,
-            case: BenchCase::Simple,
-            hidden,
+            shape,
             no_textbook,
-            ..
-        } => lm(json, hidden.unwrap_or(80), !no_textbook),
-        Bench::Lm {
-            json,
-            case: BenchCase::Complete,
-            hidden,
             curvature_samples,
-            ..
-        } => lm_complete(json, hidden.unwrap_or(90), curvature_samples),
+        } => match shape.case {
+            BenchCase::Simple => lm(json, shape.hidden(), !no_textbook),
+            BenchCase::Complete => lm_complete(json, shape.hidden(), curvature_samples),
+        },
         Bench::C {
             json,
-            case,
-            hidden,
+            shape,
             cc,
             cflags,
             signals,
             passes,
         } => {
-            let (n_hidden, n_out) = match case {
-                BenchCase::Simple => (80, 5),
-                BenchCase::Complete => (90, 8),
+            let n_out = match shape.case {
+                BenchCase::Simple => 5,
+                BenchCase::Complete => 8,
             };
             let config = CBenchConfig {
-                n_hidden: hidden.unwrap_or(n_hidden),
+                n_hidden: shape.hidden(),
                 n_out,
                 cc,
                 flags: cflags.split_whitespace().map(str::to_string).collect(),
