@@ -35,11 +35,12 @@ pub fn run(args: Args) -> Result<()> {
     let bytes = export(&network.model, &about, args.format, args.float)?;
     write_atomic(&args.out, &bytes)?;
     let layers = Layers::of(&network.model);
-    let scalar = match args.format {
-        Format::Onnx => 4,
-        _ => args.float.bytes(),
+    let cost = layers.cost(args.float.bytes());
+    // ONNX folds the scalings into the layers and holds its own buffers.
+    let (multiply_adds, buffer_bytes) = match args.format {
+        Format::Onnx => (layers.folded_multiply_adds(), None),
+        _ => (cost.multiply_adds, Some(cost.buffer_bytes)),
     };
-    let cost = layers.cost(scalar);
     if args.json {
         let out = serde_json::json!({
             "format": args.format.as_str(),
@@ -48,23 +49,19 @@ pub fn run(args: Args) -> Result<()> {
             "n_inputs": layers.n_in,
             "n_hidden": layers.n_hidden,
             "n_outputs": layers.n_out,
-            "multiply_adds": cost.multiply_adds,
+            "multiply_adds": multiply_adds,
             "tanh": cost.tanh,
-            "buffer_bytes": cost.buffer_bytes,
-            "weight_bytes": cost.weight_bytes,
+            "buffer_bytes": buffer_bytes,
         });
         println!("{out}");
     } else {
-        let stack = match args.format {
-            Format::Onnx => String::new(),
-            _ => format!(", {} bytes of stack buffers", cost.buffer_bytes),
-        };
+        let stack = buffer_bytes.map_or(String::new(), |b| format!(", {b} bytes of stack buffers"));
         println!(
             "wrote {} ({} bytes): {}, {} multiply-adds and {} tanh per signal{stack}",
             args.out.display(),
             bytes.len(),
             layers.shape_label(),
-            cost.multiply_adds,
+            multiply_adds,
             cost.tanh,
         );
     }

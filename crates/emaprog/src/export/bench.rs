@@ -141,8 +141,7 @@ int main(int argc, char **argv)
 /// A model of the configured shape: Nguyen–Widrow weights (the magnitudes training starts
 /// from), an input box spanning ±3 around 2 A, outputs over [0.25, 0.75].
 fn synthetic_model(config: &CBenchConfig) -> Result<Model, ExportError> {
-    let bad = |e: ema_nn::NnError| ExportError::Unsupported(e.to_string());
-    let shape = Shape::new(config.n_in, config.n_hidden, config.n_out).map_err(bad)?;
+    let shape = Shape::new(config.n_in, config.n_hidden, config.n_out)?;
     let corners: Vec<f64> = [-1.0, 5.0]
         .iter()
         .flat_map(|&v| std::iter::repeat_n(v, config.n_in))
@@ -152,9 +151,9 @@ fn synthetic_model(config: &CBenchConfig) -> Result<Model, ExportError> {
         .flat_map(|&v| std::iter::repeat_n(v, config.n_out))
         .collect();
     Ok(Model {
-        network: ema_nn::Network::nguyen_widrow(shape, config.seed).map_err(bad)?,
-        input_scaler: MinMaxScaler::fit(&corners, config.n_in).map_err(bad)?,
-        target_scaler: MinMaxScaler::fit(&targets, config.n_out).map_err(bad)?,
+        network: ema_nn::Network::nguyen_widrow(shape, config.seed)?,
+        input_scaler: MinMaxScaler::fit(&corners, config.n_in)?,
+        target_scaler: MinMaxScaler::fit(&targets, config.n_out)?,
         output_names: (1..=config.n_out).map(|o| format!("y{o}")).collect(),
         data_identity: serde_json::Value::Null,
         training: None,
@@ -167,11 +166,10 @@ fn run(command: &mut Command, what: &str) -> Result<Vec<u8>, ExportError> {
         source,
     })?;
     if !out.status.success() {
-        return Err(ExportError::Unsupported(format!(
-            "{what} failed ({}): {}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr)
-        )));
+        return Err(ExportError::Tool {
+            program: what.to_string(),
+            message: format!("{}: {}", out.status, String::from_utf8_lossy(&out.stderr)),
+        });
     }
     Ok(out.stdout)
 }
@@ -247,8 +245,11 @@ pub fn c_latency(config: &CBenchConfig, dir: &Path) -> Result<CBench, ExportErro
             .stdin(stdin),
         "the timing driver",
     )?;
-    let parsed: serde_json::Value = serde_json::from_slice(&out)
-        .map_err(|e| ExportError::Unsupported(format!("the timing driver's output: {e}")))?;
+    let parsed: serde_json::Value =
+        serde_json::from_slice(&out).map_err(|e| ExportError::Tool {
+            program: "the timing driver".into(),
+            message: format!("its output is not JSON: {e}"),
+        })?;
     let mut passes: Vec<f64> = parsed["ns_per_signal"]
         .as_array()
         .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())

@@ -51,7 +51,7 @@ fn matrix(out: &mut String, name: &str, dims: &str, values: &[f64], cols: usize)
 /// The header file.
 pub(super) fn render(layers: &Layers, about: &About) -> String {
     let cost = layers.cost(8);
-    let mut lines = header_lines(layers, about, "c", &cost);
+    let mut lines = header_lines(layers, about, "c", Some(&cost));
     lines.extend([
         format!(
             "Stack: {} bytes of buffers plus the frame; weights: {} bytes of read-only data.",

@@ -169,7 +169,13 @@ pub(super) fn render(layers: &Layers, about: &About) -> Vec<u8> {
         )
         .message(11, batch_value(INPUT, i))
         .message(12, batch_value(OUTPUT, o));
-    let doc = header_lines(layers, about, "onnx", &layers.cost(4)).join("\n");
+    let mut doc = header_lines(layers, about, "onnx", None);
+    doc.push(format!(
+        "Per signal: {} multiply-adds, {} tanh, in float32; the scalings are folded into the layers.",
+        layers.folded_multiply_adds(),
+        layers.n_hidden
+    ));
+    let doc = doc.join("\n");
     let metadata = [
         ("output_names", layers.output_names.join(",")),
         ("about", about.lines.join("\n")),

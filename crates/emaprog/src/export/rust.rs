@@ -34,7 +34,7 @@ pub(super) fn render(layers: &Layers, about: &About, float: Float) -> String {
     let cost = layers.cost(float.bytes());
     let t = float.as_str();
     let mut out = String::new();
-    for line in header_lines(layers, about, "rust", &cost) {
+    for line in header_lines(layers, about, "rust", Some(&cost)) {
         let _ = writeln!(out, "// {line}");
     }
     let _ = write!(
