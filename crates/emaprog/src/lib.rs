@@ -7,6 +7,7 @@ pub use ema_data::{dataset, doe, history, provenance, scenario, signal};
 
 pub mod document;
 pub mod evaluate;
+pub mod export;
 pub mod fault_box;
 pub mod health;
 pub mod identifiability;

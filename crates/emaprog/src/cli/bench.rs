@@ -2,6 +2,7 @@
 
 use anyhow::Result;
 use ema_sim::bench::{SimBenchReport, sim_bench};
+use emaprog::export::bench::{CBenchConfig, c_latency};
 use emaprog::provenance::{CODE_VERSION, cpu_model};
 use serde::Serialize;
 
@@ -25,12 +26,8 @@ pub enum Bench {
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
-        /// Which case's shape.
-        #[arg(long, value_enum, default_value = "simple")]
-        case: BenchCase,
-        /// Hidden neurons [default: 80 simple, 90 complete].
-        #[arg(long)]
-        hidden: Option<usize>,
+        #[command(flatten)]
+        shape: CaseShape,
         /// Skip the (slow) textbook epoch (simple case).
         #[arg(long)]
         no_textbook: bool,
@@ -38,9 +35,52 @@ pub enum Bench {
         #[arg(long, default_value_t = ema_nn::bench::COMPLETE_CURVATURE_SAMPLES)]
         curvature_samples: usize,
     },
+    /// The exported C's latency per signal on one thread: a network of the simple case's shape
+    /// (100 → 80 → 5) or with `--case complete` the complete case's (100 → 90 → 8), exported
+    /// with `emaprog export --format c`, compiled with the C compiler and timed by a driver.
+    C {
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        shape: CaseShape,
+        /// The C compiler.
+        #[arg(long, default_value = "gcc")]
+        cc: String,
+        /// Its optimisation and standard flags, space-separated (-Wall -Wextra -Werror are added).
+        #[arg(long, default_value = "-std=c99 -O2", allow_hyphen_values = true)]
+        cflags: String,
+        /// Different random signals per timed pass.
+        #[arg(long, default_value_t = 1000)]
+        signals: usize,
+        /// Timed passes (best and median reported).
+        #[arg(long, default_value_t = 20)]
+        passes: usize,
+    },
 }
 
-/// The shapes `bench lm` measures.
+/// The case whose network shape a benchmark measures, and its hidden size.
+#[derive(clap::Args, Debug)]
+pub struct CaseShape {
+    /// Which case's shape.
+    #[arg(long, value_enum, default_value = "simple")]
+    case: BenchCase,
+    /// Hidden neurons [default: 80 simple, 90 complete].
+    #[arg(long)]
+    hidden: Option<usize>,
+}
+
+impl CaseShape {
+    /// `--hidden`, else the case's.
+    fn hidden(&self) -> usize {
+        self.hidden.unwrap_or(match self.case {
+            BenchCase::Simple => 80,
+            BenchCase::Complete => 90,
+        })
+    }
+}
+
+/// The shapes `bench lm` and `bench c` measure.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum BenchCase {
     /// 6,125 × 100 → 5.
@@ -65,18 +105,36 @@ pub fn run(bench: Bench) -> Result<()> {
         Bench::Sim { json, batch } => sim(json, batch),
         Bench::Lm {
             json,
-            case: BenchCase::Simple,
-            hidden,
+            shape,
             no_textbook,
-            ..
-        } => lm(json, hidden.unwrap_or(80), !no_textbook),
-        Bench::Lm {
-            json,
-            case: BenchCase::Complete,
-            hidden,
             curvature_samples,
-            ..
-        } => lm_complete(json, hidden.unwrap_or(90), curvature_samples),
+        } => match shape.case {
+            BenchCase::Simple => lm(json, shape.hidden(), !no_textbook),
+            BenchCase::Complete => lm_complete(json, shape.hidden(), curvature_samples),
+        },
+        Bench::C {
+            json,
+            shape,
+            cc,
+            cflags,
+            signals,
+            passes,
+        } => {
+            let n_out = match shape.case {
+                BenchCase::Simple => 5,
+                BenchCase::Complete => 8,
+            };
+            let config = CBenchConfig {
+                n_hidden: shape.hidden(),
+                n_out,
+                cc,
+                flags: cflags.split_whitespace().map(str::to_string).collect(),
+                signals,
+                passes,
+                ..CBenchConfig::default()
+            };
+            c(json, &config)
+        }
     }
 }
 
@@ -101,6 +159,38 @@ fn sim(json: bool, batch: usize) -> Result<()> {
             r.batched_ns_per_step, r.batched_ns_per_step_median
         );
         println!("  all threads: {:.0} simulations/s", r.sims_per_s);
+    }
+    Ok(())
+}
+
+fn c(json: bool, config: &CBenchConfig) -> Result<()> {
+    let dir = std::env::temp_dir().join(format!("emaprog-bench-c-{}", std::process::id()));
+    let result = c_latency(config, &dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    let report = result?;
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "exported C, {} -> {} -> {}, on {} ({}, {})",
+            report.n_inputs,
+            report.n_hidden,
+            report.n_outputs,
+            report.cpu,
+            report.compiler,
+            report.flags.join(" ")
+        );
+        println!(
+            "  {:.0} ns per signal (median {:.0}), one thread; {} multiply-adds, {} tanh",
+            report.ns_per_signal, report.ns_per_signal_median, report.multiply_adds, report.tanh
+        );
+        let stack = report
+            .stack_bytes
+            .map_or("unknown".to_string(), |b| format!("{b} bytes"));
+        println!(
+            "  stack {stack} per call (-fstack-usage; of which buffers {} bytes)",
+            report.buffer_bytes
+        );
     }
     Ok(())
 }
