@@ -238,49 +238,32 @@ fn bad_histories_and_settings_are_refused_clearly() {
         ]);
         assert!(message.contains(expected), "case {i}: {message}");
     }
+    // Settings and choices, each refused with what is wrong.
     let scenarios = fixture().1.to_str().unwrap();
-    let message = refusal(&[
-        "prognose",
-        "--model",
-        model(),
-        "--history",
-        scenarios,
-        "--scenario",
-        "0",
-        "--threshold",
-        "1.5",
-    ]);
-    assert!(message.contains("threshold = 1.5"), "{message}");
-    let message = refusal(&[
-        "prognose",
-        "--model",
-        model(),
-        "--history",
-        scenarios,
-        "--scenario",
-        "9",
-    ]);
-    assert!(message.contains("scenario 9 does not exist"), "{message}");
-    let message = refusal(&[
-        "scenario",
-        "generate",
-        "--faults",
-        "k1,k9",
-        "--out",
-        "x.parquet",
-    ]);
-    assert!(message.contains("k9"), "{message}");
-    let message = refusal(&[
-        "scenario",
-        "generate",
-        "--faults",
-        "k1",
-        "--law",
-        "cubic",
-        "--out",
-        "x.parquet",
-    ]);
-    assert!(message.contains("linear, exponential, power"), "{message}");
+    let with_history = format!("prognose --model {} --history {scenarios}", model());
+    let cases = [
+        (
+            format!("{with_history} --scenario 0 --threshold 1.5"),
+            "threshold = 1.5",
+        ),
+        (
+            format!("{with_history} --scenario 9"),
+            "scenario 9 does not exist",
+        ),
+        (
+            "scenario generate --faults k1,k9 --out x.parquet".into(),
+            "k9",
+        ),
+        (
+            "scenario generate --faults k1 --law cubic --out x.parquet".into(),
+            "linear, exponential, power",
+        ),
+    ];
+    for (command, expected) in &cases {
+        let args: Vec<&str> = command.split(' ').collect();
+        let message = refusal(&args);
+        assert!(message.contains(expected), "{command}: {message}");
+    }
     let path: &Path = fixture().0.as_path();
     let message = refusal(&[
         "prognose",

@@ -2,7 +2,7 @@
 //! what the signal allows.
 
 use anyhow::{Context, Result};
-use ema_sim::{Channel, Command, K_NAMES, Params, Sampling, Simulator, fault_index};
+use ema_sim::{Channel, Command, K_NAMES, Simulator, fault_index};
 use emaprog::identifiability::{Channels, DEFAULT_STEP, Identifiability, Settings, analyse};
 use emaprog::report::num;
 
@@ -16,15 +16,8 @@ pub struct Args {
         default_value = "k1,k2,k3,k4,k5,k6,k7,k8"
     )]
     faults: String,
-    /// Sampling of the signal.
-    #[arg(long, value_enum, default_value = "point")]
-    sampling: Sampling,
-    /// The channels of the signal, comma-separated: i, i_a, i_b, i_c, theta_u, omega_m.
-    #[arg(long, value_name = "CH,...", default_value = "i")]
-    channels: String,
-    /// Sample period, s (a whole multiple of the 10 µs step that divides the 0.5 s horizon).
-    #[arg(long, value_name = "S")]
-    dt_sample: Option<f64>,
+    #[command(flatten)]
+    signal: super::SignalArgs,
     /// Measurement noise, standard deviation in % of each channel's RMS in each signal.
     #[arg(long, value_name = "PERCENT", default_value_t = 1.0)]
     noise: f64,
@@ -50,8 +43,8 @@ pub fn run(args: Args) -> Result<()> {
         .map(fault_index)
         .collect::<Result<Vec<_>, _>>()
         .with_context(|| format!("--faults {:?}", args.faults))?;
-    let sampling = args.sampling;
-    let channels = Channel::parse_list(&args.channels).context("--channels")?;
+    let sampling = args.signal.sampling;
+    let channels = args.signal.channels()?;
     let settings = Settings {
         noise_percent: args.noise,
         points: args.points,
@@ -60,11 +53,7 @@ pub fn run(args: Args) -> Result<()> {
         channels: channels.clone(),
         ..Settings::new(faults, sampling)
     };
-    let params = Params {
-        dt_sample: args.dt_sample.unwrap_or(Params::default().dt_sample),
-        ..Params::default()
-    };
-    let sim = Simulator::new(params, Command::step(), sampling)?;
+    let sim = Simulator::new(args.signal.params(), Command::step(), sampling)?;
     let model = Channels {
         sim: &sim,
         channels: &channels,

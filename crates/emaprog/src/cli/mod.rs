@@ -11,3 +11,36 @@ pub mod reproduce;
 pub mod scenario;
 pub mod simulate;
 pub mod train;
+
+use anyhow::Context;
+use ema_sim::{Channel, Params, Sampling};
+
+/// How a simulated signal is recorded, for the commands that simulate their own signals.
+#[derive(clap::Args, Debug)]
+pub struct SignalArgs {
+    /// Sampling of the signal.
+    #[arg(long, value_enum, default_value = "point")]
+    pub sampling: Sampling,
+    /// The channels of the signal, comma-separated: i, i_a, i_b, i_c, theta_u, omega_m.
+    #[arg(long, value_name = "CH,...", default_value = "i")]
+    channels: String,
+    /// Sample period, s (a whole multiple of the 10 µs step that divides the 0.5 s horizon)
+    /// [default: 0.005].
+    #[arg(long, value_name = "S")]
+    dt_sample: Option<f64>,
+}
+
+impl SignalArgs {
+    /// The channels asked for.
+    pub fn channels(&self) -> anyhow::Result<Vec<Channel>> {
+        Channel::parse_list(&self.channels).context("--channels")
+    }
+
+    /// The default parameters at the sample period asked for.
+    pub fn params(&self) -> Params {
+        Params {
+            dt_sample: self.dt_sample.unwrap_or(Params::default().dt_sample),
+            ..Params::default()
+        }
+    }
+}

@@ -1,7 +1,7 @@
 //! `emaprog scenario generate`: degradation scenarios with known truth.
 
 use anyhow::{Context, Result};
-use ema_sim::{Channel, Command, Params, Sampling, fault_index};
+use ema_sim::{Command, fault_index};
 use emaprog::scenario::{GrowthLaw, ScenarioSpec};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -36,15 +36,9 @@ pub struct GenerateArgs {
     /// Measurement noise, standard deviation in % of each channel's RMS in each signal.
     #[arg(long, value_name = "P", default_value_t = 0.0)]
     noise_percent: f64,
-    /// Sampling of the signals (match the network's).
-    #[arg(long, value_enum, default_value = "point")]
-    sampling: Sampling,
-    /// The channels, comma-separated: i, i_a, i_b, i_c, theta_u, omega_m.
-    #[arg(long, value_name = "CH,...", default_value = "i")]
-    channels: String,
-    /// Sample period, s [default: 0.005].
-    #[arg(long, value_name = "S")]
-    dt_sample: Option<f64>,
+    /// How the signals are recorded (match the network's).
+    #[command(flatten)]
+    signal: super::SignalArgs,
     /// The Parquet file to write.
     #[arg(long, value_name = "FILE.parquet")]
     out: PathBuf,
@@ -67,12 +61,9 @@ pub fn run(scenario: Scenario) -> Result<()> {
         seed: args.seed,
         noise_percent: args.noise_percent,
         command: Command::step(),
-        sampling: args.sampling,
-        channels: Channel::parse_list(&args.channels).context("--channels")?,
-        params: Params {
-            dt_sample: args.dt_sample.unwrap_or(Params::default().dt_sample),
-            ..Params::default()
-        },
+        sampling: args.signal.sampling,
+        channels: args.signal.channels()?,
+        params: args.signal.params(),
     };
     spec.validate()?;
     let done = AtomicU64::new(0);
