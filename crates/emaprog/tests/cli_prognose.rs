@@ -274,3 +274,41 @@ fn bad_histories_and_settings_are_refused_clearly() {
     ]);
     assert!(message.contains("not a Parquet file"), "{message}");
 }
+
+#[test]
+fn a_cycle_unlike_the_training_signals_is_warned_of() {
+    let scenarios = emaprog::scenario::Scenarios::read(&fixture().1).unwrap();
+    let csv = fixture().0.parent().unwrap().join("odd-history.csv");
+    let mut text = String::from("cycle,t,current\n");
+    for (c, row) in scenarios.rows_of(0).enumerate() {
+        for (s, (t, value)) in scenarios
+            .sample_times
+            .iter()
+            .zip(scenarios.signal(row))
+            .enumerate()
+        {
+            let value = if c == 5 && s == 40 { 1e308 } else { *value };
+            text += &format!("{c},{t},{value:e}\n");
+        }
+    }
+    std::fs::write(&csv, text).unwrap();
+    let out = emaprog(&[
+        "prognose",
+        "--model",
+        model(),
+        "--history",
+        csv.to_str().unwrap(),
+        "--json",
+    ]);
+    let v = json_of(&out);
+    let input: Vec<&serde_json::Value> = v["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|w| w["kind"] == "input_outside_training_range")
+        .collect();
+    assert_eq!(input.len(), 1, "{}", v["warnings"]);
+    assert_eq!(input[0]["first_cycle"], 5);
+    assert_eq!(input[0]["cycles"], 1);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("warning:"));
+}

@@ -77,6 +77,12 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(plot) = &args.plot {
         prognosis::chart(&result).save(plot)?;
     }
+    for w in &result.warnings {
+        eprintln!(
+            "warning: {} (cycle {}; {} cycles in all)",
+            w.warning, w.first_cycle, w.cycles
+        );
+    }
     if args.json {
         let mut value = to_json(&result);
         value["elapsed_ms"] = json!(elapsed_ms);
@@ -130,6 +136,7 @@ fn to_json(p: &Prognosis) -> Value {
         "settings": p.settings,
         "per_k": per_k,
         "first": p.first,
+        "warnings": p.warnings.iter().map(|w| w.to_json()).collect::<Vec<_>>(),
     })
 }
 

@@ -7,6 +7,7 @@ pub mod metrics;
 
 use crate::evaluate::{EstimateError, Estimator};
 use crate::network::Network;
+use crate::warnings::{Warning, estimate_warnings, input_warnings};
 use ema_data::history::History;
 use ema_data::scenario::Scenarios;
 use ema_sim::K_NAMES;
@@ -154,6 +155,69 @@ pub struct Prognosis {
     pub per_k: Vec<FaultPrognosis>,
     /// The fault predicted to cross first (`None` if none is predicted to cross).
     pub first: Option<FirstCrossing>,
+    /// What `identify` would have warned of, cycle by cycle, one entry per fault or channel.
+    #[serde(skip)]
+    pub warnings: Vec<HistoryWarning>,
+}
+
+/// One of `identify`'s warnings, raised at some cycles of a history.
+#[derive(Debug, Clone)]
+pub struct HistoryWarning {
+    /// The first cycle that raised it (its numbers are that cycle's).
+    pub first_cycle: u64,
+    /// How many cycles raised it.
+    pub cycles: usize,
+    /// The warning at the first cycle.
+    pub warning: Warning,
+}
+
+impl HistoryWarning {
+    /// The warning's JSON (`kind`, `message`, its numbers) with `first_cycle` and `cycles`.
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut value = self.warning.to_json();
+        value["first_cycle"] = self.first_cycle.into();
+        value["cycles"] = self.cycles.into();
+        value
+    }
+}
+
+/// The warnings of every cycle, one entry per kind and fault or channel, in order of first
+/// appearance.
+fn history_warnings(
+    network: &Network,
+    history: &History,
+    estimates: &[f64],
+) -> Vec<HistoryWarning> {
+    let names = network.fault_names();
+    let training_box = network.training_box();
+    let width = history.signal_width();
+    let mut grouped: Vec<(String, HistoryWarning)> = Vec::new();
+    for (row, &cycle) in history.cycles.iter().enumerate() {
+        let signal = &history.signals[row * width..(row + 1) * width];
+        let k = &estimates[row * names.len()..(row + 1) * names.len()];
+        let raised = input_warnings(network, signal)
+            .into_iter()
+            .chain(estimate_warnings(&names, k, Some(&training_box)));
+        for warning in raised {
+            let subject = match &warning {
+                Warning::EstimateOutOfRange { k, .. } => format!("range {k}"),
+                Warning::EstimateOutsideTrainingBox { k, .. } => format!("box {k}"),
+                Warning::InputOutsideTrainingRange { channel, .. } => format!("input {channel}"),
+            };
+            match grouped.iter_mut().find(|(s, _)| *s == subject) {
+                Some((_, entry)) => entry.cycles += 1,
+                None => grouped.push((
+                    subject,
+                    HistoryWarning {
+                        first_cycle: cycle,
+                        cycles: 1,
+                        warning,
+                    },
+                )),
+            }
+        }
+    }
+    grouped.into_iter().map(|(_, w)| w).collect()
 }
 
 impl FaultPrognosis {
@@ -180,13 +244,13 @@ pub fn prognose(
     }
     let estimates = network.estimate_batch(&history.signals, width)?;
     let cycles: Vec<f64> = history.cycles.iter().map(|&c| c as f64).collect();
-    predict(network.fault_indices(), &cycles, &estimates, settings).map(|(per_k, first)| {
-        Prognosis {
-            cycles: history.cycles.clone(),
-            settings: *settings,
-            per_k,
-            first,
-        }
+    let (per_k, first) = predict(network.fault_indices(), &cycles, &estimates, settings)?;
+    Ok(Prognosis {
+        cycles: history.cycles.clone(),
+        settings: *settings,
+        per_k,
+        first,
+        warnings: history_warnings(network, history, &estimates),
     })
 }
 
