@@ -1,6 +1,7 @@
 //! The `emaprog` command line.
 
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use emaprog::errors::error_chain;
 
 mod cli;
 
@@ -52,7 +53,7 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("error: {}", error_chain(&error));
+            eprintln!("error: {}", error_chain(error.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }
@@ -69,21 +70,4 @@ fn parse_arguments() -> Cli {
     }
     let matches = allow_negatives(Cli::command()).get_matches();
     Cli::from_arg_matches(&matches).unwrap_or_else(|error| error.exit())
-}
-
-/// The error and its causes joined by ": ", each cause once: errors that already print their
-/// source (`I/O error on FILE: No such file…`) would otherwise show it twice.
-fn error_chain(error: &anyhow::Error) -> String {
-    let mut text = String::new();
-    for cause in error.chain() {
-        let cause = cause.to_string();
-        if text.ends_with(&cause) {
-            continue;
-        }
-        if !text.is_empty() {
-            text.push_str(": ");
-        }
-        text.push_str(&cause);
-    }
-    text
 }

@@ -1,11 +1,11 @@
 //! `emaprog simulate`: one fault vector through the monitoring model.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use ema_sim::{
-    Channel, Command, CommandKind, FaultVector, FineTrace, MODEL_VERSION, Params, Sampling,
-    Simulator,
+    Channel, Command, CommandKind, FaultVector, FineTrace, MODEL_VERSION, Sampling, Simulator,
 };
 use emaprog::plot::{Chart, Mark, Series};
+use emaprog::simulate::{Request, SimulateError, Simulation, simulate};
 use serde_json::json;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -113,36 +113,46 @@ fn read_series(path: &Path) -> Result<Command> {
 
 /// Runs `emaprog simulate`.
 pub fn run(args: Args) -> Result<()> {
-    let k = parse_k(&args.k)?;
-    if !(args.noise.is_finite() && args.noise >= 0.0) {
-        bail!(
-            "--noise {} must be a finite standard deviation >= 0 A",
-            args.noise
-        );
-    }
-    let command = match &args.series {
-        Some(path) => read_series(path)?,
-        None => args.command.command(),
+    let request = Request {
+        k: parse_k(&args.k)?,
+        command: match &args.series {
+            Some(path) => read_series(path)?,
+            None => args.command.command(),
+        },
+        sampling: args.sampling,
+        channels: Channel::parse_list(&args.channels).context("--channels")?,
+        dt_sample: args.dt_sample,
+        noise: args.noise,
+        seed: args.seed,
     };
-    let channels = Channel::parse_list(&args.channels).context("--channels")?;
-    let params = Params {
-        dt_sample: args.dt_sample.unwrap_or(Params::default().dt_sample),
-        ..Params::default()
-    };
-    let sim = Simulator::new(params, command, args.sampling)?;
-    if channels != [Channel::I] {
-        return print_channels(&args, &sim, &k, &channels);
-    }
-    let (mut signal, fine) = sim.run_fine(&k);
-    ema_sim::add_measurement_noise(&mut signal.current, args.noise, args.seed, 0);
+    let simulation = simulate(&request).map_err(|error| match error {
+        SimulateError::Noise(noise) => {
+            anyhow!("--noise {noise} must be a finite standard deviation >= 0 A")
+        }
+        error => error.into(),
+    })?;
+    let (k, sim) = (&request.k, &simulation.sim);
     let t = sim.sample_times();
-
-    if let Some(path) = &args.fine {
-        write_fine_csv(path, &fine)?;
+    if args.fine.is_some() || args.plot.is_some() {
+        // The fine trace and the chart show the pair current: the printed one (noise included)
+        // where it is printed alone, else the noiseless one of the fine run.
+        let (signal, fine) = sim.run_fine(k);
+        let coarse = match simulation.channels.as_slice() {
+            [Channel::I] => simulation.channel(0),
+            _ => &signal.current,
+        };
+        if let Some(path) = &args.fine {
+            write_fine_csv(path, &fine)?;
+        }
+        if let Some(path) = &args.plot {
+            fine_and_coarse_chart(k, sim, &fine, &t, coarse).save(path)?;
+        }
     }
-    if let Some(path) = &args.plot {
-        fine_and_coarse_chart(&k, &sim, &fine, &t, &signal.current).save(path)?;
+    if simulation.channels != [Channel::I] {
+        print_channels(args.json, k, &simulation, &t);
+        return Ok(());
     }
+    let current = simulation.channel(0);
     if args.json {
         let out = json!({
             "model": MODEL_VERSION,
@@ -151,8 +161,8 @@ pub fn run(args: Args) -> Result<()> {
             "sampling": sim.sampling().as_str(),
             "k": k.values(),
             "t": t,
-            "current": signal.current,
-            "theta_u_final": signal.theta_u_final,
+            "current": current,
+            "theta_u_final": simulation.theta_u_final,
         });
         println!("{out}");
     } else {
@@ -162,49 +172,23 @@ pub fn run(args: Args) -> Result<()> {
             sim.sampling()
         );
         println!("{:>8} {:>12}", "t [s]", "current [A]");
-        for (t, i) in t.iter().zip(&signal.current) {
+        for (t, i) in t.iter().zip(current) {
             println!("{t:>8.3} {i:>12.6}");
         }
-        println!("# theta_u(end) = {:.6} rad", signal.theta_u_final);
+        println!("# theta_u(end) = {:.6} rad", simulation.theta_u_final);
     }
     Ok(())
 }
 
 /// `simulate` with channels other than `i` alone: a table with one column per channel, or JSON
 /// with one array per channel under `channels`.
-fn print_channels(
-    args: &Args,
-    sim: &Simulator,
-    k: &FaultVector,
-    channels: &[Channel],
-) -> Result<()> {
-    let n = sim.n_samples();
-    let mut samples = vec![0.0; channels.len() * n];
-    let theta_u_final = sim.run_channels_into(k, channels, &mut samples);
-    for (c, channel) in channels.iter().enumerate() {
-        if channel.unit() == "A" {
-            let stream = c as u64;
-            let values = &mut samples[c * n..(c + 1) * n];
-            ema_sim::add_measurement_noise(values, args.noise, args.seed, stream);
-        }
-    }
-    let t = sim.sample_times();
-    if args.fine.is_some() || args.plot.is_some() {
-        // The fine trace and the chart show the pair current, as without --channels.
-        let (signal, fine) = sim.run_fine(k);
-        if let Some(path) = &args.fine {
-            write_fine_csv(path, &fine)?;
-        }
-        if let Some(path) = &args.plot {
-            fine_and_coarse_chart(k, sim, &fine, &t, &signal.current).save(path)?;
-        }
-    }
-    let by_channel = |c: usize| &samples[c * n..(c + 1) * n];
-    if args.json {
+fn print_channels(json: bool, k: &FaultVector, simulation: &Simulation, t: &[f64]) {
+    let (sim, channels) = (&simulation.sim, &simulation.channels);
+    if json {
         let map: serde_json::Map<String, serde_json::Value> = channels
             .iter()
             .enumerate()
-            .map(|(c, ch)| (ch.name().to_string(), json!(by_channel(c))))
+            .map(|(c, ch)| (ch.name().to_string(), json!(simulation.channel(c))))
             .collect();
         let out = json!({
             "model": MODEL_VERSION,
@@ -215,10 +199,10 @@ fn print_channels(
             "k": k.values(),
             "t": t,
             "channels": map,
-            "theta_u_final": theta_u_final,
+            "theta_u_final": simulation.theta_u_final,
         });
         println!("{out}");
-        return Ok(());
+        return;
     }
     println!(
         "# model {MODEL_VERSION}, command {}, sampling {}, k = [{k}]",
@@ -232,12 +216,11 @@ fn print_channels(
     println!("{:>8} {}", "t [s]", header.join(" "));
     for (s, t) in t.iter().enumerate() {
         let row: Vec<String> = (0..channels.len())
-            .map(|c| format!("{:>14.6}", by_channel(c)[s]))
+            .map(|c| format!("{:>14.6}", simulation.channel(c)[s]))
             .collect();
         println!("{t:>8.3} {}", row.join(" "));
     }
-    println!("# theta_u(end) = {theta_u_final:.6} rad");
-    Ok(())
+    println!("# theta_u(end) = {:.6} rad", simulation.theta_u_final);
 }
 
 /// The fine trace and the output samples on one chart, like the paper's Fig. 2.
