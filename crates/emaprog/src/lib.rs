@@ -6,11 +6,13 @@
 pub use ema_data::{dataset, doe, history, provenance, scenario, signal};
 
 pub mod document;
+pub mod errors;
 pub mod evaluate;
 pub mod export;
 pub mod fault_box;
 pub mod health;
 pub mod identifiability;
+pub mod identify;
 pub mod model_based;
 pub mod network;
 pub mod plot;
