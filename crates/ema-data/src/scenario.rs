@@ -56,8 +56,9 @@ pub const CROSSING_FRACTION: (f64, f64) = (0.5, 1.0);
 /// Range of the power law's exponent.
 pub const POWER_EXPONENT: (f64, f64) = (1.5, 2.5);
 
-/// Most rows a scenario file may hold (scenarios × cycles).
-pub const MAX_ROWS: usize = 10_000_000;
+/// Most rows a scenario file may hold (scenarios × cycles): generation and reading hold every
+/// signal in memory (800 MB at this limit for 100-sample signals).
+pub const MAX_ROWS: usize = 1_000_000;
 
 /// How a fault grows from cycle to cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
