@@ -51,6 +51,22 @@ fn emaprog(args: &[&str]) -> Output {
         .expect("emaprog runs")
 }
 
+/// Scenario `scenario` of the fixture's file written as a CSV history `cycle,t,current`, each
+/// value passed through `edit(cycle, sample, value)`.
+fn history_csv(scenario: usize, name: &str, edit: impl Fn(usize, usize, f64) -> f64) -> PathBuf {
+    let scenarios = emaprog::scenario::Scenarios::read(&fixture().1).unwrap();
+    let mut text = String::from("cycle,t,current\n");
+    for (c, row) in scenarios.rows_of(scenario).enumerate() {
+        let samples = scenarios.sample_times.iter().zip(scenarios.signal(row));
+        for (s, (t, &value)) in samples.enumerate() {
+            text += &format!("{c},{t},{:e}\n", edit(c, s, value));
+        }
+    }
+    let path = fixture().0.parent().unwrap().join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 fn model() -> &'static str {
     fixture().0.to_str().unwrap()
 }
@@ -107,16 +123,8 @@ fn prognose_answers_per_k_and_first_crossing() {
 
 #[test]
 fn a_csv_history_gives_the_same_prognosis_as_its_scenario() {
-    let scenarios = emaprog::scenario::Scenarios::read(&fixture().1).unwrap();
     let dir = fixture().0.parent().unwrap();
-    let csv = dir.join("history.csv");
-    let mut text = String::from("cycle,t,current\n");
-    for (c, row) in scenarios.rows_of(2).enumerate() {
-        for (t, value) in scenarios.sample_times.iter().zip(scenarios.signal(row)) {
-            text += &format!("{c},{t},{value:e}\n");
-        }
-    }
-    std::fs::write(&csv, text).unwrap();
+    let csv = history_csv(2, "history.csv", |_, _, value| value);
     let plot = dir.join("tracks.svg");
     let from_csv = json_of(&emaprog(&[
         "prognose",
@@ -277,21 +285,13 @@ fn bad_histories_and_settings_are_refused_clearly() {
 
 #[test]
 fn a_cycle_unlike_the_training_signals_is_warned_of() {
-    let scenarios = emaprog::scenario::Scenarios::read(&fixture().1).unwrap();
-    let csv = fixture().0.parent().unwrap().join("odd-history.csv");
-    let mut text = String::from("cycle,t,current\n");
-    for (c, row) in scenarios.rows_of(0).enumerate() {
-        for (s, (t, value)) in scenarios
-            .sample_times
-            .iter()
-            .zip(scenarios.signal(row))
-            .enumerate()
-        {
-            let value = if c == 5 && s == 40 { 1e308 } else { *value };
-            text += &format!("{c},{t},{value:e}\n");
+    let csv = history_csv(0, "odd-history.csv", |cycle, sample, value| {
+        if cycle == 5 && sample == 40 {
+            1e308
+        } else {
+            value
         }
-    }
-    std::fs::write(&csv, text).unwrap();
+    });
     let out = emaprog(&[
         "prognose",
         "--model",
