@@ -1,8 +1,8 @@
 //! `emaprog identifiability`: the Cramér–Rao bound of each k, so an error can be read against
 //! what the signal allows.
 
-use anyhow::{Context, Result};
-use ema_sim::{Channel, Command, K_NAMES, Simulator, fault_index};
+use anyhow::Result;
+use ema_sim::{Channel, Command, K_NAMES, Simulator};
 use emaprog::identifiability::{Channels, DEFAULT_STEP, Identifiability, Settings, analyse};
 use emaprog::report::num;
 
@@ -37,12 +37,7 @@ pub struct Args {
 
 /// Runs `emaprog identifiability`.
 pub fn run(args: Args) -> Result<()> {
-    let faults = args
-        .faults
-        .split(',')
-        .map(fault_index)
-        .collect::<Result<Vec<_>, _>>()
-        .with_context(|| format!("--faults {:?}", args.faults))?;
+    let faults = super::parse_faults(&args.faults)?;
     let sampling = args.signal.sampling;
     let channels = args.signal.channels()?;
     let settings = Settings {

@@ -13,7 +13,7 @@ pub mod simulate;
 pub mod train;
 
 use anyhow::Context;
-use ema_sim::{Channel, Params, Sampling};
+use ema_sim::{Channel, Params, Sampling, fault_index};
 
 /// How a simulated signal is recorded, for the commands that simulate their own signals.
 #[derive(clap::Args, Debug)]
@@ -43,4 +43,12 @@ impl SignalArgs {
             ..Params::default()
         }
     }
+}
+
+/// The 0-based faults of a `--faults k1,k2,...` list.
+pub fn parse_faults(list: &str) -> anyhow::Result<Vec<usize>> {
+    list.split(',')
+        .map(fault_index)
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(|| format!("--faults {list:?}"))
 }

@@ -1,7 +1,7 @@
 //! `emaprog scenario generate`: degradation scenarios with known truth.
 
-use anyhow::{Context, Result};
-use ema_sim::{Command, fault_index};
+use anyhow::Result;
+use ema_sim::Command;
 use emaprog::scenario::{GrowthLaw, ScenarioSpec};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -47,12 +47,7 @@ pub struct GenerateArgs {
 /// Runs `emaprog scenario`.
 pub fn run(scenario: Scenario) -> Result<()> {
     let Scenario::Generate(args) = scenario;
-    let faults = args
-        .faults
-        .split(',')
-        .map(fault_index)
-        .collect::<Result<Vec<_>, _>>()
-        .with_context(|| format!("--faults {:?}", args.faults))?;
+    let faults = super::parse_faults(&args.faults)?;
     let spec = ScenarioSpec {
         faults,
         scenarios: args.scenarios,
