@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::Dataset;
 use crate::network::Shape;
+use crate::pairs::PairProducts;
 
 /// Longest run of products the f32 SYRK sums in f32 before adding into f64 (faer's depth
 /// blocking, measured: the rounding error stops growing with the chunk beyond it).
@@ -383,6 +384,8 @@ pub struct JtjWorkspace {
     acc32: Vec<f32>,
     a_sq: Vec<f64>,
     rounding_var: f64,
+    /// The f64 hidden–hidden sums, made by the first all-f64 structured build.
+    pairs: Option<PairProducts>,
 }
 
 impl JtjWorkspace {
@@ -424,6 +427,7 @@ impl JtjWorkspace {
             acc32,
             a_sq: vec![0.0; shape.n_hidden * shape.n_hidden],
             rounding_var: 0.0,
+            pairs: None,
         }
     }
 
@@ -451,6 +455,9 @@ impl JtjWorkspace {
         self.cross.fill(0.0);
         self.hh.fill(0.0);
         self.prepare_rounding(p);
+        if let Some(pairs) = &mut self.pairs {
+            pairs.clear();
+        }
         let n_rows = rows.len(data);
         let mut total = 0.0;
         let mut flops = 0.0;
@@ -471,6 +478,9 @@ impl JtjWorkspace {
         }
         match form {
             JtjForm::Structured | JtjForm::StructuredMixed | JtjForm::Adaptive => {
+                if let (false, Some(pairs)) = (form.is_f32(), &self.pairs) {
+                    pairs.scatter(&mut self.jtj, s.n_params());
+                }
                 self.structured_finish(p);
                 scatter_grad(s, &self.gh, &self.go, &mut self.grad);
             }
@@ -566,6 +576,7 @@ impl JtjWorkspace {
                 }
             });
         let z = cm(&self.z, c, ph);
+        let mut pair_flops = 0.0;
         if mixed {
             self.z32[..c * ph]
                 .par_chunks_mut(1 << 14)
@@ -601,19 +612,11 @@ impl JtjWorkspace {
                     }
                 });
         } else {
-            let jtj = cm_mut(&mut self.jtj, p, p);
-            let hh_block = jtj.submatrix_mut(0, 0, ph, ph);
-            triangular::matmul(
-                hh_block,
-                BlockStructure::TriangularLower,
-                Accum::Add,
-                z.transpose(),
-                BlockStructure::Rectangular,
-                z,
-                BlockStructure::Rectangular,
-                1.0,
-                par,
-            );
+            let (shape, chunk) = (self.shape, self.chunk);
+            let pairs = self
+                .pairs
+                .get_or_insert_with(|| PairProducts::new(shape, chunk));
+            pair_flops = pairs.add_chunk(&buf.xt, &buf.d, c, par);
         }
         let ht = cm(&buf.ht, c, n + 1);
         matmul(
@@ -633,7 +636,12 @@ impl JtjWorkspace {
             par,
         );
         let (c, ph, n1) = (c as f64, ph as f64, (n + 1) as f64);
-        c * ph * (ph + 1.0) + 2.0 * c * ph * n1 + 2.0 * c * n1 * n1
+        let hidden_flops = if mixed {
+            c * ph * (ph + 1.0)
+        } else {
+            pair_flops
+        };
+        hidden_flops + 2.0 * c * ph * n1 + 2.0 * c * n1 * n1
     }
 
     /// Applies the `W2ᵀW2 ⊗ 1` scaling, the per-output cross blocks and the block-diagonal output

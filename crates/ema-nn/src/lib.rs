@@ -17,6 +17,7 @@ pub mod gram;
 pub mod kernels;
 pub mod model;
 pub mod network;
+mod pairs;
 pub mod scaler;
 pub mod train;
 

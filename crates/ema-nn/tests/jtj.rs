@@ -64,6 +64,23 @@ fn structured_is_independent_of_chunking_and_threads() {
 }
 
 #[test]
+fn a_reused_workspace_starts_each_build_afresh() {
+    // The f64 form keeps its sums between builds; an earlier build, f32 or f64, must not leak
+    // into the next one.
+    let data = common::random_dataset(40, 6, 3, 9);
+    let shape = Shape::new(6, 5, 3).unwrap();
+    let first = Network::nguyen_widrow(shape, 3).unwrap();
+    let second = Network::nguyen_widrow(shape, 4).unwrap();
+    let mut fresh = JtjWorkspace::new(shape, JtjForm::Adaptive, 16);
+    fresh.build(JtjForm::Structured, second.params(), &data, par(2));
+    let mut reused = JtjWorkspace::new(shape, JtjForm::Adaptive, 16);
+    reused.build(JtjForm::Structured, first.params(), &data, par(2));
+    reused.build(JtjForm::StructuredMixed, first.params(), &data, par(2));
+    reused.build(JtjForm::Structured, second.params(), &data, par(2));
+    assert_eq!(fresh.jtj, reused.jtj);
+}
+
+#[test]
 fn gradient_matches_finite_differences() {
     let data = common::random_dataset(30, 5, 3, 8);
     let shape = Shape::new(5, 4, 3).unwrap();
