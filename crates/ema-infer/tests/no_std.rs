@@ -28,6 +28,8 @@ fn build_probe() -> PathBuf {
     std::fs::copy(crate_dir.join("../../Cargo.lock"), root.join("Cargo.lock")).unwrap();
     let object = root.join("probe.o");
     let _ = std::fs::remove_file(&object);
+    // A build cargo considers fresh would not run rustc, and so not write the object again.
+    let _ = std::fs::remove_dir_all(root.join("target"));
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let out = Command::new(cargo)
         .args([

@@ -68,7 +68,7 @@ pub struct BenchReport {
     pub structured_gflops: f64,
     /// Cholesky solves (mu trials) in the structured epoch.
     pub structured_trials: usize,
-    /// Seconds of one structured LM epoch with the f32-SYRK variant ([`JtjForm::StructuredMixed`]).
+    /// Seconds of one structured LM epoch with the f32 variant ([`JtjForm::StructuredMixed`]).
     pub mixed_epoch_s: f64,
     /// Achieved GFLOP/s of the mixed-precision structured JᵀJ kernel.
     pub mixed_gflops: f64,

@@ -17,9 +17,9 @@ use crate::data::Dataset;
 use crate::network::Shape;
 use crate::pairs::PairProducts;
 
-/// Longest run of products the f32 SYRK sums in f32 before adding into f64 (faer's depth
+/// Longest run of products the f32 product sums in f32 before adding into f64 (faer's depth
 /// blocking, measured: the rounding error stops growing with the chunk beyond it).
-pub const F32_SYRK_DEPTH: usize = 512;
+pub const F32_RUN_DEPTH: usize = 512;
 
 /// faer parallelism for a thread count (0 = all of rayon's threads, 1 = sequential).
 pub fn par(threads: usize) -> Par {
@@ -35,13 +35,14 @@ pub fn par(threads: usize) -> Par {
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum JtjForm {
-    /// All f64: `(W2ᵀW2 ⊗ 1) ∘ ZᵀZ` plus block-diagonal output blocks, one SYRK over samples.
+    /// All f64: `(W2ᵀW2 ⊗ 1) ∘ ZᵀZ` plus block-diagonal output blocks, `ZᵀZ` by one GEMM of
+    /// pair products over samples ([`crate::pairs`]).
     #[default]
     Structured,
     /// One Jacobian row per (sample, output), accumulated by SYRK over chunks (the reference).
     #[cfg_attr(feature = "clap", value(skip))]
     Textbook,
-    /// The structured form with the hidden–hidden SYRK of each chunk in f32, accumulated into
+    /// The structured form with the hidden–hidden product of each chunk in f32, accumulated into
     /// f64 (faster; JᵀJ relative error ~1e-6, gradient and errors stay f64).
     StructuredMixed,
     /// Chosen by LM each epoch: the f32 form while the damping mu swamps its rounding, all
@@ -50,7 +51,7 @@ pub enum JtjForm {
 }
 
 impl JtjForm {
-    /// Whether the hidden–hidden SYRK runs in f32.
+    /// Whether the hidden–hidden product runs in f32.
     pub fn is_f32(self) -> bool {
         self == JtjForm::StructuredMixed
     }
@@ -380,8 +381,6 @@ pub struct JtjWorkspace {
     gh: Vec<f64>,
     go: Vec<f64>,
     ef: Vec<f64>,
-    z32: Vec<f32>,
-    acc32: Vec<f32>,
     a_sq: Vec<f64>,
     rounding_var: f64,
     /// The f64 hidden–hidden sums, made by the first all-f64 structured build.
@@ -405,12 +404,6 @@ impl JtjWorkspace {
                 vec![0.0; chunk * shape.n_out],
             ),
         };
-        let (z32, acc32) = match form {
-            JtjForm::StructuredMixed | JtjForm::Adaptive => {
-                (vec![0.0f32; chunk * ph], vec![0.0f32; ph * ph])
-            }
-            JtjForm::Structured | JtjForm::Textbook => (Vec::new(), Vec::new()),
-        };
         Self {
             shape,
             chunk,
@@ -423,8 +416,6 @@ impl JtjWorkspace {
             gh: vec![0.0; ph],
             go: vec![0.0; shape.n_out * n1],
             ef,
-            z32,
-            acc32,
             a_sq: vec![0.0; shape.n_hidden * shape.n_hidden],
             rounding_var: 0.0,
             pairs: None,
@@ -478,7 +469,7 @@ impl JtjWorkspace {
         }
         match form {
             JtjForm::Structured | JtjForm::StructuredMixed | JtjForm::Adaptive => {
-                if let (false, Some(pairs)) = (form.is_f32(), &self.pairs) {
+                if let Some(pairs) = &self.pairs {
                     pairs.scatter(&mut self.jtj, s.n_params());
                 }
                 self.structured_finish(p);
@@ -535,14 +526,15 @@ impl JtjWorkspace {
     /// the error of entry (a, b) summed over samples has a standard deviation of about
     /// `ε·√(Σ_s (A_jj'·z_sa·z_sb)²)`: over all n² entries an RMS of `ε·√V / n`, and an `n × n`
     /// matrix of such independent errors has a spectral norm of about `2√n` times that,
-    /// `2·ε·√V / √n`. The f32 SYRK, though, accumulates runs of up to [`F32_SYRK_DEPTH`] products
+    /// `2·ε·√V / √n`. The f32 product, though, accumulates runs of up to [`F32_RUN_DEPTH`] products
     /// in f32 before they reach f64, and the error grows in proportion to the run's length; the
-    /// factor `run / 4` is calibrated with `examples/jtj_rounding.rs`, which puts this estimate
-    /// within 1.0–1.4× of the true norm on the simple case's point, window and topped-up
-    /// databases at N = 80 (chunks of 128 and 1024 signals).
+    /// factor `run / 4` was calibrated with `examples/jtj_rounding.rs` on the f32 SYRK this
+    /// product replaced (1.0–1.4× of the true norm). For the pair product it is 1.07×, 1.69× and
+    /// 0.71× of the true norm on the simple case's point, window and topped-up databases at
+    /// N = 80 (chunks of 1024), well inside the adaptive rule's safety factor of 10.
     pub fn f32_rounding_norm(&self) -> f64 {
         let n = self.shape.n_hidden_params() as f64;
-        let run = self.chunk.min(F32_SYRK_DEPTH) as f64;
+        let run = self.chunk.min(F32_RUN_DEPTH) as f64;
         2.0 * f32::EPSILON as f64 * self.rounding_var.sqrt() / n.sqrt() * run / 4.0
     }
 
@@ -556,12 +548,11 @@ impl JtjWorkspace {
             .for_each(|(col, c)| c[col..].iter_mut().for_each(|v| *v *= factor));
     }
 
-    /// Z = rows `d_s ⊗ x̃_s`; accumulates ZᵀZ (SYRK), ZᵀH̃ and H̃ᵀH̃.
+    /// Z = rows `d_s ⊗ x̃_s`; accumulates ZᵀZ (by pair products), ZᵀH̃ and H̃ᵀH̃.
     fn structured_chunk(&mut self, c: usize, mixed: bool, par: Par) -> f64 {
         let s = self.shape;
         let (n_in, n) = (s.n_in, s.n_hidden);
         let ph = s.n_hidden_params();
-        let p = s.n_params();
         let buf = &self.buf;
         self.z[..c * ph]
             .par_chunks_mut(c * (n_in + 1))
@@ -576,48 +567,11 @@ impl JtjWorkspace {
                 }
             });
         let z = cm(&self.z, c, ph);
-        let mut pair_flops = 0.0;
-        if mixed {
-            self.z32[..c * ph]
-                .par_chunks_mut(1 << 14)
-                .zip(self.z[..c * ph].par_chunks(1 << 14))
-                .for_each(|(a, b)| {
-                    for (x, y) in a.iter_mut().zip(b) {
-                        *x = *y as f32;
-                    }
-                });
-            let z32 = MatRef::from_column_major_slice(&self.z32[..c * ph], c, ph);
-            triangular::matmul(
-                MatMut::from_column_major_slice_mut(&mut self.acc32[..], ph, ph),
-                BlockStructure::TriangularLower,
-                Accum::Replace,
-                z32.transpose(),
-                BlockStructure::Rectangular,
-                z32,
-                BlockStructure::Rectangular,
-                1.0f32,
-                par,
-            );
-            let acc = &self.acc32;
-            self.jtj
-                .par_chunks_mut(p)
-                .take(ph)
-                .enumerate()
-                .for_each(|(col, cdata)| {
-                    for (v, a) in cdata[col..ph]
-                        .iter_mut()
-                        .zip(&acc[col * ph + col..(col + 1) * ph])
-                    {
-                        *v += *a as f64;
-                    }
-                });
-        } else {
-            let (shape, chunk) = (self.shape, self.chunk);
-            let pairs = self
-                .pairs
-                .get_or_insert_with(|| PairProducts::new(shape, chunk));
-            pair_flops = pairs.add_chunk(&buf.xt, &buf.d, c, par);
-        }
+        let (shape, chunk) = (self.shape, self.chunk);
+        let pairs = self
+            .pairs
+            .get_or_insert_with(|| PairProducts::new(shape, chunk));
+        let pair_flops = pairs.add_chunk(&buf.xt, &buf.d, c, mixed, par);
         let ht = cm(&buf.ht, c, n + 1);
         matmul(
             cm_mut(&mut self.cross, ph, n + 1),

@@ -18,6 +18,7 @@ pub mod kernels;
 pub mod model;
 pub mod network;
 mod pairs;
+pub mod pca;
 pub mod scaler;
 pub mod train;
 

@@ -42,6 +42,9 @@ pub struct TrainingInfo {
     /// Where LM's curvature subsets came from (sub-sampled runs only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curvature_subsets: Option<SubsetStream>,
+    /// The principal-component input processing it trained with (folded into the first layer).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_pca: Option<crate::pca::PcaInfo>,
 }
 
 /// The random stream of LM's sub-sampled curvature: epoch e (1-based) built JᵀJ from `samples`

@@ -1,14 +1,17 @@
-//! JᵀJ's hidden–hidden block in f64 from products of pairs.
+//! JᵀJ's hidden–hidden block from products of pairs.
 //!
 //! Entry `((j, i), (j', i'))` of the block is `A_jj' · Σ_s d_sj·d_sj'·x̃_si·x̃_si'`
 //! (`A = W2ᵀW2`, `d = 1 − h²`, `x̃` the input with its bias). The sum is symmetric in `(j, j')`
 //! and in `(i, i')` separately, so all of it is one matrix product over the samples,
 //! `Q = Xpᵀ·Dp`, with `Xp` holding the products `x̃_si·x̃_si'` (i ≤ i') and `Dp` the products
 //! `d_sj·d_sj'` (j ≤ j'). That is `(n_in+1)(n_in+2)/2 × N(N+1)/2` sums where the SYRK of
-//! `Z = d ⊗ x̃` does `(N·(n_in+1))²/2`: half the flops, at the same GEMM speed, in f64.
+//! `Z = d ⊗ x̃` does `(N·(n_in+1))²/2`: half the flops, at the same GEMM speed.
+//!
+//! In f32 (LM's mixed and adaptive precision) each chunk's product runs in f32 and is added
+//! into the f64 sums, as the f32 SYRK did: the same kind of rounding, at twice the f64 speed.
 
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Par};
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use crate::kernels::{cm, cm_mut};
@@ -44,6 +47,8 @@ pub(crate) struct PairProducts {
     dp: Vec<f64>,
     /// `Q = Σ Xpᵀ·Dp`, column-major `pair_count(n_x) × pair_count(n_h)`.
     q: Vec<f64>,
+    /// The f32 buffers (`Xp`, `Dp`, one chunk's `Q`), made by the first f32 chunk.
+    f32: Option<[Vec<f32>; 3]>,
 }
 
 impl PairProducts {
@@ -57,6 +62,7 @@ impl PairProducts {
             xp: vec![0.0; chunk * pair_count(n_x)],
             dp: vec![0.0; chunk * pair_count(n_h)],
             q: vec![0.0; pair_count(n_x) * pair_count(n_h)],
+            f32: None,
         }
     }
 
@@ -65,20 +71,48 @@ impl PairProducts {
         self.q.par_chunks_mut(1 << 16).for_each(|c| c.fill(0.0));
     }
 
-    /// Adds a chunk of `c` samples: `xt` is `c × (n_in + 1)` and `d` is `c × N`, column-major.
-    /// Returns the flops of its product.
-    pub(crate) fn add_chunk(&mut self, xt: &[f64], d: &[f64], c: usize, par: Par) -> f64 {
-        fill_products(&mut self.xp[..c * self.x_pairs.len()], &self.x_pairs, xt, c);
-        fill_products(&mut self.dp[..c * self.h_pairs.len()], &self.h_pairs, d, c);
+    /// Adds a chunk of `c` samples: `xt` is `c × (n_in + 1)` and `d` is `c × N`, column-major;
+    /// `in_f32` runs the chunk's product in f32. Returns the flops of the product.
+    pub(crate) fn add_chunk(
+        &mut self,
+        xt: &[f64],
+        d: &[f64],
+        c: usize,
+        in_f32: bool,
+        par: Par,
+    ) -> f64 {
         let (tx, th) = (self.x_pairs.len(), self.h_pairs.len());
-        matmul(
-            cm_mut(&mut self.q, tx, th),
-            Accum::Add,
-            cm(&self.xp, c, tx).transpose(),
-            cm(&self.dp, c, th),
-            1.0,
-            par,
-        );
+        if in_f32 {
+            let cap = self.xp.len() / tx;
+            let [xp, dp, chunk_q] = self.f32.get_or_insert_with(|| {
+                [vec![0.0; cap * tx], vec![0.0; cap * th], vec![0.0; tx * th]]
+            });
+            fill_products(&mut xp[..c * tx], &self.x_pairs, xt, c);
+            fill_products(&mut dp[..c * th], &self.h_pairs, d, c);
+            matmul(
+                MatMut::from_column_major_slice_mut(chunk_q, tx, th),
+                Accum::Replace,
+                MatRef::from_column_major_slice(&xp[..c * tx], c, tx).transpose(),
+                MatRef::from_column_major_slice(&dp[..c * th], c, th),
+                1.0f32,
+                par,
+            );
+            self.q
+                .par_chunks_mut(1 << 14)
+                .zip(chunk_q.par_chunks(1 << 14))
+                .for_each(|(q, part)| q.iter_mut().zip(part).for_each(|(q, v)| *q += *v as f64));
+        } else {
+            fill_products(&mut self.xp[..c * tx], &self.x_pairs, xt, c);
+            fill_products(&mut self.dp[..c * th], &self.h_pairs, d, c);
+            matmul(
+                cm_mut(&mut self.q, tx, th),
+                Accum::Add,
+                cm(&self.xp, c, tx).transpose(),
+                cm(&self.dp, c, th),
+                1.0,
+                par,
+            );
+        }
         2.0 * c as f64 * tx as f64 * th as f64
     }
 
@@ -106,16 +140,39 @@ impl PairProducts {
     }
 }
 
-/// Column `(a, b)` of `out` (`c × pairs.len()`) = column a ∘ column b of `src` (`c × n`).
-fn fill_products(out: &mut [f64], pairs: &[(usize, usize)], src: &[f64], c: usize) {
+/// Column `(a, b)` of `out` (`c × pairs.len()`) = column a ∘ column b of `src` (`c × n`),
+/// each product computed in f64 and stored in `T`.
+fn fill_products<T: Rounded + Send>(
+    out: &mut [T],
+    pairs: &[(usize, usize)],
+    src: &[f64],
+    c: usize,
+) {
     out.par_chunks_mut(c)
         .zip(pairs)
         .for_each(|(column, &(a, b))| {
             let (xa, xb) = (&src[a * c..(a + 1) * c], &src[b * c..(b + 1) * c]);
             for ((v, x), y) in column.iter_mut().zip(xa).zip(xb) {
-                *v = x * y;
+                *v = T::round(x * y);
             }
         });
+}
+
+/// The precisions the products are stored in.
+trait Rounded {
+    fn round(v: f64) -> Self;
+}
+
+impl Rounded for f64 {
+    fn round(v: f64) -> f64 {
+        v
+    }
+}
+
+impl Rounded for f32 {
+    fn round(v: f64) -> f32 {
+        v as f32
+    }
 }
 
 #[cfg(test)]

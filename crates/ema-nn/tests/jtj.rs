@@ -43,7 +43,7 @@ fn structured_matches_textbook() {
         for (x, y) in a.grad.iter().zip(&b.grad) {
             assert!((x - y).abs() <= 1e-10 * gmax);
         }
-        // Textbook SSE flops are K× the structured SYRK, roughly.
+        // The textbook form does K× the structured form's flops and more.
         assert!(sb.flops > sa.flops);
     }
 }

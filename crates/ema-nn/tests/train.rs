@@ -247,18 +247,23 @@ fn early_stopping_returns_best_validation_weights() {
         .map(|(a, b)| (a - b).powi(2))
         .sum::<f64>()
         / y.len() as f64;
-    assert_eq!(Some(best_val), out.summary.val_mse);
+    // The same weights' validation MSE, summed in another order (whole batch, one thread).
+    let recorded = out.summary.val_mse.unwrap();
+    assert!(
+        (best_val - recorded).abs() <= 1e-12 * recorded,
+        "{best_val} vs {recorded}"
+    );
     let min_logged = out
         .history
         .iter()
         .filter_map(|r| r.val_mse)
         .fold(f64::INFINITY, f64::min);
-    assert!(best_val <= min_logged);
+    assert!(recorded <= min_logged);
     assert_ne!(out.best_params, out.last_params);
     if out.summary.best_epoch > 0 {
         assert_eq!(
             out.history[out.summary.best_epoch - 1].val_mse,
-            Some(best_val)
+            Some(recorded)
         );
     }
 }
@@ -498,4 +503,57 @@ fn weight_decay_shrinks_the_weights_and_zero_is_plain_lm() {
         norm(&plain)
     );
     assert!(decayed.summary.train_mse >= plain.summary.train_mse);
+}
+
+#[test]
+fn input_pca_trains_on_fewer_inputs_and_saves_a_network_on_the_raw_ones() {
+    // 20 inputs that are smooth functions of two latent variables: a handful of principal axes
+    // carry nearly all their variance.
+    let data = common::latent_dataset(300, 20, 4);
+    let plain = go(&lm_config(6, 15), &data);
+    let config = TrainConfig {
+        input_pca: Some(1e-4),
+        ..lm_config(6, 15)
+    };
+    let reduced = go(&config, &data);
+    let info = reduced.model.training.as_ref().unwrap().input_pca.clone();
+    let info = info.expect("the model records its input processing");
+    assert!(info.components < 20 && info.components >= 2, "{info:?}");
+    assert_eq!(info.of_inputs, 20);
+    assert!(info.kept_variance > 0.999 && info.kept_variance <= 1.0 + 1e-12);
+    // Saved on the raw inputs, so it predicts from raw signals like any model…
+    assert_eq!(reduced.model.network.shape().n_in, 20);
+    let y = reduced.model.predict_batch(data.inputs(), 1).unwrap();
+    let mse = y
+        .iter()
+        .zip(data.targets())
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        / y.len() as f64;
+    // …and it learned: its error on the raw data is that of its own last training epochs (the
+    // log's MSE is in scaled units, so compare against the plain network's, same scaling).
+    let y_plain = plain.model.predict_batch(data.inputs(), 1).unwrap();
+    let mse_plain = y_plain
+        .iter()
+        .zip(data.targets())
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        / y.len() as f64;
+    assert!(mse < 3.0 * mse_plain, "PCA {mse} against plain {mse_plain}");
+    let first = reduced.history.first().unwrap().train_mse;
+    assert!(reduced.history.last().unwrap().train_mse < 0.1 * first);
+    // A fraction outside (0, 1) is refused by name.
+    let bad = TrainConfig {
+        input_pca: Some(1.0),
+        ..lm_config(6, 1)
+    };
+    let err = train(
+        &bad,
+        &data,
+        ModelMeta::default(),
+        &RunOptions::default(),
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("input_pca"), "{err}");
 }

@@ -27,6 +27,12 @@ pub struct TrainConfig {
     pub chunk_size: usize,
     /// The optimiser and its hyperparameters.
     pub method: Method,
+    /// Input processing by principal components ([`crate::pca`], MATLAB's `processpca`): the
+    /// network trains on the principal axes of the scaled training inputs that carry at least
+    /// this fraction of their variance, and is saved folded back onto the raw inputs. `None`
+    /// (the default) trains on the inputs as they are.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_pca: Option<f64>,
 }
 
 impl Default for TrainConfig {
@@ -41,6 +47,7 @@ impl Default for TrainConfig {
             threads: 0,
             chunk_size: 1024,
             method: Method::Lm(LmParams::default()),
+            input_pca: None,
         }
     }
 }
@@ -356,6 +363,15 @@ impl TrainConfig {
         }
         if self.chunk_size == 0 {
             return Err(invalid("chunk_size", self.chunk_size, "at least 1"));
+        }
+        if let Some(f) = self.input_pca
+            && !(f > 0.0 && f < 1.0)
+        {
+            return Err(invalid(
+                "input_pca",
+                f,
+                "a fraction of the variance in (0, 1)",
+            ));
         }
         match &self.method {
             Method::Lm(p) => {

@@ -36,7 +36,7 @@ pub struct LmState {
 /// by at most a tenth.
 pub const F32_SAFETY: f64 = 10.0;
 
-/// The JᵀJ form an epoch builds: `form` itself, or for [`JtjForm::Adaptive`] the f32 SYRK while
+/// The JᵀJ form an epoch builds: `form` itself, or for [`JtjForm::Adaptive`] the f32 form while
 /// `mu ≥ F32_SAFETY · rounding`, the estimated f32 rounding error of the previous epoch's JᵀJ,
 /// and all f64 otherwise. Without a previous JᵀJ (the first epoch) it is all f64.
 pub fn epoch_form(form: JtjForm, mu: f64, rounding: Option<f64>) -> JtjForm {

@@ -34,6 +34,7 @@ use crate::error::{NnError, Result, io_err, json_err};
 use crate::kernels::{mse, par};
 use crate::model::{Model, ModelMeta, SubsetStream, TrainingInfo};
 use crate::network::{Network, Shape};
+use crate::pca::InputPca;
 use crate::scaler::MinMaxScaler;
 
 /// Why training stopped.
@@ -744,9 +745,20 @@ fn train_in_pool(
             got: meta.output_names.len(),
         });
     }
-    let shape = Shape::new(data.n_inputs(), config.hidden, data.n_outputs())?;
-    let sets = ScaledSplit::new(config, data)?;
-    let init = Network::nguyen_widrow(shape, config.seed)?;
+    let mut sets = ScaledSplit::new(config, data)?;
+    let pca = match config.input_pca {
+        Some(fraction) => Some(sets.project_onto_principal_axes(fraction)?),
+        None => None,
+    };
+    let raw_shape = Shape::new(data.n_inputs(), config.hidden, data.n_outputs())?;
+    let init = Network::nguyen_widrow(raw_shape, config.seed)?;
+    let (shape, init) = match &pca {
+        Some(pca) => {
+            let restricted = pca.restrict(&init)?;
+            (restricted.shape(), restricted)
+        }
+        None => (raw_shape, init),
+    };
     let fp = data.fingerprint();
     let setup = LoopSetup {
         shape,
@@ -766,12 +778,17 @@ fn train_in_pool(
     } else {
         meta.output_names
     };
+    let trained = Network::from_params(shape, out.best_params)?;
     let model = Model {
-        network: Network::from_params(shape, out.best_params)?,
+        network: match &pca {
+            Some(pca) => pca.fold(&trained)?,
+            None => trained,
+        },
         training: Some(TrainingInfo {
             config: config.clone(),
             summary: out.summary.clone(),
             curvature_subsets: curvature_subsets(config, sets.train.n_samples()),
+            input_pca: pca.zip(config.input_pca).map(|(p, f)| p.info(f)),
         }),
         input_scaler: sets.in_scaler,
         target_scaler: sets.out_scaler,
@@ -826,6 +843,19 @@ impl ScaledSplit {
             in_scaler,
             out_scaler,
         })
+    }
+}
+
+impl ScaledSplit {
+    /// Replaces the scaled inputs of both sets by their coordinates on the principal axes of
+    /// the training inputs that carry at least `fraction` of their variance.
+    fn project_onto_principal_axes(&mut self, fraction: f64) -> Result<InputPca> {
+        let pca = InputPca::fit(self.train.inputs(), self.train.n_inputs(), fraction)?;
+        self.train = pca.project(&self.train)?;
+        if let Some(v) = &self.validation {
+            self.validation = Some(pca.project(v)?);
+        }
+        Ok(pca)
     }
 }
 

@@ -59,6 +59,11 @@ pub struct Args {
     /// With --solve pcg: products per solve at most.
     #[arg(long, requires = "solve")]
     cg_max_iterations: Option<usize>,
+    /// Train on the principal components of the scaled inputs that carry at least this
+    /// fraction of their variance (MATLAB's processpca); the model is saved on the raw inputs
+    /// [default: none, the inputs as they are].
+    #[arg(long, value_name = "FRACTION")]
+    input_pca: Option<f64>,
     /// Also train on noisy copies of every signal at these levels, % of each channel's RMS,
     /// comma-separated (the model records them).
     #[arg(long, value_name = "P,...")]
@@ -129,6 +134,7 @@ pub fn run(args: Args) -> Result<()> {
         max_fail: args.max_fail,
         max_epochs: args.epochs.unwrap_or(defaults.max_epochs),
         time_limit_s: args.time_limit,
+        input_pca: args.input_pca,
         method: match args.method.with_defaults() {
             Method::Lm(lm) => Method::Lm(LmParams {
                 weight_decay: args.weight_decay,

@@ -53,6 +53,10 @@ pub struct TrainingSection {
     /// LM only: how each damped step is solved [default: cholesky, plain trainlm].
     #[serde(default, skip_serializing_if = "is_cholesky")]
     pub solve: SolveKind,
+    /// Train on the principal components carrying at least this fraction of the scaled inputs'
+    /// variance (MATLAB's processpca) [default: none, the inputs as they are].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_pca: Option<f64>,
 }
 
 fn is_cholesky(solve: &SolveKind) -> bool {
@@ -113,6 +117,10 @@ pub struct ExtraSection {
     /// LM only: how their damped steps are solved [default: training.solve].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub solve: Option<SolveKind>,
+    /// Their principal-component input processing [default: training.input_pca]; `0` for
+    /// none where `[training]` sets one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_pca: Option<f64>,
 }
 
 fn is_zero(n: &u64) -> bool {
@@ -389,6 +397,7 @@ impl ReproduceConfig {
                 }),
                 other => other.with_defaults(),
             },
+            input_pca: plan.input_pca,
             ..TrainConfig::default()
         }
     }
@@ -432,6 +441,10 @@ impl ReproduceConfig {
                     .or(t.curvature_samples)
                     .and_then(CurvatureSamples::count),
                 solve: section.solve.unwrap_or(t.solve),
+                input_pca: section
+                    .input_pca
+                    .or(t.input_pca)
+                    .filter(|&fraction| fraction != 0.0),
             })
             .collect()
     }
@@ -492,6 +505,8 @@ pub struct NetworkPlan {
     pub curvature_samples: Option<usize>,
     /// LM's solve of the damped step.
     pub solve: SolveKind,
+    /// The principal-component input processing (`None`: the inputs as they are).
+    pub input_pca: Option<f64>,
 }
 
 /// The noise of the identifiability analysis, % of the signal's RMS.
@@ -571,8 +586,8 @@ mod tests {
 
     #[test]
     fn the_solve_is_chosen_per_section() {
-        let text = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsolve = \"pcg\"\n");
-        let c = ReproduceConfig::from_toml(&text, "t").unwrap();
+        // The embedded study solves the window network's steps by CG, the others by Cholesky.
+        let c = ReproduceConfig::from_toml(DEFAULT_CONFIG, "t").unwrap();
         let solves: Vec<SolveKind> = c.networks().iter().map(|n| n.solve).collect();
         use SolveKind::{Cholesky, Pcg};
         assert_eq!(solves, [Cholesky, Cholesky, Cholesky, Pcg, Cholesky]);
@@ -629,7 +644,8 @@ mod tests {
             .replace("method = \"lm\"", "method = \"adam\"")
             .replace("weight_decay = 3e-3", "weight_decay = 0.0")
             .replace("jtj = \"structured_mixed\"", "curvature_samples = 512")
-            .replace("jtj = \"structured\"", "");
+            .replace("jtj = \"structured\"", "")
+            .replace("solve = \"pcg\"", "");
         assert!(refusal(&bad).contains("training.curvature_samples applies to method"));
         let bad = DEFAULT_CONFIG.replace("val_fraction = 0.05", "val_fraction = 0.9");
         assert!(refusal(&bad).contains("val_fraction"), "{}", refusal(&bad));

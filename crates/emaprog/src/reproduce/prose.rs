@@ -25,7 +25,7 @@ pub fn trainer_words(config: &TrainConfig) -> String {
     };
     let mut words = vec![match lm.jtj {
         JtjForm::Structured => "LM, JᵀJ in f64".to_string(),
-        JtjForm::StructuredMixed => "LM, JᵀJ by f32 SYRK".to_string(),
+        JtjForm::StructuredMixed => "LM, JᵀJ from f32 products".to_string(),
         JtjForm::Adaptive => "LM, JᵀJ in f32 while mu swamps its rounding, else f64".to_string(),
         JtjForm::Textbook => "LM, textbook JᵀJ".to_string(),
     }];
@@ -40,6 +40,11 @@ pub fn trainer_words(config: &TrainConfig) -> String {
     }
     if lm.weight_decay > 0.0 {
         words.push(format!("L2 penalty λ = {}", lm.weight_decay));
+    }
+    if let Some(fraction) = config.input_pca {
+        words.push(format!(
+            "inputs on their principal axes of at least {fraction:e} of the variance (processpca)"
+        ));
     }
     words.join(", ")
 }
