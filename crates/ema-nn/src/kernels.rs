@@ -383,7 +383,7 @@ pub struct JtjWorkspace {
     ef: Vec<f64>,
     a_sq: Vec<f64>,
     rounding_var: f64,
-    /// The f64 hidden–hidden sums, made by the first all-f64 structured build.
+    /// The hidden–hidden pair sums, made by the first structured build.
     pairs: Option<PairProducts>,
 }
 
@@ -428,7 +428,6 @@ impl JtjWorkspace {
     }
 
     /// Builds JᵀJ (lower triangle) and Jᵀe at parameters `p` over the selected rows of `data`.
-    /// A workspace made for another form than `form` must not be given the f32 form.
     pub(crate) fn build_rows(
         &mut self,
         form: JtjForm,
