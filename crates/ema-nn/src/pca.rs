@@ -25,6 +25,8 @@ use crate::network::{Network, Shape};
 #[derive(Clone, Debug, PartialEq)]
 pub struct InputPca {
     n_in: usize,
+    /// Axes with less than this fraction of the total variance were dropped.
+    min_fraction: f64,
     /// The kept axes, one per row (`r × n_in`, row-major), largest variance first.
     axes: Vec<f64>,
     /// The variance along each kept axis.
@@ -91,6 +93,7 @@ impl InputPca {
             .collect();
         Ok(Self {
             n_in,
+            min_fraction,
             axes,
             variances: kept.iter().map(|&c| values[c]).collect(),
             total_variance,
@@ -103,9 +106,9 @@ impl InputPca {
     }
 
     /// The record a model keeps of this processing.
-    pub fn info(&self, min_fraction: f64) -> PcaInfo {
+    pub fn info(&self) -> PcaInfo {
         PcaInfo {
-            min_fraction,
+            min_fraction: self.min_fraction,
             components: self.n_components(),
             of_inputs: self.n_in,
             kept_variance: self.variances.iter().sum::<f64>() / self.total_variance,
@@ -188,7 +191,7 @@ mod tests {
         let pca = InputPca::fit(&inputs(), 4, 1e-3).unwrap();
         assert_eq!(pca.n_components(), 2);
         assert!(pca.variances[0] >= pca.variances[1]);
-        assert!(pca.info(1e-3).kept_variance > 0.999_999);
+        assert!(pca.info().kept_variance > 0.999_999);
         let all = InputPca::fit(&inputs(), 4, 1e-12).unwrap();
         assert_eq!(
             all.n_components(),

@@ -523,22 +523,16 @@ fn input_pca_trains_on_fewer_inputs_and_saves_a_network_on_the_raw_ones() {
     assert!(info.kept_variance > 0.999 && info.kept_variance <= 1.0 + 1e-12);
     // Saved on the raw inputs, so it predicts from raw signals like any model…
     assert_eq!(reduced.model.network.shape().n_in, 20);
-    let y = reduced.model.predict_batch(data.inputs(), 1).unwrap();
-    let mse = y
-        .iter()
-        .zip(data.targets())
-        .map(|(a, b)| (a - b) * (a - b))
-        .sum::<f64>()
-        / y.len() as f64;
-    // …and it learned: its error on the raw data is that of its own last training epochs (the
-    // log's MSE is in scaled units, so compare against the plain network's, same scaling).
-    let y_plain = plain.model.predict_batch(data.inputs(), 1).unwrap();
-    let mse_plain = y_plain
-        .iter()
-        .zip(data.targets())
-        .map(|(a, b)| (a - b) * (a - b))
-        .sum::<f64>()
-        / y.len() as f64;
+    // …and it learned about as well as the plain network on the same raw data.
+    let raw_mse = |model: &ema_nn::Model| {
+        let y = model.predict_batch(data.inputs(), 1).unwrap();
+        y.iter()
+            .zip(data.targets())
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum::<f64>()
+            / y.len() as f64
+    };
+    let (mse, mse_plain) = (raw_mse(&reduced.model), raw_mse(&plain.model));
     assert!(mse < 3.0 * mse_plain, "PCA {mse} against plain {mse_plain}");
     let first = reduced.history.first().unwrap().train_mse;
     assert!(reduced.history.last().unwrap().train_mse < 0.1 * first);

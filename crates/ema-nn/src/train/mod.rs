@@ -788,7 +788,7 @@ fn train_in_pool(
             config: config.clone(),
             summary: out.summary.clone(),
             curvature_subsets: curvature_subsets(config, sets.train.n_samples()),
-            input_pca: pca.zip(config.input_pca).map(|(p, f)| p.info(f)),
+            input_pca: pca.as_ref().map(InputPca::info),
         }),
         input_scaler: sets.in_scaler,
         target_scaler: sets.out_scaler,
@@ -844,9 +844,7 @@ impl ScaledSplit {
             out_scaler,
         })
     }
-}
 
-impl ScaledSplit {
     /// Replaces the scaled inputs of both sets by their coordinates on the principal axes of
     /// the training inputs that carry at least `fraction` of their variance.
     fn project_onto_principal_axes(&mut self, fraction: f64) -> Result<InputPca> {
