@@ -8,6 +8,7 @@
 use clap::ValueEnum;
 use ema_sim::{Channel, CommandKind, FaultVector, Sampling, fault_index};
 use emaprog::dataset::{Dataset, signal_column_names};
+use emaprog::calibration::Calibration;
 use emaprog::identify::{Identifier, IdentifyOptions};
 use emaprog::model_based::IdentifyMethod;
 use emaprog::network::Network;
@@ -152,6 +153,8 @@ fn read_dataset<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyAn
 #[pyclass(frozen, module = "emaprog")]
 struct Model {
     network: Network,
+    /// The folder's `calibration.json`, when it has one.
+    calibration: Option<Calibration>,
 }
 
 /// `x` as a C-contiguous float64 array (the same object when it is one already).
@@ -194,8 +197,16 @@ impl Model {
     /// Loads and checks a model folder (`model.json` + `model.safetensors`).
     #[staticmethod]
     fn load(py: Python<'_>, dir: PathBuf) -> PyResult<Self> {
-        let network = py.detach(|| Network::load(&dir)).map_err(value_error)?;
-        Ok(Self { network })
+        let (network, calibration) = py
+            .detach(|| {
+                let network = Network::load(&dir).map_err(value_error)?;
+                let calibration = Calibration::load(&dir, &network).map_err(value_error)?;
+                Ok::<_, PyErr>((network, calibration))
+            })?;
+        Ok(Self {
+            network,
+            calibration,
+        })
     }
 
     /// k for each row of `X` (signals × inputs, raw units as in the database): a 2-D array
@@ -254,7 +265,7 @@ impl Model {
     /// a signal file (CSV or Parquet, samples or a fine trace, read as `identify --signal`
     /// reads it). `method` is `net`, `de`, `pso` or `net+refine`; `faults`, `box` (lo, hi),
     /// `budget`, `seed` and `fit_tolerance` are `identify`'s options.
-    #[pyo3(signature = (signal, method="net", faults=None, r#box=None, budget=None, seed=0, fit_tolerance=None, latency_repeats=1000))]
+    #[pyo3(signature = (signal, method="net", faults=None, r#box=None, budget=None, seed=0, fit_tolerance=None, latency_repeats=1000, level=0.9, noise_percent=None))]
     #[allow(clippy::too_many_arguments)]
     fn identify<'py>(
         &self,
@@ -267,6 +278,8 @@ impl Model {
         seed: u64,
         fit_tolerance: Option<f64>,
         latency_repeats: usize,
+        level: f64,
+        noise_percent: Option<f64>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let defaults = IdentifyOptions::default();
         let options = IdentifyOptions {
@@ -280,8 +293,12 @@ impl Model {
             seed,
             fit_tolerance: fit_tolerance.unwrap_or(defaults.fit_tolerance),
             latency_repeats,
+            level,
+            noise_percent,
         };
-        let identifier = Identifier::new(Some(&self.network), options).map_err(value_error)?;
+        let identifier = Identifier::new(Some(&self.network), options)
+            .map_err(value_error)?
+            .with_calibration(self.calibration.as_ref());
         let samples: Vec<f64> =
             if signal.is_instance_of::<PyString>() || signal.hasattr("__fspath__")? {
                 let path: PathBuf = signal.extract()?;

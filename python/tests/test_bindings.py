@@ -2,6 +2,7 @@
 and a ValueError with a clear message for every bad input."""
 
 import json
+import shutil
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -159,6 +160,24 @@ def test_identify_returns_the_clis_json(model, model_dir, cli, tmp_path):
         assert without_timings(from_array) == without_timings(expected)
         assert from_file["latency_us"] > 0 and from_file["seconds"] > 0
     assert [w["kind"] for w in expected["warnings"]][:1] == ["input_outside_training_range"]
+
+
+def test_identify_gives_the_calibrated_intervals_of_the_cli(model_dir, cli, tmp_path):
+    calibrated = tmp_path / "calibrated"
+    shutil.copytree(model_dir, calibrated)
+    cli("calibrate", "--model", calibrated, "--signals", "200", "--noise-percent", "0,1")
+    signal = emaprog.simulate({"k1": 0.3, "k2": 0.5, "k3": 0.72})
+    path = write_csv(tmp_path / "signal.csv", signal)
+    expected = json.loads(
+        cli("identify", "--model", calibrated, "--signal", path, "--json", "--noise-percent", "0.5",
+            "--level", "0.8")
+    )
+    got = emaprog.Model.load(str(calibrated)).identify(signal, noise_percent=0.5, level=0.8)
+    assert without_timings(got) == without_timings(expected)
+    assert got["calibrated"] and got["level"] == 0.8
+    for k, value in got["k"].items():
+        assert got["interval"][k]["lo"] < value < got["interval"][k]["hi"]
+        assert got["std"][k] > 0
 
 
 def test_identify_by_a_model_based_fit_matches_the_cli(model, model_dir, cli, tmp_path):

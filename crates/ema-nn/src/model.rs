@@ -240,6 +240,12 @@ impl Model {
         })
     }
 
+    /// SHA-256 of the weights as `model.safetensors` holds them (hex): what the model's
+    /// sidecar records, and what files made for these weights (a calibration) refer to.
+    pub fn weights_sha256(&self) -> Result<String> {
+        Ok(hex(&Sha256::digest(&self.weights_bytes()?)))
+    }
+
     /// Writes `dir/model.safetensors` and `dir/model.json` (each atomically; the sidecar, which
     /// holds the weights' checksum, last). Creates `dir` if needed.
     pub fn save(&self, dir: &Path) -> Result<()> {

@@ -239,6 +239,10 @@ pub struct Identifiability {
     pub crb_median: BTreeMap<String, f64>,
     /// Its 90th percentile over the points.
     pub crb_p90: BTreeMap<String, f64>,
+    /// Its root mean square over the points: the RMSE over the box that an efficient unbiased
+    /// estimator would reach, the yardstick of an estimator's RMSE on signals drawn there.
+    #[serde(default)]
+    pub crb_rms: BTreeMap<String, f64>,
     /// Median over the points of the signal's sensitivity to each k: the RMS over the samples of
     /// ∂signal/∂k, in the channels' units (A for the currents) per unit of k.
     pub sensitivity_median: BTreeMap<String, f64>,
@@ -309,6 +313,15 @@ pub fn analyse(
         settings: settings.clone(),
         crb_median: by_k(chosen, 0.5, |b| &b.crb),
         crb_p90: by_k(chosen, 0.9, |b| &b.crb),
+        crb_rms: names
+            .iter()
+            .enumerate()
+            .map(|(j, name)| {
+                let column = column(chosen, j, |b| &b.crb);
+                let mean_square = column.iter().map(|b| b * b).sum::<f64>() / column.len() as f64;
+                (name.clone(), mean_square.sqrt())
+            })
+            .collect(),
         sensitivity_median: by_k(chosen, 0.5, |b| &b.sensitivity_rms),
         singular_points: chosen
             .iter()
@@ -483,6 +496,8 @@ mod tests {
         for (name, want) in ["k1", "k4"].iter().zip(expected) {
             let got = result.crb_median[*name];
             assert!((got - want).abs() < 1e-9 * want, "{name}: {got} vs {want}");
+            // Over one point, its RMS is the bound itself.
+            assert!((result.crb_rms[*name] - want).abs() < 1e-9 * want);
             // A linear model's derivative does not depend on the step.
             for s in &result.step_study {
                 assert!((s.crb_median[*name] - want).abs() < 1e-9 * want);

@@ -2,6 +2,7 @@
 //! the report of it: the object `emaprog identify --json` prints and the Python binding's
 //! `Model.identify` returns, built here once for both.
 
+use crate::calibration::{Calibration, CalibrationError, Intervals, check_level};
 use crate::evaluate::{EstimateError, Estimator, call_times_us};
 use crate::fault_box::{BoxError, FaultBox};
 use crate::health::Zone;
@@ -38,6 +39,11 @@ pub struct IdentifyOptions {
     pub fit_tolerance: f64,
     /// Calls of the network whose median time is the reported latency.
     pub latency_repeats: usize,
+    /// Central probability of the network's intervals.
+    pub level: f64,
+    /// The signal's measurement noise, % of its RMS, the intervals are for [default: the
+    /// calibration's smallest level].
+    pub noise_percent: Option<f64>,
 }
 
 impl Default for IdentifyOptions {
@@ -50,6 +56,8 @@ impl Default for IdentifyOptions {
             seed: 0,
             fit_tolerance: RefineParams::default().fit_tolerance,
             latency_repeats: 1000,
+            level: 0.9,
+            noise_percent: None,
         }
     }
 }
@@ -106,12 +114,16 @@ pub enum IdentifyFailure {
     /// The model-based fit could not run.
     #[error(transparent)]
     ModelBased(#[from] IdentifyError),
+    /// The intervals could not be made at the level or noise asked for.
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
 }
 
 /// The identification set up once: the simulator the signal must come from, the faults and the
 /// box a fit searches. Identifies any number of signals.
 pub struct Identifier<'a> {
     network: Option<&'a Network>,
+    calibration: Option<&'a Calibration>,
     options: IdentifyOptions,
     sim: Simulator,
     indices: Vec<usize>,
@@ -152,13 +164,21 @@ impl<'a> Identifier<'a> {
                 channels: Channel::join(channels),
             });
         }
+        check_level(options.level)?;
         Ok(Self {
             network,
+            calibration: None,
             options,
             sim,
             indices,
             search_box,
         })
+    }
+
+    /// Gives the network's estimates intervals from `calibration` (made for its weights).
+    pub fn with_calibration(mut self, calibration: Option<&'a Calibration>) -> Self {
+        self.calibration = calibration;
+        self
     }
 
     /// The channels the signal must hold, in order.
@@ -239,15 +259,47 @@ impl<'a> Identifier<'a> {
         } else {
             warnings.extend(estimate_warnings(&names, &k, None));
         }
+        let intervals = match options.method {
+            IdentifyMethod::Net => self.intervals(&k, &mut warnings)?,
+            _ => None,
+        };
         Ok(Report {
             method: options.method,
             names,
             k,
+            intervals,
             simulations,
             latency_us,
             seconds,
             warnings,
         })
+    }
+}
+
+impl Identifier<'_> {
+    /// The calibrated intervals of the network's estimates `k`, withdrawn from calibration
+    /// (`calibrated: false`) when `warnings` already say the signal or the estimate lies outside
+    /// what the network was trained on; a warning when there is no calibration or the noise
+    /// lies outside it.
+    fn intervals(
+        &self,
+        k: &[f64],
+        warnings: &mut Vec<Warning>,
+    ) -> Result<Option<Intervals>, IdentifyFailure> {
+        let Some(calibration) = self.calibration else {
+            warnings.push(Warning::NotCalibrated);
+            return Ok(None);
+        };
+        let mut intervals =
+            calibration.intervals(k, self.options.level, self.options.noise_percent)?;
+        if !intervals.calibrated {
+            warnings.push(Warning::NoiseOutsideCalibration {
+                noise_percent: intervals.noise_percent,
+                calibrated: calibration.noise_levels(),
+            });
+        }
+        intervals.calibrated &= warnings.is_empty();
+        Ok(Some(intervals))
     }
 }
 
@@ -260,6 +312,8 @@ pub struct Report {
     pub names: Vec<&'static str>,
     /// Their estimates, one per name.
     pub k: Vec<f64>,
+    /// The network's calibrated intervals (`None` without a calibration, or for a fit).
+    pub intervals: Option<Intervals>,
     /// Simulations the model-based fit ran (`None` for the network).
     pub simulations: Option<usize>,
     /// The network's median time per estimate (on this thread), or the fit's time, µs.
@@ -298,7 +352,31 @@ impl Report {
         if let Some(s) = self.simulations {
             out["simulations"] = json!(s);
         }
+        if self.method == IdentifyMethod::Net {
+            self.add_intervals(&mut out);
+        }
         out
+    }
+
+    /// `interval` (each k name to `{"lo", "hi"}`), `std`, `level`, `noise_percent` and
+    /// `calibrated`; `interval` and `std` null without a calibration.
+    fn add_intervals(&self, out: &mut Value) {
+        let Some(iv) = &self.intervals else {
+            out["interval"] = Value::Null;
+            out["std"] = Value::Null;
+            return;
+        };
+        let mut interval = Map::new();
+        let mut std = Map::new();
+        for (o, name) in self.names.iter().enumerate() {
+            interval.insert(name.to_string(), json!({"lo": iv.lo[o], "hi": iv.hi[o]}));
+            std.insert(name.to_string(), json!(iv.std[o]));
+        }
+        out["interval"] = Value::Object(interval);
+        out["std"] = Value::Object(std);
+        out["level"] = json!(iv.level);
+        out["noise_percent"] = json!(iv.noise_percent);
+        out["calibrated"] = json!(iv.calibrated);
     }
 }
 

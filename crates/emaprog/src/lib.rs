@@ -5,6 +5,7 @@
 // The data layer lives in its own crate; its modules keep their `emaprog::` paths.
 pub use ema_data::{dataset, doe, history, provenance, scenario, signal};
 
+pub mod calibration;
 pub mod document;
 pub mod errors;
 pub mod evaluate;

@@ -28,6 +28,8 @@ enum Command {
     Evaluate(cli::evaluate::Args),
     /// Estimate k and the health zones from a measured current signal.
     Identify(cli::identify::Args),
+    /// Calibrate the intervals of `identify` on fresh simulations at declared noise levels.
+    Calibrate(cli::calibrate::Args),
     /// A trained network as code for the actuator's computer: C99, Rust (ema-infer) or ONNX.
     Export(cli::export::Args),
     /// The Cramér–Rao bound of each k: how precisely the signal can determine it at a noise.
@@ -54,6 +56,7 @@ fn main() -> std::process::ExitCode {
         Command::Reproduce(args) => cli::reproduce::run(args),
         Command::Evaluate(args) => cli::evaluate::run(args),
         Command::Identify(args) => cli::identify::run(args),
+        Command::Calibrate(args) => cli::calibrate::run(args),
         Command::Export(args) => cli::export::run(args),
         Command::Identifiability(args) => cli::identifiability::run(args),
         Command::Scenario(scenario) => cli::scenario::run(scenario),

@@ -1,6 +1,7 @@
 //! Tables, figures and files of an evaluation: the pieces shared by `emaprog evaluate` and the
 //! report of `emaprog reproduce`.
 
+use crate::calibration::{IntervalCheck, RELIABILITY_LEVELS};
 use crate::document::Document;
 use crate::evaluate::{Evaluation, PerK, PhaseBin, PhaseReading, ResimulationTraces};
 use crate::model_based::Comparison;
@@ -419,6 +420,94 @@ fn phase_reading(doc: &mut Document, phase: &PhaseReading) {
          Read k7 together with k6 and trust it where k6 is large; as k6 goes to 0 the phase \
          stops meaning anything and its estimate says nothing about the machine."
     ));
+}
+
+/// Writes a network's interval check (`tables/<label>_intervals.csv`, the reliability diagram
+/// `figures/<label>_reliability.svg`) and appends its table and figure to `doc`.
+pub fn write_intervals(
+    doc: &mut Document,
+    label: &str,
+    check: &IntervalCheck,
+    dir: &Path,
+    doc_root: &Path,
+) -> Result<(), ReportError> {
+    let stem = label.replace([' ', '=', '/'], "_");
+    let mut csv = String::from("noise_percent,k,coverage,mean_width,rmse\n");
+    for c in &check.noise_levels {
+        for (o, k) in check.faults.iter().enumerate() {
+            csv.push_str(&format!(
+                "{},{k},{},{},{}\n",
+                c.noise_percent, c.coverage[o], c.mean_width[o], c.rmse[o]
+            ));
+        }
+    }
+    write_atomic(
+        &dir.join("tables").join(format!("{stem}_intervals.csv")),
+        csv.as_bytes(),
+    )?;
+    doc.paragraph(format!(
+        "{:.0} % intervals of `identify` (split conformal, calibrated on {} fresh simulations per \
+         noise level, `calibration.json` in the model folder), checked on the {} held-out signals \
+         with the same noise: coverage / mean width per k.",
+        100.0 * check.level,
+        check.calibration_signals,
+        check.signals
+    ));
+    let mut header = vec!["noise [% RMS]".to_string()];
+    header.extend(check.faults.iter().cloned());
+    let rows = check
+        .noise_levels
+        .iter()
+        .map(|c| {
+            let mut row = vec![format!("{}", c.noise_percent)];
+            row.extend(
+                (0..check.faults.len())
+                    .map(|o| format!("{:.1} % / {}", 100.0 * c.coverage[o], num(c.mean_width[o]))),
+            );
+            row
+        })
+        .collect();
+    doc.table(header, rows);
+    let chart = reliability_chart(check);
+    let path = dir.join("figures").join(format!("{stem}_reliability.svg"));
+    let svg = chart.to_svg_string()?;
+    write_atomic(&path, svg.as_bytes())?;
+    let relative = path
+        .strip_prefix(doc_root)
+        .unwrap_or(&path)
+        .display()
+        .to_string();
+    doc.figure(
+        relative,
+        svg,
+        format!("{label}: reliability of the intervals (coverage against the nominal level)"),
+    );
+    Ok(())
+}
+
+/// Coverage against nominal level per k, at the largest calibrated noise, with the diagonal.
+pub fn reliability_chart(check: &IntervalCheck) -> Chart {
+    let nominal = RELIABILITY_LEVELS.to_vec();
+    let noisiest = check.noise_levels.last();
+    let mut series: Vec<Series> = check
+        .faults
+        .iter()
+        .enumerate()
+        .map(|(o, k)| {
+            let covered: Vec<f64> = noisiest.map_or(Vec::new(), |c| {
+                c.reliability.iter().map(|row| row[o]).collect()
+            });
+            Series::new(k.clone(), &nominal, &covered, Mark::LineWithDots)
+        })
+        .collect();
+    series.push(Series::new("ideal", &[0.0, 1.0], &[0.0, 1.0], Mark::Line));
+    let noise = noisiest.map_or(0.0, |c| c.noise_percent);
+    Chart {
+        title: format!("Reliability of the intervals at {noise} % noise"),
+        x_label: "nominal level".into(),
+        y_label: "observed coverage on held-out signals".into(),
+        series,
+    }
 }
 
 #[cfg(test)]

@@ -39,6 +39,15 @@ pub enum Warning {
         /// Its upper end.
         hi: f64,
     },
+    /// The network has no calibration, so its estimates come without intervals.
+    NotCalibrated,
+    /// The declared noise lies outside the levels the intervals were calibrated for.
+    NoiseOutsideCalibration {
+        /// The declared noise, %.
+        noise_percent: f64,
+        /// The calibrated levels, %.
+        calibrated: Vec<f64>,
+    },
     /// Samples of a channel outside the range the training signals covered, by more than
     /// [`INPUT_MARGIN`] of the channel's span.
     InputOutsideTrainingRange {
@@ -67,6 +76,17 @@ impl fmt::Display for Warning {
             Warning::EstimateOutsideTrainingBox { k, value, lo, hi } => write!(
                 f,
                 "{k} = {value:.5} lies outside the training box [{lo}, {hi}]: an extrapolation"
+            ),
+            Warning::NotCalibrated => write!(
+                f,
+                "the model has no calibration, so no intervals: run `emaprog calibrate --model DIR`"
+            ),
+            Warning::NoiseOutsideCalibration {
+                noise_percent,
+                calibrated,
+            } => write!(
+                f,
+                "noise {noise_percent} % lies outside the calibrated levels {calibrated:?} %: the intervals are those of the nearest level and are not calibrated"
             ),
             Warning::InputOutsideTrainingRange {
                 channel,

@@ -101,6 +101,136 @@ fn identify_answers_with_k_zones_and_latency() {
         assert_eq!(zone, emaprog::health::Zone::of(estimate).as_str());
     }
     assert!(v["latency_us"].as_f64().unwrap() > 0.0);
+    // Without a calibration there are no intervals, and the answer says why.
+    assert!(v["interval"].is_null() && v["std"].is_null());
+    let kinds: Vec<&str> = v["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w["kind"].as_str().unwrap())
+        .collect();
+    assert_eq!(kinds, ["not_calibrated"]);
+}
+
+/// A copy of the test network's weights in a folder of its own.
+fn model_copy(name: &str) -> PathBuf {
+    let dir = model_dir().parent().unwrap().join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    for file in ["model.json", "model.safetensors"] {
+        std::fs::copy(model_dir().join(file), dir.join(file)).unwrap();
+    }
+    dir
+}
+
+#[test]
+fn calibrated_intervals_cover_fresh_signals_and_say_when_they_are_not_calibrated() {
+    let model = model_copy("calibrated");
+    let out = emaprog(&[
+        "calibrate",
+        "--model",
+        model.to_str().unwrap(),
+        "--noise-percent",
+        "1,0",
+        "--signals",
+        "300",
+        "--check",
+        "600",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let levels = v["check"]["noise_levels"].as_array().unwrap();
+    assert_eq!(levels.len(), 2);
+    assert_eq!(levels[0]["noise_percent"], 0.0, "levels sorted by noise");
+    for level in levels {
+        for (o, coverage) in level["coverage"].as_array().unwrap().iter().enumerate() {
+            // 90 % nominal; 300 calibration and 600 check signals put 4 standard deviations
+            // of the observed coverage at about ±0.1.
+            let c = coverage.as_f64().unwrap();
+            assert!((0.8..=0.99).contains(&c), "k{}: coverage {c}", o + 1);
+        }
+        // Reliability: coverage grows with the nominal level.
+        let rows = level["reliability"].as_array().unwrap();
+        let first = rows[0][0].as_f64().unwrap();
+        let last = rows[rows.len() - 1][0].as_f64().unwrap();
+        assert!(first < last, "reliability {first} .. {last}");
+    }
+    let signal = write_signal(
+        "calibrated.csv",
+        "current",
+        simulated_signal().into_iter().map(|v| v.to_string()),
+    );
+    let identify = |extra: &[&str]| {
+        let base = ["identify", "--model", model.to_str().unwrap()];
+        let signal = ["--signal", signal.to_str().unwrap(), "--json"];
+        let out = emaprog(&[&base[..], &signal, extra].concat());
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let half = |v: &serde_json::Value, k: &str| {
+        v["interval"][k]["hi"].as_f64().unwrap() - v["k"][k].as_f64().unwrap()
+    };
+    let quiet = identify(&["--noise-percent", "0.5"]);
+    assert_eq!(quiet["calibrated"], true);
+    assert_eq!(quiet["warnings"].as_array().unwrap().len(), 0);
+    for k in ["k1", "k2", "k3"] {
+        let (lo, hi) = (
+            quiet["interval"][k]["lo"].as_f64().unwrap(),
+            quiet["interval"][k]["hi"].as_f64().unwrap(),
+        );
+        let estimate = quiet["k"][k].as_f64().unwrap();
+        assert!(lo < estimate && estimate < hi, "{k}: {lo} {estimate} {hi}");
+        assert!(quiet["std"][k].as_f64().unwrap() > 0.0);
+    }
+    // A wider level, a wider interval; noise past the calibrated levels is flagged.
+    assert!(
+        half(&identify(&["--level", "0.95"]), "k1") > half(&identify(&["--level", "0.5"]), "k1")
+    );
+    let loud = identify(&["--noise-percent", "3"]);
+    assert_eq!(loud["calibrated"], false);
+    assert_eq!(loud["warnings"][0]["kind"], "noise_outside_calibration");
+    // A level the calibration cannot give, and a calibration of other weights, are refused.
+    let refused = emaprog(&[
+        "identify",
+        "--model",
+        model.to_str().unwrap(),
+        "--signal",
+        signal.to_str().unwrap(),
+        "--level",
+        "0.999",
+    ]);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("calibrate on more signals"));
+    let other = model_copy("recalibrated");
+    let mut calibration: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(model.join("calibration.json")).unwrap()).unwrap();
+    calibration["weights_sha256"] = "0".repeat(64).into();
+    std::fs::write(
+        other.join("calibration.json"),
+        serde_json::to_vec(&calibration).unwrap(),
+    )
+    .unwrap();
+    let stale = emaprog(&[
+        "identify",
+        "--model",
+        other.to_str().unwrap(),
+        "--signal",
+        signal.to_str().unwrap(),
+    ]);
+    assert!(!stale.status.success());
+    assert!(
+        String::from_utf8_lossy(&stale.stderr).contains("made for other weights"),
+        "{}",
+        String::from_utf8_lossy(&stale.stderr)
+    );
 }
 
 #[test]

@@ -76,8 +76,8 @@ fn print_table(result: &Identifiability) {
         s.step
     );
     print!(
-        "{:<4} {:>10} {:>10} {:>12}",
-        "k", "median", "p90", "∂signal/∂k"
+        "{:<4} {:>10} {:>10} {:>10} {:>12}",
+        "k", "median", "p90", "RMS", "∂signal/∂k"
     );
     for step in &result.step_study {
         print!(" {:>10}", format!("h={}", step.step));
@@ -86,9 +86,10 @@ fn print_table(result: &Identifiability) {
     for &i in &s.faults {
         let k = K_NAMES[i];
         print!(
-            "{k:<4} {:>10} {:>10} {:>12}",
+            "{k:<4} {:>10} {:>10} {:>10} {:>12}",
             num(result.crb_median[k]),
             num(result.crb_p90[k]),
+            num(result.crb_rms[k]),
             num(result.sensitivity_median[k])
         );
         for step in &result.step_study {

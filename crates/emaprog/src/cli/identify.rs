@@ -2,7 +2,8 @@
 
 use anyhow::{Context, Result, anyhow, bail};
 use ema_sim::fault_index;
-use emaprog::identify::{Identifier, IdentifyFailure, IdentifyOptions};
+use emaprog::calibration::Calibration;
+use emaprog::identify::{Identifier, IdentifyFailure, IdentifyOptions, Report};
 use emaprog::model_based::{IdentifyMethod, RefineParams};
 use emaprog::network::Network;
 use std::path::PathBuf;
@@ -37,6 +38,14 @@ pub struct Args {
     /// signal's RMS (raise it above the measurement noise for noisy signals).
     #[arg(long, default_value_t = RefineParams::default().fit_tolerance)]
     fit_tolerance: f64,
+    /// Central probability of the network's intervals (from the model's calibration.json,
+    /// written by `emaprog calibrate`).
+    #[arg(long, default_value_t = 0.9)]
+    level: f64,
+    /// The signal's measurement noise, % of its RMS, that the intervals are for [default: the
+    /// calibration's smallest level].
+    #[arg(long, value_name = "P")]
+    noise_percent: Option<f64>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -65,6 +74,10 @@ pub fn run(args: Args) -> Result<()> {
         Some(dir) => Some(Network::load(dir)?),
         None => None,
     };
+    let calibration = match (&args.model, &network) {
+        (Some(dir), Some(network)) => Calibration::load(dir, network)?,
+        _ => None,
+    };
     let options = IdentifyOptions {
         method: args.method,
         faults: match &args.faults {
@@ -75,6 +88,8 @@ pub fn run(args: Args) -> Result<()> {
         budget: args.budget,
         seed: args.seed,
         fit_tolerance: args.fit_tolerance,
+        level: args.level,
+        noise_percent: args.noise_percent,
         ..IdentifyOptions::default()
     };
     let latency_repeats = options.latency_repeats;
@@ -84,16 +99,14 @@ pub fn run(args: Args) -> Result<()> {
         }
         error => error.into(),
     })?;
+    let identifier = identifier.with_calibration(calibration.as_ref());
     let signal = identifier.read_signal(&args.signal)?;
     let report = identifier.identify(&signal)?;
     if args.json {
         println!("{}", report.to_json());
         return Ok(());
     }
-    println!("{:<4} {:>9}  zone", "k", "estimate");
-    for ((name, value), zone) in report.names.iter().zip(&report.k).zip(report.zones()) {
-        println!("{name:<4} {value:>9.5}  {}", zone.as_str());
-    }
+    print_estimates(&report);
     match report.simulations {
         None => println!(
             "latency {:.2} µs per estimate (median of {} calls, one thread)",
@@ -105,4 +118,32 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("warning: {warning}");
     }
     Ok(())
+}
+
+/// One line per fault: the estimate, its interval when the model is calibrated, its zone.
+fn print_estimates(report: &Report) {
+    let Some(iv) = &report.intervals else {
+        println!("{:<4} {:>9}  zone", "k", "estimate");
+        for ((name, value), zone) in report.names.iter().zip(&report.k).zip(report.zones()) {
+            println!("{name:<4} {value:>9.5}  {}", zone.as_str());
+        }
+        return;
+    };
+    let label = format!("{:.0} % interval", 100.0 * iv.level);
+    println!("{:<4} {:>9}  {label:<21}  zone", "k", "estimate");
+    for (o, (name, zone)) in report.names.iter().zip(report.zones()).enumerate() {
+        println!(
+            "{name:<4} {:>9.5}  [{:>8.5}, {:>8.5}]   {}",
+            report.k[o],
+            iv.lo[o],
+            iv.hi[o],
+            zone.as_str()
+        );
+    }
+    let trust = if iv.calibrated {
+        "calibrated"
+    } else {
+        "NOT calibrated (see the warnings)"
+    };
+    println!("intervals for {} % noise: {trust}", iv.noise_percent);
 }

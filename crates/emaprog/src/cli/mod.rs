@@ -1,6 +1,7 @@
 //! One module per subcommand: argument parsing and printing only; the work lives in the library.
 
 pub mod bench;
+pub mod calibrate;
 pub mod dataset;
 pub mod evaluate;
 pub mod export;

@@ -2,6 +2,7 @@
 //! or, with `--evaluate`, the field's metrics over a scenario file.
 
 use anyhow::{Context, Result, bail};
+use emaprog::calibration::Calibration;
 use emaprog::history::History;
 use emaprog::network::Network;
 use emaprog::prognosis::{self, EvaluationSettings, Prognosis, ScenarioEvaluation, Settings};
@@ -50,9 +51,20 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let network =
         Network::load(&args.model).with_context(|| format!("--model {}", args.model.display()))?;
+    let calibration = Calibration::load(&args.model, &network)?;
+    let systematic_std = calibration
+        .as_ref()
+        .and_then(|c| c.noiseless_rmse())
+        .map(<[f64]>::to_vec);
+    if systematic_std.is_none() {
+        eprintln!(
+            "note: the model has no calibration at 0 % noise, so the RUL intervals leave out the network's systematic error (emaprog calibrate --model DIR)"
+        );
+    }
     let settings = Settings {
         threshold: args.threshold,
         level: args.level,
+        systematic_std,
         ..Settings::default()
     };
     if let Some(path) = &args.evaluate {
@@ -125,6 +137,7 @@ fn to_json(p: &Prognosis) -> Value {
                 "rate": f.rate,
                 "rul_cycles": f.rul_cycles,
                 "sigma": f.sigma,
+                "systematic_std": f.systematic_std,
                 "curvature_probability": f.curvature_probability,
             });
             (f.k.to_string(), value)

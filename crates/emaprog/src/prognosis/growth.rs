@@ -199,13 +199,21 @@ impl GrowthFit {
     /// interval at `level` (e.g. 0.9), looking at most `horizon` cycles ahead. 0 if the level
     /// has already reached it.
     pub fn cycles_to(&self, threshold: f64, level: f64, horizon: f64) -> RulPrediction {
-        RulPrediction::of(self.crossing_draws(threshold, horizon, 0), level)
+        RulPrediction::of(self.crossing_draws(threshold, 0.0, horizon, 0), level)
     }
 
     /// Draws of the cycles after the last one until the level reaches `threshold` (∞: not within
-    /// `horizon` cycles), from the posterior; `stream` keeps the draws of different faults
-    /// independent. Draw i of every call with the same stream uses the same random numbers.
-    pub fn crossing_draws(&self, threshold: f64, horizon: f64, stream: u64) -> Vec<f64> {
+    /// `horizon` cycles), from the posterior, each with the threshold shifted by `threshold_std`
+    /// times a standard normal (the estimator's systematic error at the crossing); `stream`
+    /// keeps the draws of different faults independent. Draw i of every call with the same
+    /// stream uses the same random numbers.
+    pub fn crossing_draws(
+        &self,
+        threshold: f64,
+        threshold_std: f64,
+        horizon: f64,
+        stream: u64,
+    ) -> Vec<f64> {
         let mut rng = ChaCha8Rng::seed_from_u64(DRAW_SEED);
         rng.set_stream(stream);
         let horizon_t = horizon / self.span;
@@ -213,7 +221,13 @@ impl GrowthFit {
             .map(|_| {
                 let fit = self.pick(rng.random::<f64>());
                 let coefficients = fit.draw(&mut rng);
-                first_crossing(&coefficients, threshold, horizon_t)
+                // No draw without a shift, so that the other draws stay as they were.
+                let shift = if threshold_std > 0.0 {
+                    threshold_std * standard_normal(&mut rng)
+                } else {
+                    0.0
+                };
+                first_crossing(&coefficients, threshold + shift, horizon_t)
                     .map_or(f64::INFINITY, |t| t * self.span)
             })
             .collect()
@@ -482,6 +496,27 @@ mod tests {
             .count();
         let coverage = covered as f64 / trials as f64;
         assert!((0.84..=0.96).contains(&coverage), "coverage {coverage}");
+    }
+
+    #[test]
+    fn a_systematic_error_widens_the_crossing_by_itself_over_the_rate() {
+        // k = 0.3 + 0.002·c with little scatter: crossing 0.7 at cycle 200, 100 cycles after
+        // the last. A systematic error of 0.02 in k is ±10 cycles at that rate, so the 90 %
+        // interval's half-width grows to about 1.645 · 10 ≈ 16 cycles.
+        let (cycles, k) = noisy_track(100, |c| 0.3 + 0.002 * c, 0.001, 3);
+        let fit = GrowthFit::fit(&cycles, &k, 0.001).unwrap();
+        let width = |shift: f64| {
+            let rul = RulPrediction::of(fit.crossing_draws(0.7, shift, 1000.0, 0), 0.9);
+            (rul.median.unwrap(), rul.hi.unwrap() - rul.lo.unwrap())
+        };
+        let (median0, width0) = width(0.0);
+        let (median, widened) = width(0.02);
+        assert!((median - median0).abs() < 2.0, "{median} vs {median0}");
+        assert!((median0 - 101.0).abs() < 3.0, "{median0}");
+        assert!(
+            width0 < 10.0 && (28.0..40.0).contains(&widened),
+            "{width0} -> {widened}"
+        );
     }
 
     #[test]

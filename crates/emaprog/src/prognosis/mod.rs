@@ -63,7 +63,7 @@ pub enum PrognosisError {
 }
 
 /// How tracks are turned into predictions.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Settings {
     /// The level whose crossing ends the useful life (the paper's "act" zone starts at 0.7).
     pub threshold: f64,
@@ -74,6 +74,12 @@ pub struct Settings {
     /// The estimates' standard deviation assumed at least (k units); the tracks' own scatter
     /// takes over when it is larger.
     pub sigma_floor: f64,
+    /// The network's systematic error per fault (its RMS error on noiseless signals over the
+    /// training box, from its calibration), in the network's output order: each RUL draw
+    /// crosses a threshold shifted by this much times a standard normal, since a bias that
+    /// moves smoothly with k goes into the fitted track, not into its scatter. `None`: no shift.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub systematic_std: Option<Vec<f64>>,
 }
 
 impl Default for Settings {
@@ -83,6 +89,7 @@ impl Default for Settings {
             level: 0.9,
             horizon_factor: 10.0,
             sigma_floor: 1e-3,
+            systematic_std: None,
         }
     }
 }
@@ -108,6 +115,11 @@ impl Settings {
         if !(self.sigma_floor.is_finite() && self.sigma_floor > 0.0) {
             return bad("sigma_floor", self.sigma_floor, "a finite number > 0");
         }
+        for &s in self.systematic_std.iter().flatten() {
+            if !(s.is_finite() && s >= 0.0) {
+                return bad("systematic_std", s, "finite numbers ≥ 0");
+            }
+        }
         Ok(())
     }
 }
@@ -126,6 +138,8 @@ pub struct FaultPrognosis {
     pub rul_cycles: Option<RulPrediction>,
     /// The estimates' standard deviation the fit used.
     pub sigma: f64,
+    /// The network's systematic error the RUL draws allowed for (0: none).
+    pub systematic_std: f64,
     /// Posterior probability that the track bends (the curved law).
     pub curvature_probability: f64,
     /// The estimate at every cycle, for plots.
@@ -203,6 +217,9 @@ fn history_warnings(
                 Warning::EstimateOutOfRange { k, .. } => format!("range {k}"),
                 Warning::EstimateOutsideTrainingBox { k, .. } => format!("box {k}"),
                 Warning::InputOutsideTrainingRange { channel, .. } => format!("input {channel}"),
+                Warning::NotCalibrated | Warning::NoiseOutsideCalibration { .. } => {
+                    "calibration".into()
+                }
             };
             match grouped.iter_mut().find(|(s, _)| *s == subject) {
                 Some((_, entry)) => entry.cycles += 1,
@@ -247,7 +264,7 @@ pub fn prognose(
     let (per_k, first) = predict(network.fault_indices(), &cycles, &estimates, settings)?;
     Ok(Prognosis {
         cycles: history.cycles.clone(),
-        settings: *settings,
+        settings: settings.clone(),
         per_k,
         first,
         warnings: history_warnings(network, history, &estimates),
@@ -263,6 +280,15 @@ fn predict(
     settings: &Settings,
 ) -> Result<(Vec<FaultPrognosis>, Option<FirstCrossing>), PrognosisError> {
     let n = faults.len();
+    if let Some(systematic) = &settings.systematic_std {
+        if systematic.len() != n {
+            return Err(PrognosisError::Setting {
+                name: "systematic_std",
+                value: systematic.len() as f64,
+                allowed: "one value per fault the network estimates",
+            });
+        }
+    }
     let last = cycles[cycles.len() - 1];
     let horizon = settings.horizon_factor * (cycles.len() as f64);
     let mut per_k = Vec::with_capacity(n);
@@ -276,7 +302,8 @@ fn predict(
                 source,
             }
         })?;
-        let draws = fit.crossing_draws(settings.threshold, horizon, fault as u64);
+        let systematic = settings.systematic_std.as_ref().map_or(0.0, |s| s[j]);
+        let draws = fit.crossing_draws(settings.threshold, systematic, horizon, fault as u64);
         first_draws = Some(match first_draws {
             None => draws.clone(),
             Some(min) => min.iter().zip(&draws).map(|(a, b)| a.min(*b)).collect(),
@@ -288,6 +315,7 @@ fn predict(
             rate: fit.rate_at(last),
             rul_cycles: rul.median.is_some().then_some(rul),
             sigma: fit.sigma(),
+            systematic_std: systematic,
             curvature_probability: fit.curvature_probability(),
             track,
             fit,

@@ -2,6 +2,7 @@
 //! studies, and the plan of databases and networks it implies.
 
 use super::ReproduceError;
+use crate::calibration::CalibrationConfig;
 use crate::dataset::{DatasetSpec, Preset};
 use crate::doe::{Design, DesignFile};
 use ema_nn::{JtjForm, LmParams, Method, MethodKind, SolveKind, TrainConfig};
@@ -144,10 +145,18 @@ pub struct EvaluationSection {
     /// Random fault vectors of the Cramér–Rao analysis per sampling (0: no analysis).
     #[serde(default = "default_bound_points")]
     pub bound_points: usize,
+    /// Simulated signals per noise level of each network's interval calibration (0: none),
+    /// checked on the held-out signals.
+    #[serde(default = "default_calibration_signals")]
+    pub calibration_signals: usize,
 }
 
 fn default_bound_points() -> usize {
     BOUND_POINTS
+}
+
+fn default_calibration_signals() -> usize {
+    CalibrationConfig::default().signals
 }
 
 /// A whole study.

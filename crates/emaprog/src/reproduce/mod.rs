@@ -18,6 +18,7 @@ pub use config::{
 };
 pub use prose::trainer_words;
 
+use crate::calibration::{CalibrationError, IntervalCheck};
 use crate::dataset::{DatasetError, Progress};
 use crate::doe::DesignError;
 use crate::evaluate::{EstimateError, Evaluation};
@@ -96,6 +97,9 @@ pub enum ReproduceError {
     /// A network gave no estimate on a test signal.
     #[error(transparent)]
     Estimate(#[from] EstimateError),
+    /// A network's intervals could not be calibrated.
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
     /// The run was interrupted before a database was complete.
     #[error("database generation was interrupted; run the same command again to continue")]
     Interrupted,
@@ -155,6 +159,10 @@ pub struct NetworkRecord {
     pub training: HistorySummary,
     /// Whether this run reused the model.
     pub reused: bool,
+    /// Its calibrated intervals checked on the held-out signals (none with
+    /// `calibration_signals = 0`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intervals: Option<IntervalCheck>,
     /// The evaluation (the object `emaprog evaluate --json` prints).
     #[serde(flatten)]
     pub evaluation: Evaluation,

@@ -6,15 +6,16 @@ use super::{
     BOUND_NOISE_PERCENT, DatabaseRecord, NetworkPlan, NetworkRecord, Reporter, ReproduceConfig,
     ReproduceError, StudyResults, prose, trainer_words,
 };
+use crate::calibration::{CalibrationConfig, IntervalCheck, calibrate, check_on};
 use crate::dataset::{self, DatasetSpec, GenerateOptions, GenerateOutcome, Progress};
 use crate::document::Document;
 use crate::doe::Design;
-use crate::evaluate::{Estimator, EvalConfig, TestSets, draw_sets, evaluate};
+use crate::evaluate::{Estimator, EvalConfig, TestSet, TestSets, draw_sets, evaluate};
 use crate::fault_box::FaultBox;
 use crate::identifiability::{self, Identifiability};
 use crate::network::Network;
 use crate::provenance::{CODE_VERSION, cpu_model};
-use crate::report::{write_atomic, write_evaluation, write_report};
+use crate::report::{write_atomic, write_evaluation, write_intervals, write_report};
 use crate::training::train_on_dataset;
 use ema_nn::{EpochRecord, HistorySummary};
 use ema_sim::{MODEL_VERSION, Params, Sampling, Simulator};
@@ -24,6 +25,9 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
+
+/// Central probability of the intervals the study checks (`identify`'s default).
+const INTERVAL_LEVEL: f64 = 0.9;
 
 /// A network ready for evaluation.
 pub(super) struct Trained<'a> {
@@ -234,6 +238,10 @@ impl<'a> Evaluator<'a> {
         let (evaluation, traces) = evaluate(net, &sim, &self.eval_config, drawn)?;
         let title = format!("N={label}");
         write_evaluation(&mut self.sections, &title, &evaluation, &traces, out, out)?;
+        let intervals = self.calibrate(trained, &drawn.heldout, reporter)?;
+        if let Some(check) = &intervals {
+            write_intervals(&mut self.sections, &title, check, out, out)?;
+        }
         Ok(NetworkRecord {
             hidden: plan.hidden,
             sampling,
@@ -242,8 +250,36 @@ impl<'a> Evaluator<'a> {
             trainer: trainer_words(&self.config.train_config(plan)),
             training: trained.summary.clone(),
             reused: trained.reused,
+            intervals,
             evaluation,
         })
+    }
+
+    /// Calibrates the network's intervals into its folder (fresh simulations at the
+    /// evaluation's noise levels) and checks them on the held-out signals.
+    fn calibrate(
+        &self,
+        trained: &Trained<'_>,
+        heldout: &TestSet,
+        reporter: &mut dyn Reporter,
+    ) -> Result<Option<IntervalCheck>, ReproduceError> {
+        let e = &self.config.evaluation;
+        if e.calibration_signals == 0 {
+            return Ok(None);
+        }
+        reporter.stage(&format!(
+            "calibrating the intervals of N = {} on {} signals per noise level",
+            trained.plan.label, e.calibration_signals
+        ));
+        let config = CalibrationConfig {
+            signals: e.calibration_signals,
+            noise_percent: e.noise_percent.clone(),
+            seed: e.seed,
+        };
+        let calibration = calibrate(&trained.net, &config)?;
+        calibration.save(&trained.dir)?;
+        let check = check_on(&trained.net, &calibration, heldout, INTERVAL_LEVEL, e.seed)?;
+        Ok(Some(check))
     }
 
     /// The test signals of `sampling`, and its bounds, unless an earlier network drew them.
