@@ -54,7 +54,10 @@ pub struct CalibrationConfig {
 impl Default for CalibrationConfig {
     fn default() -> Self {
         Self {
-            signals: 2000,
+            // 2,000 left the observed 90 % coverage of one fault 2.3 points off on 4,000 fresh
+            // signals (the same k draws at every level make their fluctuations alike); 5,000
+            // keep every fault within 1.5 points (README, "Calibrated intervals").
+            signals: 5000,
             noise_percent: vec![0.0, 0.5, 1.0, 2.0],
             seed: 0,
         }

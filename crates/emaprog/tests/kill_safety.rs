@@ -885,6 +885,7 @@ seed = 1
 noise_percent = [0.0, 1.0]
 latency_repeats = 2
 bound_points = 4
+calibration_signals = 20
 "#;
 
 struct Reproduce {

@@ -35,6 +35,7 @@ heldout = 20
 seed = 1
 noise_percent = [0.0, 1.0]
 latency_repeats = 2
+calibration_signals = 50
 "#;
 
 #[test]
@@ -69,6 +70,8 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
         "| k1 |",
         "Provenance",
         "figures/N_3_resimulation.svg",
+        "90 % intervals of `identify`",
+        "figures/N_3_reliability.svg",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");
     }
@@ -87,6 +90,22 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
             }
         }
     }
+    for key in ["3", "3-window"] {
+        // Calibrated on 50 signals, checked on the 20 held-out ones at each noise level.
+        let intervals = &results[key]["intervals"];
+        assert_eq!(intervals["signals"], 20);
+        let levels = intervals["noise_levels"].as_array().unwrap();
+        assert_eq!(levels.len(), 2);
+        for level in levels {
+            for c in level["coverage"].as_array().unwrap() {
+                assert!((0.0..=1.0).contains(&c.as_f64().unwrap()));
+            }
+        }
+    }
+    assert!(out.join("models").read_dir().unwrap().all(|d| {
+        let dir = d.unwrap().path();
+        !dir.join("model.json").is_file() || dir.join("calibration.json").is_file()
+    }));
     assert!(out.join("tables/N_3_test.csv").is_file());
     assert!(out.join("figures/N_3-window_robustness.svg").is_file());
     let config_back: ReproduceConfig = ReproduceConfig::from_toml(

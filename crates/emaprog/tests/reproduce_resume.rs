@@ -46,6 +46,7 @@ seed = 1
 noise_percent = [0.0, 1.0]
 latency_repeats = 1
 bound_points = 10
+calibration_signals = 20
 "#;
 
 /// `emaprog reproduce --config CONFIG --out OUT`, its output discarded.

@@ -2,7 +2,6 @@
 //! studies, and the plan of databases and networks it implies.
 
 use super::ReproduceError;
-use crate::calibration::CalibrationConfig;
 use crate::dataset::{DatasetSpec, Preset};
 use crate::doe::{Design, DesignFile};
 use ema_nn::{JtjForm, LmParams, Method, MethodKind, SolveKind, TrainConfig};
@@ -155,9 +154,14 @@ fn default_bound_points() -> usize {
     BOUND_POINTS
 }
 
+/// The embedded studies' count: a configuration without the key calibrates as they do.
 fn default_calibration_signals() -> usize {
-    CalibrationConfig::default().signals
+    STUDY_CALIBRATION_SIGNALS
 }
+
+/// Calibration signals per noise level of the embedded studies (fewer than `emaprog
+/// calibrate`'s default, for the study's time).
+pub const STUDY_CALIBRATION_SIGNALS: usize = 2000;
 
 /// A whole study.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
