@@ -316,14 +316,7 @@ pub fn write_evaluation(
         ),
     ] {
         let path = figures.join(format!("{stem}_{name}.svg"));
-        let svg = chart.to_svg_string()?;
-        write_atomic(&path, svg.as_bytes())?;
-        let relative = path
-            .strip_prefix(doc_root)
-            .unwrap_or(&path)
-            .display()
-            .to_string();
-        doc.figure(relative, svg, format!("{label}: {caption}"));
+        add_figure(doc, &chart, &path, doc_root, format!("{label}: {caption}"))?;
     }
     let mut header = vec!["noise [% RMS]".to_string()];
     header.extend(evaluation.k_names.iter().map(|k| format!("{k} max |err|")));
@@ -468,20 +461,32 @@ pub fn write_intervals(
         })
         .collect();
     doc.table(header, rows);
-    let chart = reliability_chart(check);
     let path = dir.join("figures").join(format!("{stem}_reliability.svg"));
+    add_figure(
+        doc,
+        &reliability_chart(check),
+        &path,
+        doc_root,
+        format!("{label}: reliability of the intervals (coverage against the nominal level)"),
+    )
+}
+
+/// Writes `chart` as SVG to `path` and appends it to `doc` (its path relative to `doc_root`).
+fn add_figure(
+    doc: &mut Document,
+    chart: &Chart,
+    path: &Path,
+    doc_root: &Path,
+    caption: String,
+) -> Result<(), ReportError> {
     let svg = chart.to_svg_string()?;
-    write_atomic(&path, svg.as_bytes())?;
+    write_atomic(path, svg.as_bytes())?;
     let relative = path
         .strip_prefix(doc_root)
-        .unwrap_or(&path)
+        .unwrap_or(path)
         .display()
         .to_string();
-    doc.figure(
-        relative,
-        svg,
-        format!("{label}: reliability of the intervals (coverage against the nominal level)"),
-    );
+    doc.figure(relative, svg, caption);
     Ok(())
 }
 

@@ -72,7 +72,11 @@ fn identify_json(signal: &Path, extra: &[&str]) -> serde_json::Value {
         signal.to_str().unwrap(),
         "--json",
     ];
-    let out = emaprog(&[&base[..], extra].concat());
+    success_json(&emaprog(&[&base[..], extra].concat()))
+}
+
+/// The JSON a successful run printed (the test fails with its stderr otherwise).
+fn success_json(out: &Output) -> serde_json::Value {
     assert!(
         out.status.success(),
         "{}",
@@ -137,12 +141,7 @@ fn calibrated_intervals_cover_fresh_signals_and_say_when_they_are_not_calibrated
         "600",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = success_json(&out);
     let levels = v["check"]["noise_levels"].as_array().unwrap();
     assert_eq!(levels.len(), 2);
     assert_eq!(levels[0]["noise_percent"], 0.0, "levels sorted by noise");
@@ -167,13 +166,7 @@ fn calibrated_intervals_cover_fresh_signals_and_say_when_they_are_not_calibrated
     let identify = |extra: &[&str]| {
         let base = ["identify", "--model", model.to_str().unwrap()];
         let signal = ["--signal", signal.to_str().unwrap(), "--json"];
-        let out = emaprog(&[&base[..], &signal, extra].concat());
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+        success_json(&emaprog(&[&base[..], &signal, extra].concat()))
     };
     let half = |v: &serde_json::Value, k: &str| {
         v["interval"][k]["hi"].as_f64().unwrap() - v["k"][k].as_f64().unwrap()
@@ -359,12 +352,7 @@ fn evaluate_prints_the_per_k_json() {
         dir.path().to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = success_json(&out);
     for k in ["k1", "k2", "k3"] {
         for field in ["mean", "std", "min", "max", "max_abs", "rmse"] {
             assert!(v["per_k"][k][field].is_number(), "per_k.{k}.{field}");
