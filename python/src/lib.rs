@@ -7,8 +7,8 @@
 
 use clap::ValueEnum;
 use ema_sim::{Channel, CommandKind, FaultVector, Sampling, fault_index};
-use emaprog::dataset::{Dataset, signal_column_names};
 use emaprog::calibration::Calibration;
+use emaprog::dataset::{Dataset, signal_column_names};
 use emaprog::identify::{Identifier, IdentifyOptions};
 use emaprog::model_based::IdentifyMethod;
 use emaprog::network::Network;
@@ -197,12 +197,11 @@ impl Model {
     /// Loads and checks a model folder (`model.json` + `model.safetensors`).
     #[staticmethod]
     fn load(py: Python<'_>, dir: PathBuf) -> PyResult<Self> {
-        let (network, calibration) = py
-            .detach(|| {
-                let network = Network::load(&dir).map_err(value_error)?;
-                let calibration = Calibration::load(&dir, &network).map_err(value_error)?;
-                Ok::<_, PyErr>((network, calibration))
-            })?;
+        let (network, calibration) = py.detach(|| {
+            let network = Network::load(&dir).map_err(value_error)?;
+            let calibration = Calibration::load(&dir, &network).map_err(value_error)?;
+            Ok::<_, PyErr>((network, calibration))
+        })?;
         Ok(Self {
             network,
             calibration,
