@@ -263,7 +263,9 @@ impl Model {
     /// `signal` is a 1-D array (every channel's samples, channel after channel) or the path of
     /// a signal file (CSV or Parquet, samples or a fine trace, read as `identify --signal`
     /// reads it). `method` is `net`, `de`, `pso` or `net+refine`; `faults`, `box` (lo, hi),
-    /// `budget`, `seed` and `fit_tolerance` are `identify`'s options.
+    /// `budget`, `seed` and `fit_tolerance` are `identify`'s options, and so are `level` and
+    /// `noise_percent`: the network's intervals, from the model folder's `calibration.json`
+    /// (`emaprog calibrate`).
     #[pyo3(signature = (signal, method="net", faults=None, r#box=None, budget=None, seed=0, fit_tolerance=None, latency_repeats=1000, level=0.9, noise_percent=None))]
     #[allow(clippy::too_many_arguments)]
     fn identify<'py>(

@@ -332,7 +332,8 @@ impl Report {
 
     /// The object `emaprog identify --json` prints: `method`, `k` and `zone` (by fault name),
     /// `latency_us`, `seconds`, `nominal_others` (whether the faults not identified were taken
-    /// as nominal), `warnings` and, for a model-based fit, `simulations`.
+    /// as nominal), `warnings`; for the network, its intervals (`interval`, `std`, `level`,
+    /// `noise_percent`, `calibrated`); for a model-based fit, `simulations`.
     pub fn to_json(&self) -> Value {
         let mut k = Map::new();
         let mut zones = Map::new();

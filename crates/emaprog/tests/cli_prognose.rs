@@ -156,14 +156,19 @@ fn a_csv_history_gives_the_same_prognosis_as_its_scenario() {
 
 #[test]
 fn prognose_evaluates_a_scenario_file_the_fields_way() {
+    let cone = fixture().0.parent().unwrap().join("cone.svg");
     let v = json_of(&emaprog(&[
         "prognose",
         "--model",
         model(),
         "--evaluate",
         fixture().1.to_str().unwrap(),
+        "--plot",
+        cone.to_str().unwrap(),
         "--json",
     ]));
+    let svg = std::fs::read_to_string(&cone).unwrap();
+    assert!(svg.contains("cone") && svg.contains("median predictions"));
     assert_eq!(v["scenarios"], 4);
     assert!(v["scored"].as_u64().unwrap() >= 1);
     let lambdas: Vec<f64> = v["per_lambda"]

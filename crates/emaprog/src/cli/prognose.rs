@@ -39,7 +39,8 @@ pub struct Args {
     /// α of the α-λ accuracy and the prognostic horizon (with --evaluate).
     #[arg(long, default_value_t = 0.2)]
     alpha: f64,
-    /// Draw the tracks and the predicted crossings (.svg or .png).
+    /// Draw the tracks and the predicted crossings (.svg or .png); with --evaluate, the α-λ
+    /// cone of every scenario's predictions.
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
     /// Print one JSON object.
@@ -78,6 +79,9 @@ pub fn run(args: Args) -> Result<()> {
             ..EvaluationSettings::default()
         };
         let evaluation = prognosis::evaluate(&network, &scenarios, &evaluation_settings)?;
+        if let Some(plot) = &args.plot {
+            prognosis::cone_chart(&evaluation).save(plot)?;
+        }
         print_evaluation(&evaluation, args.json)?;
         return Ok(());
     }

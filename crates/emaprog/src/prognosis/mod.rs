@@ -642,3 +642,38 @@ pub fn chart(prognosis: &Prognosis) -> crate::plot::Chart {
         series,
     }
 }
+
+/// The α-λ cone of a scenario evaluation: every scenario's median predicted RUL against the time
+/// of the prediction, both as fractions of that scenario's end of life, with the true RUL
+/// (1 − t) and the ±α cone around it.
+pub fn cone_chart(evaluation: &ScenarioEvaluation) -> crate::plot::Chart {
+    use crate::plot::{Chart, Mark, Series};
+    let alpha = evaluation.settings.alpha;
+    let points: Vec<(f64, f64)> = evaluation
+        .per_scenario
+        .iter()
+        .flat_map(|s| {
+            s.predictions.iter().filter_map(move |p| {
+                let rul = p.median.filter(|m| m.is_finite())?;
+                Some((p.cycle / s.eol, rul / s.eol))
+            })
+        })
+        .collect();
+    let (t, rul): (Vec<f64>, Vec<f64>) = points.into_iter().unzip();
+    let edge = |scale: f64| (vec![0.0, 1.0], vec![scale, 0.0]);
+    let line = |name: String, (x, y): (Vec<f64>, Vec<f64>)| Series::new(name, &x, &y, Mark::Line);
+    Chart {
+        title: format!(
+            "α-λ cone: median predicted RUL of the first crossing, {} scenarios",
+            evaluation.scored
+        ),
+        x_label: "time of the prediction [fraction of the end of life]".into(),
+        y_label: "RUL [fraction of the end of life]".into(),
+        series: vec![
+            Series::new("median predictions", &t, &rul, Mark::Dots),
+            line("true RUL".into(), edge(1.0)),
+            line(format!("+{alpha} cone"), edge(1.0 + alpha)),
+            line(format!("−{alpha} cone"), edge(1.0 - alpha)),
+        ],
+    }
+}
