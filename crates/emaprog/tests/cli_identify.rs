@@ -75,6 +75,16 @@ fn identify_json(signal: &Path, extra: &[&str]) -> serde_json::Value {
     success_json(&emaprog(&[&base[..], extra].concat()))
 }
 
+/// The `kind` of every warning of an identify answer.
+fn warning_kinds(v: &serde_json::Value) -> Vec<&str> {
+    v["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w["kind"].as_str().unwrap())
+        .collect()
+}
+
 /// The JSON a successful run printed (the test fails with its stderr otherwise).
 fn success_json(out: &Output) -> serde_json::Value {
     assert!(
@@ -107,12 +117,7 @@ fn identify_answers_with_k_zones_and_latency() {
     assert!(v["latency_us"].as_f64().unwrap() > 0.0);
     // Without a calibration there are no intervals, and the answer says why.
     assert!(v["interval"].is_null() && v["std"].is_null());
-    let kinds: Vec<&str> = v["warnings"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|w| w["kind"].as_str().unwrap())
-        .collect();
+    let kinds = warning_kinds(&v);
     assert_eq!(kinds, ["not_calibrated"]);
 }
 
@@ -510,12 +515,7 @@ fn a_signal_unlike_the_training_signals_gets_a_warning() {
         samples.iter().map(|v| v.to_string()),
     );
     let v = identify_json(&ordinary, &[]);
-    let kinds: Vec<&str> = v["warnings"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|w| w["kind"].as_str().unwrap())
-        .collect();
+    let kinds = warning_kinds(&v);
     assert!(
         !kinds.contains(&"input_outside_training_range"),
         "{kinds:?}"
