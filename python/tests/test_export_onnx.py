@@ -9,10 +9,10 @@ skips, without them. The emaprog binary is `$EMAPROG_BIN`, else the one
 import concurrent.futures
 import json
 import os
-import pathlib
 import subprocess
 
 import pytest
+from cli_binary import emaprog_binary
 
 try:
     import numpy as np
@@ -22,30 +22,9 @@ except ImportError as error:  # a missing dependency is a failure, never a skip
         f"{error}: this test needs numpy and onnxruntime (pip install onnxruntime numpy pytest)"
     ) from error
 
-REPO = pathlib.Path(__file__).resolve().parents[2]
 SIGNALS = 1000
 TOLERANCE = 1e-5
 DESIGN = 'faults = ["k1", "k2", "k3"]\n[[parts]]\nkind = "lhs"\ncount = 120\n'
-
-
-def emaprog_binary() -> str:
-    """`$EMAPROG_BIN`, else the executable cargo reports building."""
-    given = os.environ.get("EMAPROG_BIN")
-    if given:
-        return given
-    build = subprocess.run(
-        ["cargo", "build", "-p", "emaprog", "--bin", "emaprog", "--message-format=json"],
-        cwd=REPO,
-        check=True,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    for line in build.stdout.splitlines():
-        message = json.loads(line)
-        if message.get("reason") == "compiler-artifact" and message.get("executable"):
-            if message["target"]["name"] == "emaprog":
-                return message["executable"]
-    raise RuntimeError("cargo built no emaprog executable")
 
 
 def run(binary: str, *args: str) -> str:
@@ -58,7 +37,7 @@ def run(binary: str, *args: str) -> str:
 def case(tmp_path_factory):
     """A k1..k3 network trained by the command line; 1,000 signals (50 simulations with 1%
     noise, every tenth scaled by 1.1 to leave the training range) and identify's k for each."""
-    binary = emaprog_binary()
+    binary = str(emaprog_binary())
     tmp = tmp_path_factory.mktemp("export-onnx")
     (tmp / "design.toml").write_text(DESIGN)
     run(binary, "dataset", "generate", "--design", str(tmp / "design.toml"), "--out", str(tmp / "db.parquet"))
