@@ -6,9 +6,12 @@ use crate::document::Document;
 use crate::evaluate::{Evaluation, PerK, PhaseBin, PhaseReading, ResimulationTraces};
 use crate::model_based::Comparison;
 use crate::plot::{Chart, Mark, PlotError, Series};
+use crate::prognosis::{ScenarioEvaluation, cone_chart};
+use crate::reproduce::PrognosisSection;
+use crate::scenario::GrowthLaw;
 use crate::stats::ErrorStats;
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Errors while writing evaluation files.
 #[derive(Debug, thiserror::Error)]
@@ -469,6 +472,98 @@ pub fn write_intervals(
         doc_root,
         format!("{label}: reliability of the intervals (coverage against the nominal level)"),
     )
+}
+
+/// The study's prognosis section: per growth law, the α-λ accuracy, RUL interval coverage and
+/// relative accuracy at each λ and the median prognostic horizon (also
+/// `tables/prognosis.csv`), and each law's α-λ cone.
+pub fn write_prognosis(
+    doc: &mut Document,
+    section: &PrognosisSection,
+    evaluations: &[(GrowthLaw, PathBuf, ScenarioEvaluation)],
+    dir: &Path,
+    doc_root: &Path,
+) -> Result<(), ReportError> {
+    let Some((_, _, first)) = evaluations.first() else {
+        return Ok(());
+    };
+    let settings = &first.settings;
+    let lambdas: Vec<String> = settings.lambdas.iter().map(|l| l.to_string()).collect();
+    let mut csv = String::from(
+        "law,lambda,alpha_lambda_accuracy,interval_coverage,relative_accuracy,mean_interval_width,scored,median_horizon_fraction\n",
+    );
+    for (law, _, e) in evaluations {
+        for m in &e.per_lambda {
+            csv.push_str(&format!(
+                "{law},{},{},{},{},{},{},{}\n",
+                m.lambda,
+                m.alpha_lambda_accuracy,
+                m.interval_coverage,
+                m.relative_accuracy,
+                m.mean_interval_width,
+                e.scored,
+                e.median_horizon_fraction
+            ));
+        }
+    }
+    write_atomic(&dir.join("tables").join("prognosis.csv"), csv.as_bytes())?;
+    doc.heading(2, "Prognosis: remaining useful life of degrading actuators");
+    doc.paragraph(format!(
+        "N = {} tracks {} actuators × {} flight cycles per growth law whose faults grow from \
+         U(0.25, 0.35) to the threshold {} (seed {}, {} % noise; the scenario files are in \
+         `scenarios/`, as `emaprog scenario generate` writes them), identifying k at every cycle \
+         and predicting the cycle at which the first fault crosses the threshold, as `emaprog \
+         prognose --evaluate` does. At λ = {} of each actuator's life: α-λ accuracy (median RUL \
+         within ±{} of the truth), coverage of the {:.0} % RUL interval and relative accuracy; \
+         the prognostic horizon is the fraction of the life from which every prediction stays \
+         in the cone.",
+        section.network,
+        section.scenarios,
+        section.cycles,
+        settings.prognosis.threshold,
+        section.seed,
+        section.noise_percent,
+        lambdas.join(" / "),
+        settings.alpha,
+        100.0 * settings.prognosis.level,
+    ));
+    let joined = |e: &ScenarioEvaluation, value: fn(&crate::prognosis::LambdaMetrics) -> f64| {
+        e.per_lambda
+            .iter()
+            .map(|m| format!("{:.2}", value(m)))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    let header = [
+        "growth law".to_string(),
+        "scored".to_string(),
+        format!("α-λ accuracy at λ = {}", lambdas.join(" / ")),
+        "RUL interval coverage".to_string(),
+        "relative accuracy".to_string(),
+        "median horizon".to_string(),
+    ];
+    let rows = evaluations
+        .iter()
+        .map(|(law, _, e)| {
+            vec![
+                law.to_string(),
+                format!("{} of {}", e.scored, e.scenarios),
+                joined(e, |m| m.alpha_lambda_accuracy),
+                joined(e, |m| m.interval_coverage),
+                joined(e, |m| m.relative_accuracy),
+                format!("{:.2}", e.median_horizon_fraction),
+            ]
+        })
+        .collect();
+    doc.table(header.to_vec(), rows);
+    for (law, _, e) in evaluations {
+        let path = dir
+            .join("figures")
+            .join(format!("prognosis_cone_{law}.svg"));
+        let caption = format!("{law} growth: the α-λ cone of every scored actuator's predictions");
+        add_figure(doc, &cone_chart(e), &path, doc_root, caption)?;
+    }
+    Ok(())
 }
 
 /// Writes `chart` as SVG to `path` and appends it to `doc` (its path relative to `doc_root`).

@@ -36,6 +36,14 @@ seed = 1
 noise_percent = [0.0, 1.0]
 latency_repeats = 2
 calibration_signals = 50
+
+[prognosis]
+network = "3-window"
+scenarios = 4
+cycles = 30
+laws = ["linear", "power"]
+noise_percent = 0.5
+seed = 2
 "#;
 
 #[test]
@@ -107,6 +115,7 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
         !dir.join("model.json").is_file() || dir.join("calibration.json").is_file()
     }));
     assert!(out.join("tables/N_3_test.csv").is_file());
+    check_prognosis(out, &md);
     assert!(out.join("figures/N_3-window_robustness.svg").is_file());
     let config_back: ReproduceConfig = ReproduceConfig::from_toml(
         &std::fs::read_to_string(out.join("config.toml")).unwrap(),
@@ -124,6 +133,12 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
         assert_eq!(net.evaluation.per_k, again.evaluation.per_k, "N = {label}");
         assert_eq!(net.training.epochs, again.training.epochs);
     }
+    let scores = |r: &emaprog::reproduce::StudyResults| serde_json::to_value(&r.prognosis).unwrap();
+    assert_eq!(
+        scores(&first),
+        scores(&second),
+        "seeded scenarios score the same"
+    );
 
     // Another training setting is another model.
     let mut changed = config.clone();
@@ -131,4 +146,38 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
     let third = reproduce(&changed, out, &mut Silent).unwrap();
     assert!(third.databases.values().all(|d| d.reused));
     assert!(third.networks.values().all(|n| !n.reused));
+}
+
+/// The `[prognosis]` section's scenario files, table, cones and scores.
+fn check_prognosis(out: &std::path::Path, md: &str) {
+    for needle in [
+        "Prognosis: remaining useful life",
+        "figures/prognosis_cone_linear.svg",
+        "figures/prognosis_cone_power.svg",
+    ] {
+        assert!(md.contains(needle), "report.md lacks {needle:?}");
+    }
+    let run: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("run.json")).unwrap()).unwrap();
+    let prognosis = run["prognosis"].as_object().unwrap();
+    assert_eq!(prognosis.keys().collect::<Vec<_>>(), ["linear", "power"]);
+    for (law, record) in prognosis {
+        assert_eq!(record["network"], "3-window");
+        assert_eq!(record["scenarios"], 4);
+        assert!(record["scored"].as_u64().unwrap() <= 4);
+        let file = out.join("scenarios").join(format!("{law}.parquet"));
+        assert!(file.is_file(), "{law}: no scenario file");
+        let lambdas = record["per_lambda"].as_array().unwrap();
+        assert_eq!(lambdas.len(), 3);
+        for m in lambdas {
+            for key in ["alpha_lambda_accuracy", "interval_coverage"] {
+                let value = m[key].as_f64().unwrap();
+                assert!((0.0..=1.0).contains(&value), "{law} {key} = {value}");
+            }
+        }
+        // The study calibrated the network, so its systematic error widens the RUL draws.
+        assert_eq!(record["systematic_std"].as_array().unwrap().len(), 2);
+    }
+    let csv = std::fs::read_to_string(out.join("tables/prognosis.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2 * 3, "{csv}");
 }

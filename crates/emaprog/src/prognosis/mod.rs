@@ -14,7 +14,7 @@ use ema_sim::K_NAMES;
 use growth::{GrowthError, GrowthFit, RulPrediction};
 use metrics::Prediction;
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Why a prognosis cannot be made.
 #[derive(Debug, thiserror::Error)]
@@ -378,7 +378,7 @@ pub struct ScenarioScore {
 }
 
 /// The field's metrics at one λ over all scored scenarios.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LambdaMetrics {
     /// λ.
     pub lambda: f64,

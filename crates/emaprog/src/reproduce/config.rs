@@ -4,6 +4,7 @@
 use super::ReproduceError;
 use crate::dataset::{DatasetSpec, Preset};
 use crate::doe::{Design, DesignFile};
+use crate::scenario::GrowthLaw;
 use ema_nn::{JtjForm, LmParams, Method, MethodKind, SolveKind, TrainConfig};
 use ema_sim::Sampling;
 use serde::{Deserialize, Serialize};
@@ -186,7 +187,34 @@ pub struct ReproduceConfig {
     pub topup: ExtraSection,
     /// Evaluation.
     pub evaluation: EvaluationSection,
+    /// The prognosis of seeded degradation scenarios (none without the section).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prognosis: Option<PrognosisSection>,
 }
+
+/// `[prognosis]`: one of the study's networks tracks seeded degradation scenarios
+/// (`emaprog scenario generate`) and predicts their remaining useful life, scored as
+/// `emaprog prognose --evaluate` does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrognosisSection {
+    /// The network's label (`"80-window"`, `"40"`, …).
+    pub network: String,
+    /// Scenarios per growth law.
+    pub scenarios: usize,
+    /// Flight cycles per scenario.
+    pub cycles: usize,
+    /// The growth laws, one scenario file each.
+    pub laws: Vec<GrowthLaw>,
+    /// Measurement noise, % of the signal's RMS.
+    pub noise_percent: f64,
+    /// Seed of the scenarios' draws and noise.
+    pub seed: u64,
+}
+
+/// Fewest cycles of a prognosis scenario: the first prediction comes after
+/// [`crate::prognosis::EvaluationSettings`]'s 10 cycles of history.
+pub const MIN_PROGNOSIS_CYCLES: usize = 20;
 
 impl ReproduceConfig {
     /// Parses and checks a configuration.
@@ -228,7 +256,43 @@ impl ReproduceConfig {
         self.check_curvature()?;
         self.check_epochs()?;
         self.check_evaluation()?;
-        self.check_plans()
+        self.check_plans()?;
+        self.check_prognosis()
+    }
+
+    fn check_prognosis(&self) -> Result<(), String> {
+        let Some(p) = &self.prognosis else {
+            return Ok(());
+        };
+        let labels: Vec<String> = self.networks().into_iter().map(|n| n.label).collect();
+        if !labels.contains(&p.network) {
+            return Err(format!(
+                "prognosis.network = {:?} is not one of the study's networks ({})",
+                p.network,
+                labels.join(", ")
+            ));
+        }
+        if p.scenarios == 0 {
+            return Err("prognosis.scenarios = 0: at least 1".into());
+        }
+        if p.cycles < MIN_PROGNOSIS_CYCLES {
+            return Err(format!(
+                "prognosis.cycles = {}: at least {MIN_PROGNOSIS_CYCLES}",
+                p.cycles
+            ));
+        }
+        if p.laws.is_empty() {
+            return Err(
+                "prognosis.laws is empty: name at least one of linear, exponential, power".into(),
+            );
+        }
+        if !(p.noise_percent.is_finite() && p.noise_percent >= 0.0) {
+            return Err(format!(
+                "prognosis.noise_percent = {}: must be finite and >= 0",
+                p.noise_percent
+            ));
+        }
+        Ok(())
     }
 
     /// The sections beside `[training]`, by name.
@@ -595,6 +659,47 @@ mod tests {
         };
         assert_eq!(lm.curvature_samples, Some(2048));
         assert!(trainer_words(&c.train_config(&c.networks()[0])).contains("2048 random signals"));
+    }
+
+    #[test]
+    fn the_prognosis_section_names_one_of_the_studys_networks() {
+        let p = ReproduceConfig::embedded().prognosis.unwrap();
+        assert_eq!(p.network, "80-window");
+        assert_eq!(p.laws.len(), 3);
+        for (from, to, complaint) in [
+            (
+                "network = \"80-window\"",
+                "network = \"90\"",
+                "not one of the study's networks",
+            ),
+            (
+                "scenarios = 50 ",
+                "scenarios = 0 ",
+                "prognosis.scenarios = 0",
+            ),
+            ("cycles = 200 ", "cycles = 5 ", "prognosis.cycles = 5"),
+            (
+                "laws = [\"linear\", \"exponential\", \"power\"]",
+                "laws = []",
+                "prognosis.laws is empty",
+            ),
+            (
+                "noise_percent = 0.5 ",
+                "noise_percent = -1.0 ",
+                "prognosis.noise_percent = -1",
+            ),
+        ] {
+            assert!(DEFAULT_CONFIG.contains(from), "{from}");
+            let bad = DEFAULT_CONFIG.replace(from, to);
+            assert!(refusal(&bad).contains(complaint), "{to}: {}", refusal(&bad));
+        }
+        let without = &DEFAULT_CONFIG[..DEFAULT_CONFIG.find("[prognosis]").unwrap()];
+        assert!(
+            ReproduceConfig::from_toml(without, "t")
+                .unwrap()
+                .prognosis
+                .is_none()
+        );
     }
 
     #[test]

@@ -13,8 +13,8 @@ mod run;
 
 pub use config::{
     AllSignals, BOUND_NOISE_PERCENT, BOUND_POINTS, COMPLETE_CONFIG, Case, CurvatureSamples,
-    DEFAULT_CONFIG, DatabasePlan, EvaluationSection, ExtraSection, NetworkPlan, ReproduceConfig,
-    TrainingSection,
+    DEFAULT_CONFIG, DatabasePlan, EvaluationSection, ExtraSection, MIN_PROGNOSIS_CYCLES,
+    NetworkPlan, PrognosisSection, ReproduceConfig, TrainingSection,
 };
 pub use prose::trainer_words;
 
@@ -24,7 +24,9 @@ use crate::doe::DesignError;
 use crate::evaluate::{EstimateError, Evaluation};
 use crate::identifiability::{Identifiability, IdentifiabilityError};
 use crate::network::NetError;
+use crate::prognosis::{LambdaMetrics, PrognosisError};
 use crate::report::ReportError;
+use crate::scenario::ScenarioError;
 use crate::training::TrainError;
 use ema_nn::{EpochRecord, HistorySummary};
 use ema_sim::Sampling;
@@ -53,12 +55,14 @@ pub fn reproduce(
         let record = evaluator.network(net, out, reporter)?;
         networks.insert(net.label().to_string(), record);
     }
+    let prognosis = run::prognosis(config, &trained, out, &mut evaluator.sections, reporter)?;
     let results = StudyResults {
         config: config.clone(),
         provenance: run::provenance(),
         databases,
         networks,
         identifiability: evaluator.bounds,
+        prognosis,
         seconds: clock.elapsed().as_secs_f64(),
     };
     run::write_results(&results, evaluator.sections, &config_text, out)?;
@@ -100,6 +104,12 @@ pub enum ReproduceError {
     /// A network's intervals could not be calibrated.
     #[error(transparent)]
     Calibration(#[from] CalibrationError),
+    /// The prognosis scenarios could not be simulated or written.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// The prognosis of the scenarios failed.
+    #[error(transparent)]
+    Prognosis(#[from] PrognosisError),
     /// The run was interrupted before a database was complete.
     #[error("database generation was interrupted; run the same command again to continue")]
     Interrupted,
@@ -179,6 +189,27 @@ impl NetworkRecord {
     }
 }
 
+/// One growth law's scenarios of the `[prognosis]` section, scored as `emaprog prognose
+/// --evaluate` scores them.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PrognosisRecord {
+    /// The network's label.
+    pub network: String,
+    /// The scenario file (Parquet, `emaprog scenario generate`'s format).
+    pub scenario_file: String,
+    /// Scenarios in it.
+    pub scenarios: usize,
+    /// Scenarios scored (a fault crossed the threshold after the first prediction).
+    pub scored: usize,
+    /// α-λ accuracy, relative accuracy and RUL interval coverage at each λ.
+    pub per_lambda: Vec<LambdaMetrics>,
+    /// Median prognostic horizon, fraction of the end of life.
+    pub median_horizon_fraction: f64,
+    /// The network's calibrated RMS error at 0 % noise per k, which widens the RUL intervals
+    /// (`None`: no calibration).
+    pub systematic_std: Option<Vec<f64>>,
+}
+
 /// What a study produced.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StudyResults {
@@ -194,6 +225,9 @@ pub struct StudyResults {
     /// the noise), over `[evaluation] bound_points` points of the test box.
     #[serde(default)]
     pub identifiability: BTreeMap<String, Identifiability>,
+    /// The `[prognosis]` section's scores by growth law (empty without it).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub prognosis: BTreeMap<String, PrognosisRecord>,
     /// Wall time of this run, s.
     pub seconds: f64,
 }

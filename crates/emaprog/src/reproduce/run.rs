@@ -1,12 +1,13 @@
 //! The study's steps: the databases, the networks, their evaluation on shared test signals, and
 //! the files that hold the results.
 
+use super::PrognosisRecord;
 use super::cache::{database_path, finished_model, generation_seconds, model_dir};
 use super::{
     BOUND_NOISE_PERCENT, DatabaseRecord, NetworkPlan, NetworkRecord, Reporter, ReproduceConfig,
     ReproduceError, StudyResults, prose, trainer_words,
 };
-use crate::calibration::{CalibrationConfig, IntervalCheck, calibrate, check_on};
+use crate::calibration::{Calibration, CalibrationConfig, IntervalCheck, calibrate, check_on};
 use crate::dataset::{self, DatasetSpec, GenerateOptions, GenerateOutcome, Progress};
 use crate::document::Document;
 use crate::doe::Design;
@@ -14,8 +15,12 @@ use crate::evaluate::{Estimator, EvalConfig, TestSet, TestSets, draw_sets, evalu
 use crate::fault_box::FaultBox;
 use crate::identifiability::{self, Identifiability};
 use crate::network::Network;
+use crate::prognosis::{self, EvaluationSettings, Settings};
 use crate::provenance::{CODE_VERSION, cpu_model};
-use crate::report::{write_atomic, write_evaluation, write_intervals, write_report};
+use crate::report::{
+    write_atomic, write_evaluation, write_intervals, write_prognosis, write_report,
+};
+use crate::scenario::{ScenarioError, ScenarioSpec};
 use crate::training::train_on_dataset;
 use ema_nn::{EpochRecord, HistorySummary};
 use ema_sim::{MODEL_VERSION, Params, Sampling, Simulator};
@@ -24,6 +29,7 @@ use std::collections::btree_map::Entry;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
 use std::time::Instant;
 
 /// Central probability of the intervals the study checks (`identify`'s default).
@@ -319,6 +325,83 @@ impl<'a> Evaluator<'a> {
         self.bounds.insert(sampling.as_str().to_string(), bound);
         Ok(())
     }
+}
+
+/// The `[prognosis]` section: its network tracks seeded degradation scenarios of every growth
+/// law (written to `out/scenarios/LAW.parquet` for `emaprog prognose --evaluate`) and predicts
+/// their remaining useful life, scored and written into the report. Empty without the section.
+pub(super) fn prognosis(
+    config: &ReproduceConfig,
+    trained: &[Trained<'_>],
+    out: &Path,
+    doc: &mut Document,
+    reporter: &mut dyn Reporter,
+) -> Result<BTreeMap<String, PrognosisRecord>, ReproduceError> {
+    let Some(section) = &config.prognosis else {
+        return Ok(BTreeMap::new());
+    };
+    let chosen = trained
+        .iter()
+        .find(|t| t.label() == section.network)
+        .expect("validated: the prognosis network is one of the study's");
+    let net = &chosen.net;
+    // The network's own error at 0 % noise widens the RUL intervals, as in `emaprog prognose`.
+    let systematic_std = Calibration::load(&chosen.dir, net)?
+        .as_ref()
+        .and_then(|c| c.noiseless_rmse())
+        .map(<[f64]>::to_vec);
+    let settings = EvaluationSettings {
+        prognosis: Settings {
+            systematic_std: systematic_std.clone(),
+            ..Settings::default()
+        },
+        ..EvaluationSettings::default()
+    };
+    let folder = out.join("scenarios");
+    std::fs::create_dir_all(&folder).map_err(|source| ScenarioError::Io {
+        path: folder.display().to_string(),
+        source,
+    })?;
+    let mut evaluations = Vec::new();
+    for &law in &section.laws {
+        let spec = ScenarioSpec {
+            faults: net.fault_indices().to_vec(),
+            scenarios: section.scenarios,
+            cycles: section.cycles,
+            law,
+            seed: section.seed,
+            noise_percent: section.noise_percent,
+            command: net.identity.command.clone(),
+            sampling: net.identity.sampling,
+            channels: net.channels().to_vec(),
+            params: net.identity.params.clone(),
+        };
+        reporter.stage(&format!(
+            "prognosis: {} {law} scenarios × {} cycles at {} % noise, N = {}",
+            spec.scenarios, spec.cycles, spec.noise_percent, section.network
+        ));
+        let scenarios = spec.generate(&AtomicU64::new(0))?;
+        let path = folder.join(format!("{law}.parquet"));
+        scenarios.write(&path)?;
+        let evaluation = prognosis::evaluate(net, &scenarios, &settings)?;
+        evaluations.push((law, path, evaluation));
+    }
+    write_prognosis(doc, section, &evaluations, out, out)?;
+    Ok(evaluations
+        .into_iter()
+        .map(|(law, path, e)| {
+            let record = PrognosisRecord {
+                network: section.network.clone(),
+                scenario_file: path.display().to_string(),
+                scenarios: e.scenarios,
+                scored: e.scored,
+                per_lambda: e.per_lambda,
+                median_horizon_fraction: e.median_horizon_fraction,
+                systematic_std: systematic_std.clone(),
+            };
+            (law.to_string(), record)
+        })
+        .collect())
 }
 
 /// The program, model and machine the study ran with.
