@@ -108,5 +108,25 @@ pub fn run(args: Args) -> Result<()> {
             );
         }
     }
+    for (law, p) in &results.prognosis {
+        let at = |m: &emaprog::prognosis::LambdaMetrics| {
+            format!(
+                "{:.2} / {:.2}",
+                m.alpha_lambda_accuracy, m.interval_coverage
+            )
+        };
+        let per_lambda: Vec<String> = p
+            .per_lambda
+            .iter()
+            .map(|m| format!("λ = {}: {}", m.lambda, at(m)))
+            .collect();
+        println!(
+            "prognosis by N = {}, {law} growth ({} of {} scored), α-λ accuracy / RUL coverage at {}",
+            p.network,
+            p.scored,
+            p.scenarios,
+            per_lambda.join(", ")
+        );
+    }
     Ok(())
 }
