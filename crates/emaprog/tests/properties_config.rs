@@ -345,7 +345,7 @@ proptest! {
 }
 
 /// Every key of the study-configuration schema (the design's included).
-const STUDY_KEYS: [&str; 24] = [
+const STUDY_KEYS: [&str; 29] = [
     "case",
     "design",
     "seed",
@@ -370,6 +370,11 @@ const STUDY_KEYS: [&str; 24] = [
     "latency_repeats",
     "bound_points",
     "parts",
+    "prognosis",
+    "network",
+    "scenarios",
+    "cycles",
+    "laws",
 ];
 
 /// Parses `text` as a study configuration; an accepted one has networks that can be planned
