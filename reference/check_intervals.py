@@ -15,7 +15,6 @@ largest difference between the two simulators.
 
 import argparse
 import json
-import math
 import os
 import shutil
 import subprocess

@@ -89,9 +89,7 @@ def simulate_channels(k, channels, samplings=("window",)):
         v = np.clip(v_u, -V_DC, V_DC)
         x_i = np.where((v == v_u) | (e_i * v_u < 0), x_i + e_i * DT, x_i)
         # 2.3 commutation.
-        theta_c = np.mod(POLE_PAIRS * theta_m - math.pi / 6, 2 * math.pi)
-        sector = np.floor(theta_c / (math.pi / 3)).astype(int) % 6
-        p, n = PAIRS[sector, 0], PAIRS[sector, 1]
+        p, n = conducting_pair(theta_m)
         # 2.4 the conducting pair.
         k_now = k_phase * (1 + zeta[:, None] * np.cos(theta_m[:, None] - phi[:, None] - PHASE_OFFSETS))
         r_pair = r_phase[rows, p] + r_phase[rows, n]
@@ -134,17 +132,24 @@ def simulate_channels(k, channels, samplings=("window",)):
     return out
 
 
+def conducting_pair(theta_m):
+    """Section 2.3: the phases (p, n) the current flows into and out of at rotor angle
+    `theta_m` (θ_e0 = 0); `% 6` folds an angle that rounds up to 2π back into sector 0."""
+    theta_c = np.mod(POLE_PAIRS * theta_m - math.pi / 6, 2 * math.pi)
+    sector = np.floor(theta_c / (math.pi / 3)).astype(int) % 6
+    return PAIRS[sector, 0], PAIRS[sector, 1]
+
+
 def read_channels(channels, i, theta_m, theta_u, omega_m):
     """The values of `channels` at this step: i_p = +i, i_n = −i and 0 in the third phase of the
     updated angle's sector."""
     now = {"i": i, "theta_u": theta_u, "omega_m": omega_m}
     if any(c.startswith("i_") for c in channels):
-        theta_c = np.mod(POLE_PAIRS * theta_m - math.pi / 6, 2 * math.pi)
-        sector = np.floor(theta_c / (math.pi / 3)).astype(int) % 6
+        p, n = conducting_pair(theta_m)
         phases = np.zeros((len(i), 3))
         rows = np.arange(len(i))
-        phases[rows, PAIRS[sector, 0]] = i
-        phases[rows, PAIRS[sector, 1]] = -i
+        phases[rows, p] = i
+        phases[rows, n] = -i
         now.update(i_a=phases[:, 0], i_b=phases[:, 1], i_c=phases[:, 2])
     return {c: now[c] for c in channels}
 
