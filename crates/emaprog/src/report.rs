@@ -6,6 +6,7 @@ use crate::document::Document;
 use crate::evaluate::{Evaluation, PerK, PhaseBin, PhaseReading, ResimulationTraces};
 use crate::model_based::Comparison;
 use crate::plot::{Chart, Mark, PlotError, Series};
+use crate::prognosis::calibration::RulCalibration;
 use crate::prognosis::{ScenarioEvaluation, cone_chart};
 use crate::reproduce::PrognosisSection;
 use crate::scenario::GrowthLaw;
@@ -481,6 +482,7 @@ pub fn write_prognosis(
     doc: &mut Document,
     section: &PrognosisSection,
     evaluations: &[(GrowthLaw, PathBuf, ScenarioEvaluation)],
+    calibration: Option<&RulCalibration>,
     dir: &Path,
     doc_root: &Path,
 ) -> Result<(), ReportError> {
@@ -556,6 +558,21 @@ pub fn write_prognosis(
         })
         .collect();
     doc.table(header.to_vec(), rows);
+    doc.paragraph(match calibration {
+        Some(c) => format!(
+            "The RUL intervals are stretched ×{:.2} about their median: the split-conformal \
+             stretch learnt on as many scenarios per law under another seed \
+             (`scenarios/LAW-calibration.parquet`; the model folder's `rul_calibration.json`), on \
+             whose {} predictions the tracker's own intervals covered {:.0} % of the true RULs.",
+            c.scale,
+            c.predictions,
+            100.0 * c.raw_coverage
+        ),
+        None => "The RUL intervals are the tracker's own, not calibrated: the calibration \
+                 scenarios scored too few predictions for the level (more or longer scenarios \
+                 calibrate them)."
+            .to_string(),
+    });
     for (law, _, e) in evaluations {
         let path = dir
             .join("figures")

@@ -185,6 +185,113 @@ fn prognose_evaluates_a_scenario_file_the_fields_way() {
     }
 }
 
+#[test]
+fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
+    // A copy of the model, so that the other tests keep the tracker's own intervals.
+    let root = fixture().0.parent().unwrap();
+    let model = root.join("model-rul-calibrated");
+    std::fs::create_dir_all(&model).unwrap();
+    for entry in std::fs::read_dir(&fixture().0).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), model.join(entry.file_name())).unwrap();
+    }
+    let model = model.to_str().unwrap();
+    let runs = root.join("calibration-scenarios.parquet");
+    let out = emaprog(&[
+        "scenario",
+        "generate",
+        "--faults",
+        "k1,k2",
+        "--cycles",
+        "60",
+        "--scenarios",
+        "8",
+        "--law",
+        "exponential",
+        "--seed",
+        "11",
+        "--noise-percent",
+        "0.5",
+        "--out",
+        runs.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let runs = runs.to_str().unwrap();
+    let learnt = json_of(&emaprog(&[
+        "prognose",
+        "--model",
+        model,
+        "--calibrate",
+        runs,
+        "--json",
+    ]));
+    let scale = learnt["scale"].as_f64().unwrap();
+    assert!(scale.is_finite() && scale > 0.0, "{learnt}");
+    assert_eq!(learnt["level"], 0.9);
+    assert_eq!(learnt["sources"][0]["law"], "exponential");
+    assert_eq!(learnt["sources"][0]["seed"], 11);
+    assert!(Path::new(model).join("rul_calibration.json").is_file());
+
+    // On the runs it was learnt from, the stretched intervals cover at least the level (the
+    // conformal rank is ⌈(n + 1)·0.9⌉ of n), pooled over the three λ.
+    let scored = json_of(&emaprog(&[
+        "prognose",
+        "--model",
+        model,
+        "--evaluate",
+        runs,
+        "--json",
+    ]));
+    assert_eq!(scored["settings"]["prognosis"]["interval_scale"], scale);
+    let per_lambda = scored["per_lambda"].as_array().unwrap();
+    let pooled = per_lambda
+        .iter()
+        .map(|m| m["interval_coverage"].as_f64().unwrap())
+        .sum::<f64>()
+        / per_lambda.len() as f64;
+    assert_eq!(
+        learnt["predictions"],
+        3 * scored["scored"].as_u64().unwrap()
+    );
+    assert!(
+        pooled >= 0.9,
+        "pooled coverage {pooled} with the stretch ×{scale}"
+    );
+
+    // At another level the stretch does not apply, and the note says why.
+    let other = emaprog(&[
+        "prognose",
+        "--model",
+        model,
+        "--evaluate",
+        runs,
+        "--level",
+        "0.8",
+        "--json",
+    ]);
+    assert!(
+        String::from_utf8_lossy(&other.stderr).contains("learnt at threshold 0.7 and level 0.9")
+    );
+    assert_eq!(
+        json_of(&other)["settings"]["prognosis"]["interval_scale"],
+        1.0
+    );
+    let both = refusal(&[
+        "prognose",
+        "--model",
+        model,
+        "--calibrate",
+        runs,
+        "--history",
+        runs,
+    ]);
+    assert!(both.contains("cannot be used with"), "{both}");
+}
+
 fn refusal(args: &[&str]) -> String {
     let out = emaprog(args);
     assert!(!out.status.success(), "{args:?} should fail");

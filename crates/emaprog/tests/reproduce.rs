@@ -180,4 +180,33 @@ fn check_prognosis(out: &std::path::Path, md: &str) {
     }
     let csv = std::fs::read_to_string(out.join("tables/prognosis.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 2 * 3, "{csv}");
+    // The RUL intervals were calibrated on as many scenarios per law under another seed, and the
+    // stretch went into the window network's folder.
+    let calibrations: Vec<serde_json::Value> = out
+        .join("models")
+        .read_dir()
+        .unwrap()
+        .map(|d| d.unwrap().path().join("rul_calibration.json"))
+        .filter(|p| p.is_file())
+        .map(|p| serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap())
+        .collect();
+    assert_eq!(calibrations.len(), 1, "one network tracks the scenarios");
+    let calibration = &calibrations[0];
+    let sources = calibration["sources"].as_array().unwrap();
+    assert_eq!(sources.len(), 2);
+    for (source, law) in sources.iter().zip(["linear", "power"]) {
+        assert_eq!(source["law"], law);
+        assert_ne!(source["seed"], 2, "the scored scenarios' seed");
+        assert!(
+            out.join(format!("scenarios/{law}-calibration.parquet"))
+                .is_file()
+        );
+    }
+    for record in prognosis.values() {
+        assert_eq!(record["interval_scale"], calibration["scale"]);
+    }
+    assert!(
+        md.contains("RUL intervals are stretched"),
+        "report.md lacks the stretch"
+    );
 }

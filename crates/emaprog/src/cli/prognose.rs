@@ -5,6 +5,7 @@ use anyhow::{Context, Result, bail};
 use emaprog::calibration::Calibration;
 use emaprog::history::History;
 use emaprog::network::Network;
+use emaprog::prognosis::calibration::RulCalibration;
 use emaprog::prognosis::{self, EvaluationSettings, Prognosis, ScenarioEvaluation, Settings};
 use emaprog::scenario::Scenarios;
 use serde_json::{Value, json};
@@ -20,16 +21,21 @@ pub struct Args {
     #[arg(
         long,
         value_name = "FILE",
-        required_unless_present = "evaluate",
-        conflicts_with = "evaluate"
+        required_unless_present_any = ["evaluate", "calibrate"],
+        conflicts_with_all = ["evaluate", "calibrate"]
     )]
     history: Option<PathBuf>,
     /// The scenario of a scenario file to read as the history.
     #[arg(long, value_name = "N")]
     scenario: Option<usize>,
     /// Score the predictions over every scenario of this file instead.
-    #[arg(long, value_name = "SCENARIOS.parquet")]
+    #[arg(long, value_name = "SCENARIOS.parquet", conflicts_with = "calibrate")]
     evaluate: Option<PathBuf>,
+    /// Learn how far the RUL intervals must be stretched to cover at --level from these scenario
+    /// files (comma-separated; other seeds than the ones evaluated), and save it in the model
+    /// folder as rul_calibration.json, which later prognoses apply.
+    #[arg(long, value_name = "SCENARIOS.parquet,...", value_delimiter = ',', num_args = 1..)]
+    calibrate: Vec<PathBuf>,
     /// The fault level whose crossing ends the useful life.
     #[arg(long, default_value_t = 0.7)]
     threshold: f64,
@@ -62,12 +68,27 @@ pub fn run(args: Args) -> Result<()> {
             "note: the model has no calibration at 0 % noise, so the RUL intervals leave out the network's systematic error (emaprog calibrate --model DIR)"
         );
     }
-    let settings = Settings {
+    let mut settings = Settings {
         threshold: args.threshold,
         level: args.level,
         systematic_std,
         ..Settings::default()
     };
+    if !args.calibrate.is_empty() {
+        return calibrate(&args, &network, settings);
+    }
+    match RulCalibration::load(&args.model, &network)? {
+        Some(c) if c.applies_to(args.threshold, args.level) => settings.interval_scale = c.scale,
+        Some(c) => eprintln!(
+            "note: {} was learnt at threshold {} and level {}, so the RUL intervals are the tracker's own (uncalibrated)",
+            RulCalibration::path(&args.model).display(),
+            c.threshold,
+            c.level
+        ),
+        None => eprintln!(
+            "note: the model has no RUL calibration, so the RUL intervals are the tracker's own, which cover less than --level says (emaprog prognose --model DIR --calibrate SCENARIOS.parquet)"
+        ),
+    }
     if let Some(path) = &args.evaluate {
         if !(args.alpha > 0.0 && args.alpha < 1.0) {
             bail!("--alpha {} must be in (0, 1)", args.alpha);
@@ -105,6 +126,39 @@ pub fn run(args: Args) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&value)?);
     } else {
         print_table(&result, elapsed_ms);
+    }
+    Ok(())
+}
+
+/// `--calibrate`: learns the stretch of the RUL intervals on the scenario files and saves it.
+fn calibrate(args: &Args, network: &Network, settings: Settings) -> Result<()> {
+    if !(args.alpha > 0.0 && args.alpha < 1.0) {
+        bail!("--alpha {} must be in (0, 1)", args.alpha);
+    }
+    let files = args
+        .calibrate
+        .iter()
+        .map(|path| Ok((Scenarios::read(path)?, path.display().to_string())))
+        .collect::<Result<Vec<_>>>()?;
+    let runs: Vec<(&Scenarios, String)> = files.iter().map(|(s, f)| (s, f.clone())).collect();
+    let evaluation_settings = EvaluationSettings {
+        prognosis: settings,
+        alpha: args.alpha,
+        ..EvaluationSettings::default()
+    };
+    let (calibration, _) = RulCalibration::learn(network, &runs, &evaluation_settings)?;
+    calibration.save(&args.model)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&calibration)?);
+    } else {
+        println!(
+            "RUL intervals at level {}: stretched ×{:.3} about the median (learnt on {} predictions, which the tracker's own intervals covered in {:.1} %); saved to {}",
+            calibration.level,
+            calibration.scale,
+            calibration.predictions,
+            100.0 * calibration.raw_coverage,
+            RulCalibration::path(&args.model).display()
+        );
     }
     Ok(())
 }
@@ -225,5 +279,11 @@ fn print_evaluation(e: &ScenarioEvaluation, as_json: bool) -> Result<()> {
         "median prognostic horizon: {:.3} of the end of life",
         e.median_horizon_fraction
     );
+    if e.settings.prognosis.interval_scale != 1.0 {
+        println!(
+            "RUL intervals stretched ×{:.3} about the median (the model's rul_calibration.json)",
+            e.settings.prognosis.interval_scale
+        );
+    }
     Ok(())
 }

@@ -121,11 +121,12 @@ pub fn run(args: Args) -> Result<()> {
             .map(|m| format!("λ = {}: {}", m.lambda, at(m)))
             .collect();
         println!(
-            "prognosis by N = {}, {law} growth ({} of {} scored), α-λ accuracy / RUL coverage at {}",
+            "prognosis by N = {}, {law} growth ({} of {} scored), α-λ accuracy / RUL coverage at {} (intervals stretched ×{:.2})",
             p.network,
             p.scored,
             p.scenarios,
-            per_lambda.join(", ")
+            per_lambda.join(", "),
+            p.interval_scale
         );
     }
     Ok(())

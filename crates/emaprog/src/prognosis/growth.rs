@@ -126,6 +126,19 @@ impl RulPrediction {
             hi: finite(quantile(&draws, (1.0 + level) / 2.0)),
         }
     }
+
+    /// The interval stretched about the median by `scale` (its lower end not below 0 cycles);
+    /// an open end stays open.
+    pub fn stretched(self, scale: f64) -> Self {
+        let Some(median) = self.median else {
+            return self;
+        };
+        Self {
+            median: Some(median),
+            lo: self.lo.map(|lo| (median - scale * (median - lo)).max(0.0)),
+            hi: self.hi.map(|hi| median + scale * (hi - median)),
+        }
+    }
 }
 
 impl GrowthFit {
@@ -517,6 +530,29 @@ mod tests {
             width0 < 10.0 && (28.0..40.0).contains(&widened),
             "{width0} -> {widened}"
         );
+    }
+
+    #[test]
+    fn a_stretched_interval_keeps_its_median_and_its_open_ends() {
+        let rul = RulPrediction {
+            median: Some(100.0),
+            lo: Some(80.0),
+            hi: Some(130.0),
+        };
+        let wide = rul.stretched(2.0);
+        assert_eq!(
+            (wide.median, wide.lo, wide.hi),
+            (Some(100.0), Some(60.0), Some(160.0))
+        );
+        assert_eq!(rul.stretched(6.0).lo, Some(0.0), "not below 0 cycles");
+        let open = RulPrediction { hi: None, ..rul }.stretched(2.0);
+        assert_eq!((open.lo, open.hi), (Some(60.0), None));
+        let never = RulPrediction {
+            median: None,
+            lo: None,
+            hi: None,
+        };
+        assert_eq!(never.stretched(2.0), never);
     }
 
     #[test]

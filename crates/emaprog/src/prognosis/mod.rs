@@ -2,6 +2,7 @@
 //! the cycle at which it is predicted to cross a threshold, and the field's metrics of such
 //! predictions.
 
+pub mod calibration;
 pub mod growth;
 pub mod metrics;
 
@@ -52,6 +53,21 @@ pub enum PrognosisError {
     /// The network could not estimate a signal.
     #[error(transparent)]
     Estimate(#[from] EstimateError),
+    /// The RUL intervals could not be calibrated, or their calibration read.
+    #[error(transparent)]
+    Calibration(#[from] crate::calibration::CalibrationError),
+    /// Too few scored predictions for a conformal stretch at the level.
+    #[error(
+        "{predictions} scored predictions cannot calibrate {level} intervals (at least {needed}): calibrate on more scenarios, or on longer ones"
+    )]
+    TooFewToCalibrate {
+        /// Predictions scored (three per scored scenario).
+        predictions: usize,
+        /// Predictions the level needs.
+        needed: usize,
+        /// The level.
+        level: f64,
+    },
     /// A fault's track could not be fitted.
     #[error("{fault}: {source}")]
     Track {
@@ -80,6 +96,9 @@ pub struct Settings {
     /// moves smoothly with k goes into the fitted track, not into its scatter. `None`: no shift.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub systematic_std: Option<Vec<f64>>,
+    /// Every RUL interval is stretched about its median by this factor: the conformal stretch
+    /// of a [`calibration::RulCalibration`] (1: the tracker's posterior intervals as they are).
+    pub interval_scale: f64,
 }
 
 impl Default for Settings {
@@ -90,6 +109,7 @@ impl Default for Settings {
             horizon_factor: 10.0,
             sigma_floor: 1e-3,
             systematic_std: None,
+            interval_scale: 1.0,
         }
     }
 }
@@ -114,6 +134,9 @@ impl Settings {
         }
         if !(self.sigma_floor.is_finite() && self.sigma_floor > 0.0) {
             return bad("sigma_floor", self.sigma_floor, "a finite number > 0");
+        }
+        if !(self.interval_scale.is_finite() && self.interval_scale > 0.0) {
+            return bad("interval_scale", self.interval_scale, "a finite number > 0");
         }
         for &s in self.systematic_std.iter().flatten() {
             if !(s.is_finite() && s >= 0.0) {
@@ -308,7 +331,7 @@ fn predict(
             None => draws.clone(),
             Some(min) => min.iter().zip(&draws).map(|(a, b)| a.min(*b)).collect(),
         });
-        let rul = RulPrediction::of(draws, settings.level);
+        let rul = RulPrediction::of(draws, settings.level).stretched(settings.interval_scale);
         per_k.push(FaultPrognosis {
             k: name,
             k_now: fit.level_at(last),
@@ -327,7 +350,8 @@ fn predict(
         .min_by(|a, b| a.0.total_cmp(&b.0))
         .map(|(_, k)| FirstCrossing {
             k,
-            rul_cycles: RulPrediction::of(first_draws.unwrap_or_default(), settings.level),
+            rul_cycles: RulPrediction::of(first_draws.unwrap_or_default(), settings.level)
+                .stretched(settings.interval_scale),
         });
     Ok((per_k, first))
 }

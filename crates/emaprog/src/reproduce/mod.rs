@@ -208,6 +208,14 @@ pub struct PrognosisRecord {
     /// The network's calibrated RMS error at 0 % noise per k, which widens the RUL intervals
     /// (`None`: no calibration).
     pub systematic_std: Option<Vec<f64>>,
+    /// The stretch of the RUL intervals about their median, learnt on the calibration scenarios
+    /// (`scenarios/LAW-calibration.parquet`).
+    #[serde(default = "unit_scale")]
+    pub interval_scale: f64,
+}
+
+fn unit_scale() -> f64 {
+    1.0
 }
 
 /// What a study produced.

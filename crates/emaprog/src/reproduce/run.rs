@@ -15,12 +15,13 @@ use crate::evaluate::{Estimator, EvalConfig, TestSet, TestSets, draw_sets, evalu
 use crate::fault_box::FaultBox;
 use crate::identifiability::{self, Identifiability};
 use crate::network::Network;
-use crate::prognosis::{self, EvaluationSettings, Settings};
+use crate::prognosis::calibration::RulCalibration;
+use crate::prognosis::{self, EvaluationSettings, PrognosisError, Settings};
 use crate::provenance::{CODE_VERSION, cpu_model};
 use crate::report::{
     write_atomic, write_evaluation, write_intervals, write_prognosis, write_report,
 };
-use crate::scenario::{ScenarioError, ScenarioSpec};
+use crate::scenario::{ScenarioError, ScenarioSpec, Scenarios};
 use crate::training::train_on_dataset;
 use ema_nn::{EpochRecord, HistorySummary};
 use ema_sim::{MODEL_VERSION, Params, Sampling, Simulator};
@@ -350,7 +351,7 @@ pub(super) fn prognosis(
         .as_ref()
         .and_then(|c| c.noiseless_rmse())
         .map(<[f64]>::to_vec);
-    let settings = EvaluationSettings {
+    let mut settings = EvaluationSettings {
         prognosis: Settings {
             systematic_std: systematic_std.clone(),
             ..Settings::default()
@@ -362,31 +363,66 @@ pub(super) fn prognosis(
         path: folder.display().to_string(),
         source,
     })?;
-    let mut evaluations = Vec::new();
-    for &law in &section.laws {
-        let spec = ScenarioSpec {
-            faults: net.fault_indices().to_vec(),
-            scenarios: section.scenarios,
-            cycles: section.cycles,
-            law,
-            seed: section.seed,
-            noise_percent: section.noise_percent,
-            command: net.identity.command.clone(),
-            sampling: net.identity.sampling,
-            channels: net.channels().to_vec(),
-            params: net.identity.params.clone(),
-        };
-        reporter.stage(&format!(
-            "prognosis: {} {law} scenarios × {} cycles at {} % noise, N = {}",
-            spec.scenarios, spec.cycles, spec.noise_percent, section.network
-        ));
-        let scenarios = spec.generate(&AtomicU64::new(0))?;
-        let path = folder.join(format!("{law}.parquet"));
-        scenarios.write(&path)?;
-        let evaluation = prognosis::evaluate(net, &scenarios, &settings)?;
-        evaluations.push((law, path, evaluation));
+    // Each law's runs under the study's seed are scored; as many under another seed calibrate
+    // the RUL intervals first (`emaprog prognose --calibrate`), and the stretch goes into the
+    // model folder with the network.
+    let mut runs = Vec::new();
+    for seed in [calibration_seed(section.seed), section.seed] {
+        for &law in &section.laws {
+            let spec = ScenarioSpec {
+                faults: net.fault_indices().to_vec(),
+                scenarios: section.scenarios,
+                cycles: section.cycles,
+                law,
+                seed,
+                noise_percent: section.noise_percent,
+                command: net.identity.command.clone(),
+                sampling: net.identity.sampling,
+                channels: net.channels().to_vec(),
+                params: net.identity.params.clone(),
+            };
+            reporter.stage(&format!(
+                "prognosis: {} {law} scenarios × {} cycles at {} % noise (seed {seed}), N = {}",
+                spec.scenarios, spec.cycles, spec.noise_percent, section.network
+            ));
+            let scenarios = spec.generate(&AtomicU64::new(0))?;
+            let suffix = if seed == section.seed {
+                ""
+            } else {
+                "-calibration"
+            };
+            let path = folder.join(format!("{law}{suffix}.parquet"));
+            scenarios.write(&path)?;
+            runs.push((law, path, scenarios));
+        }
     }
-    write_prognosis(doc, section, &evaluations, out, out)?;
+    let (calibrating, scored) = runs.split_at(section.laws.len());
+    let calibration_runs: Vec<(&Scenarios, String)> = calibrating
+        .iter()
+        .map(|(_, path, s)| (s, path.display().to_string()))
+        .collect();
+    // A small study may score too few predictions for the level: its intervals stay the
+    // tracker's own, and the report says so.
+    let calibration = match RulCalibration::learn(net, &calibration_runs, &settings) {
+        Ok((calibration, _)) => Some(calibration),
+        Err(PrognosisError::TooFewToCalibrate { .. }) => None,
+        Err(e) => return Err(e.into()),
+    };
+    if let Some(c) = &calibration {
+        c.save(&chosen.dir)?;
+        settings.prognosis.interval_scale = c.scale;
+    }
+    let evaluations = scored
+        .iter()
+        .map(|(law, path, scenarios)| {
+            Ok((
+                *law,
+                path.clone(),
+                prognosis::evaluate(net, scenarios, &settings)?,
+            ))
+        })
+        .collect::<Result<Vec<_>, ReproduceError>>()?;
+    write_prognosis(doc, section, &evaluations, calibration.as_ref(), out, out)?;
     Ok(evaluations
         .into_iter()
         .map(|(law, path, e)| {
@@ -398,10 +434,17 @@ pub(super) fn prognosis(
                 per_lambda: e.per_lambda,
                 median_horizon_fraction: e.median_horizon_fraction,
                 systematic_std: systematic_std.clone(),
+                interval_scale: settings.prognosis.interval_scale,
             };
             (law.to_string(), record)
         })
         .collect())
+}
+
+/// The seed of the scenarios that calibrate the RUL intervals: another stream than the scored
+/// scenarios' seed (and than any nearby seed a user would choose for them).
+pub(super) fn calibration_seed(seed: u64) -> u64 {
+    seed ^ 0xca11_b4a7_e000_0000
 }
 
 /// The program, model and machine the study ran with.

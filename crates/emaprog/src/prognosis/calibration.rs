@@ -1,0 +1,248 @@
+//! Calibrated RUL intervals: a split-conformal stretch of the tracker's intervals about their
+//! median, learnt on simulated runs to failure.
+//!
+//! The tracker's posterior intervals assume that a track scatters about its growth law. An
+//! estimator's error is not like that: its bias moves smoothly with k, so the track bends where
+//! the fault does not, and the intervals come out too narrow (90 % intervals covering 45–70 %
+//! of the true RULs on the simple case). Measured on scenarios with known truth, the ratio by
+//! which each interval must be stretched about its median to cover the truth is a conformal
+//! score; its ⌈(n + 1)·level⌉-th smallest value stretches every later interval so that, on runs
+//! like the calibration's, the intervals cover at the stated level.
+
+use super::metrics::Prediction;
+use super::{EvaluationSettings, PrognosisError, ScenarioEvaluation, evaluate};
+use crate::calibration::{CalibrationError, conformal_half_width};
+use crate::network::Network;
+use crate::provenance::CODE_VERSION;
+use ema_data::scenario::Scenarios;
+use ema_nn::durable::write_atomic;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The file in a model folder that holds its RUL interval calibration.
+pub const RUL_CALIBRATION_FILE: &str = "rul_calibration.json";
+
+const FORMAT_VERSION: u32 = 1;
+const METHOD: &str = "split_conformal_interval_stretch";
+
+/// How much a network's RUL intervals are stretched about their median, and what that was
+/// learnt from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RulCalibration {
+    /// Layout of this file.
+    pub format_version: u32,
+    /// How the stretch was computed.
+    pub method: String,
+    /// SHA-256 of the weights whose predictions were calibrated.
+    pub weights_sha256: String,
+    /// The program that calibrated them.
+    pub code_version: String,
+    /// The fault level whose crossing ends the life.
+    pub threshold: f64,
+    /// Central probability of the intervals.
+    pub level: f64,
+    /// The stretch about the median (1: the tracker's own intervals).
+    pub scale: f64,
+    /// Predictions the stretch was learnt from (every scenario at every λ).
+    pub predictions: usize,
+    /// The coverage of the unstretched intervals on those predictions.
+    pub raw_coverage: f64,
+    /// The scenario files, with their growth law, seed and noise.
+    pub sources: Vec<CalibrationSource>,
+}
+
+/// One scenario file a calibration was learnt from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationSource {
+    /// Where it was read (as given).
+    pub file: String,
+    /// Its growth law.
+    pub law: String,
+    /// Its seed.
+    pub seed: u64,
+    /// Its measurement noise, % of the signal's RMS.
+    pub noise_percent: f64,
+    /// Its scenarios.
+    pub scenarios: usize,
+}
+
+/// The conformal score of one prediction: the smallest stretch of its interval about the median
+/// that covers the true RUL (∞ when no crossing was predicted).
+pub fn stretch_needed(prediction: &Prediction, eol: f64) -> f64 {
+    let truth = eol - prediction.cycle;
+    let Some(median) = prediction.median else {
+        return f64::INFINITY;
+    };
+    let lo = prediction.lo.unwrap_or(median);
+    let hi = prediction.hi.unwrap_or(f64::INFINITY);
+    let side = |gap: f64, half: f64| {
+        if gap <= 0.0 {
+            0.0
+        } else if half > 0.0 {
+            gap / half
+        } else {
+            f64::INFINITY
+        }
+    };
+    side(median - truth, median - lo).max(side(truth - median, hi - median))
+}
+
+impl RulCalibration {
+    /// Learns the stretch of `network`'s intervals from its predictions on `runs` (each a
+    /// scenario file and where it came from), made with `settings` but the tracker's own
+    /// intervals (no stretch); returns those evaluations too.
+    pub fn learn(
+        network: &Network,
+        runs: &[(&Scenarios, String)],
+        settings: &EvaluationSettings,
+    ) -> Result<(Self, Vec<ScenarioEvaluation>), PrognosisError> {
+        let mut settings = settings.clone();
+        settings.prognosis.interval_scale = 1.0;
+        settings.prognosis.validate()?;
+        let evaluations = runs
+            .iter()
+            .map(|(scenarios, _)| evaluate(network, scenarios, &settings))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut scores: Vec<f64> = evaluations
+            .iter()
+            .flat_map(|e| &e.per_scenario)
+            .flat_map(|s| s.at_lambda.iter().map(|p| stretch_needed(p, s.eol)))
+            .collect();
+        scores.sort_by(f64::total_cmp);
+        let level = settings.prognosis.level;
+        // The conformal rank ⌈(n + 1)·level⌉ must be at most n (level < 1: validated).
+        let needed = (1..)
+            .find(|&n: &usize| ((n as f64 + 1.0) * level).ceil() as usize <= n)
+            .expect("a level below 1 has a rank within n for some n");
+        if scores.len() < needed {
+            return Err(PrognosisError::TooFewToCalibrate {
+                predictions: scores.len(),
+                needed,
+                level,
+            });
+        }
+        let scale = conformal_half_width(&scores, level).map_err(PrognosisError::Calibration)?;
+        if !scale.is_finite() {
+            return Err(PrognosisError::Setting {
+                name: "level",
+                value: level,
+                allowed: "a level at which the calibration runs' intervals can cover (too many predicted no crossing; calibrate on longer runs)",
+            });
+        }
+        let covered = scores.iter().filter(|&&s| s <= 1.0).count();
+        let calibration = Self {
+            format_version: FORMAT_VERSION,
+            method: METHOD.into(),
+            weights_sha256: network
+                .model
+                .weights_sha256()
+                .map_err(|e| PrognosisError::Calibration(e.into()))?,
+            code_version: CODE_VERSION.to_string(),
+            threshold: settings.prognosis.threshold,
+            level,
+            scale,
+            predictions: scores.len(),
+            raw_coverage: covered as f64 / scores.len().max(1) as f64,
+            sources: runs
+                .iter()
+                .map(|(s, file)| CalibrationSource {
+                    file: file.clone(),
+                    law: s.spec.law.to_string(),
+                    seed: s.spec.seed,
+                    noise_percent: s.spec.noise_percent,
+                    scenarios: s.spec.scenarios,
+                })
+                .collect(),
+        };
+        Ok((calibration, evaluations))
+    }
+
+    /// The file of the RUL calibration of the model in `dir`.
+    pub fn path(dir: &Path) -> PathBuf {
+        dir.join(RUL_CALIBRATION_FILE)
+    }
+
+    /// Writes `dir/rul_calibration.json` atomically.
+    pub fn save(&self, dir: &Path) -> Result<(), CalibrationError> {
+        let path = Self::path(dir);
+        let bytes = serde_json::to_vec_pretty(self).expect("a calibration always serialises");
+        write_atomic(&path, &bytes).map_err(|source| CalibrationError::Io { path, source })
+    }
+
+    /// The RUL calibration of `network` in its folder `dir`; `None` if there is none. A file made
+    /// for other weights is refused.
+    pub fn load(dir: &Path, network: &Network) -> Result<Option<Self>, CalibrationError> {
+        let path = Self::path(dir);
+        let bytes = match std::fs::read(&path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(source) => return Err(CalibrationError::Io { path, source }),
+        };
+        let malformed = |message: String| CalibrationError::Malformed {
+            path: path.clone(),
+            message,
+        };
+        let calibration: Self =
+            serde_json::from_slice(&bytes).map_err(|e| malformed(e.to_string()))?;
+        if calibration.format_version != FORMAT_VERSION || calibration.method != METHOD {
+            return Err(malformed(format!(
+                "format {} / method {:?}",
+                calibration.format_version, calibration.method
+            )));
+        }
+        if !(calibration.scale.is_finite() && calibration.scale > 0.0) {
+            return Err(malformed(format!("scale {}", calibration.scale)));
+        }
+        let expected = network.model.weights_sha256()?;
+        if calibration.weights_sha256 != expected {
+            return Err(CalibrationError::OtherModel {
+                path,
+                found: calibration.weights_sha256,
+                expected,
+            });
+        }
+        Ok(Some(calibration))
+    }
+
+    /// Whether the stretch applies to predictions at this threshold and level (it was learnt at
+    /// one of each).
+    pub fn applies_to(&self, threshold: f64, level: f64) -> bool {
+        self.threshold == threshold && self.level == level
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(cycle: f64, median: f64, lo: f64, hi: f64) -> Prediction {
+        Prediction {
+            cycle,
+            median: Some(median),
+            lo: Some(lo),
+            hi: Some(hi),
+        }
+    }
+
+    #[test]
+    fn the_stretch_needed_is_the_gap_over_the_half_width_on_the_truths_side() {
+        // End of life 200, prediction at cycle 100: the true RUL is 100.
+        assert_eq!(stretch_needed(&at(100.0, 90.0, 80.0, 95.0), 200.0), 2.0);
+        assert_eq!(stretch_needed(&at(100.0, 120.0, 110.0, 150.0), 200.0), 2.0);
+        assert_eq!(stretch_needed(&at(100.0, 100.0, 90.0, 110.0), 200.0), 0.0);
+        assert!(stretch_needed(&at(100.0, 95.0, 90.0, 110.0), 200.0) < 1.0);
+        // An open upper end covers any later truth; no predicted crossing covers none.
+        let open = Prediction {
+            hi: None,
+            ..at(100.0, 50.0, 40.0, 0.0)
+        };
+        assert_eq!(stretch_needed(&open, 200.0), 0.0);
+        let none = Prediction {
+            median: None,
+            lo: None,
+            hi: None,
+            cycle: 100.0,
+        };
+        assert_eq!(stretch_needed(&none, 200.0), f64::INFINITY);
+    }
+}
