@@ -306,6 +306,51 @@ pub fn conformal_half_width(sorted: &[f64], level: f64) -> Result<f64, Calibrati
     Ok(sorted[rank.max(1) - 1])
 }
 
+/// Writes `value` as JSON to `path` atomically (a calibration file of a model folder).
+pub(crate) fn save_json<T: Serialize>(path: &Path, value: &T) -> Result<(), CalibrationError> {
+    let bytes = serde_json::to_vec(value).expect("a calibration always serialises");
+    write_atomic(path, &bytes).map_err(|source| CalibrationError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Reads the calibration file at `path` (`None` if there is none), refusing one whose `layout`
+/// is wrong (`Err` says why) or that was made for other weights than `network`'s.
+pub(crate) fn load_for_weights<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    network: &Network,
+    layout: impl FnOnce(&T) -> Result<(), String>,
+    weights_sha256: impl FnOnce(&T) -> &str,
+) -> Result<Option<T>, CalibrationError> {
+    let bytes = match std::fs::read(path) {
+        Ok(bytes) => bytes,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(source) => {
+            return Err(CalibrationError::Io {
+                path: path.to_path_buf(),
+                source,
+            });
+        }
+    };
+    let malformed = |message: String| CalibrationError::Malformed {
+        path: path.to_path_buf(),
+        message,
+    };
+    let value: T = serde_json::from_slice(&bytes).map_err(|e| malformed(e.to_string()))?;
+    layout(&value).map_err(malformed)?;
+    let expected = network.model.weights_sha256()?;
+    let found = weights_sha256(&value);
+    if found != expected {
+        return Err(CalibrationError::OtherModel {
+            path: path.to_path_buf(),
+            found: found.to_string(),
+            expected,
+        });
+    }
+    Ok(Some(value))
+}
+
 /// A level in (0, 1).
 pub fn check_level(level: f64) -> Result<(), CalibrationError> {
     if level.is_finite() && level > 0.0 && level < 1.0 {
@@ -323,41 +368,31 @@ impl Calibration {
 
     /// Writes `dir/calibration.json` atomically.
     pub fn save(&self, dir: &Path) -> Result<(), CalibrationError> {
-        let path = Self::path(dir);
-        let bytes = serde_json::to_vec(self).expect("a calibration always serialises");
-        write_atomic(&path, &bytes).map_err(|source| CalibrationError::Io { path, source })
+        save_json(&Self::path(dir), self)
     }
 
     /// The calibration of `network`, saved in its folder `dir`; `None` if there is none. A file
     /// made for other weights is refused.
     pub fn load(dir: &Path, network: &Network) -> Result<Option<Self>, CalibrationError> {
         let path = Self::path(dir);
-        let bytes = match std::fs::read(&path) {
-            Ok(bytes) => bytes,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(source) => return Err(CalibrationError::Io { path, source }),
+        let layout = |c: &Self| {
+            if c.format_version == FORMAT_VERSION && c.method == METHOD {
+                Ok(())
+            } else {
+                Err(format!(
+                    "format {} / method {:?}",
+                    c.format_version, c.method
+                ))
+            }
         };
-        let malformed = |message: String| CalibrationError::Malformed {
-            path: path.clone(),
-            message,
+        let Some(calibration) =
+            load_for_weights(&path, network, layout, |c: &Self| &c.weights_sha256)?
+        else {
+            return Ok(None);
         };
-        let calibration: Self =
-            serde_json::from_slice(&bytes).map_err(|e| malformed(e.to_string()))?;
-        if calibration.format_version != FORMAT_VERSION || calibration.method != METHOD {
-            return Err(malformed(format!(
-                "format {} / method {:?}",
-                calibration.format_version, calibration.method
-            )));
-        }
-        let expected = network.model.weights_sha256()?;
-        if calibration.weights_sha256 != expected {
-            return Err(CalibrationError::OtherModel {
-                path,
-                found: calibration.weights_sha256,
-                expected,
-            });
-        }
-        calibration.check_shape(network).map_err(malformed)?;
+        calibration
+            .check_shape(network)
+            .map_err(|message| CalibrationError::Malformed { path, message })?;
         Ok(Some(calibration))
     }
 

@@ -11,11 +11,10 @@
 
 use super::metrics::Prediction;
 use super::{EvaluationSettings, PrognosisError, ScenarioEvaluation, evaluate};
-use crate::calibration::{CalibrationError, conformal_half_width};
+use crate::calibration::{CalibrationError, conformal_half_width, load_for_weights, save_json};
 use crate::network::Network;
 use crate::provenance::CODE_VERSION;
 use ema_data::scenario::Scenarios;
-use ema_nn::durable::write_atomic;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -164,44 +163,27 @@ impl RulCalibration {
 
     /// Writes `dir/rul_calibration.json` atomically.
     pub fn save(&self, dir: &Path) -> Result<(), CalibrationError> {
-        let path = Self::path(dir);
-        let bytes = serde_json::to_vec_pretty(self).expect("a calibration always serialises");
-        write_atomic(&path, &bytes).map_err(|source| CalibrationError::Io { path, source })
+        save_json(&Self::path(dir), self)
     }
 
     /// The RUL calibration of `network` in its folder `dir`; `None` if there is none. A file made
     /// for other weights is refused.
     pub fn load(dir: &Path, network: &Network) -> Result<Option<Self>, CalibrationError> {
-        let path = Self::path(dir);
-        let bytes = match std::fs::read(&path) {
-            Ok(bytes) => bytes,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(source) => return Err(CalibrationError::Io { path, source }),
+        let layout = |c: &Self| {
+            if c.format_version != FORMAT_VERSION || c.method != METHOD {
+                Err(format!(
+                    "format {} / method {:?}",
+                    c.format_version, c.method
+                ))
+            } else if !(c.scale.is_finite() && c.scale > 0.0) {
+                Err(format!("scale {}", c.scale))
+            } else {
+                Ok(())
+            }
         };
-        let malformed = |message: String| CalibrationError::Malformed {
-            path: path.clone(),
-            message,
-        };
-        let calibration: Self =
-            serde_json::from_slice(&bytes).map_err(|e| malformed(e.to_string()))?;
-        if calibration.format_version != FORMAT_VERSION || calibration.method != METHOD {
-            return Err(malformed(format!(
-                "format {} / method {:?}",
-                calibration.format_version, calibration.method
-            )));
-        }
-        if !(calibration.scale.is_finite() && calibration.scale > 0.0) {
-            return Err(malformed(format!("scale {}", calibration.scale)));
-        }
-        let expected = network.model.weights_sha256()?;
-        if calibration.weights_sha256 != expected {
-            return Err(CalibrationError::OtherModel {
-                path,
-                found: calibration.weights_sha256,
-                expected,
-            });
-        }
-        Ok(Some(calibration))
+        load_for_weights(&Self::path(dir), network, layout, |c: &Self| {
+            &c.weights_sha256
+        })
     }
 
     /// Whether the stretch applies to predictions at this threshold and level (it was learnt at
