@@ -90,9 +90,7 @@ pub fn run(args: Args) -> Result<()> {
         ),
     }
     if let Some(path) = &args.evaluate {
-        if !(args.alpha > 0.0 && args.alpha < 1.0) {
-            bail!("--alpha {} must be in (0, 1)", args.alpha);
-        }
+        check_alpha(args.alpha)?;
         let scenarios = Scenarios::read(path)?;
         let evaluation_settings = EvaluationSettings {
             prognosis: settings,
@@ -132,9 +130,7 @@ pub fn run(args: Args) -> Result<()> {
 
 /// `--calibrate`: learns the stretch of the RUL intervals on the scenario files and saves it.
 fn calibrate(args: &Args, network: &Network, settings: Settings) -> Result<()> {
-    if !(args.alpha > 0.0 && args.alpha < 1.0) {
-        bail!("--alpha {} must be in (0, 1)", args.alpha);
-    }
+    check_alpha(args.alpha)?;
     let files = args
         .calibrate
         .iter()
@@ -146,7 +142,7 @@ fn calibrate(args: &Args, network: &Network, settings: Settings) -> Result<()> {
         alpha: args.alpha,
         ..EvaluationSettings::default()
     };
-    let (calibration, _) = RulCalibration::learn(network, &runs, &evaluation_settings)?;
+    let calibration = RulCalibration::learn(network, &runs, &evaluation_settings)?;
     calibration.save(&args.model)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&calibration)?);
@@ -159,6 +155,14 @@ fn calibrate(args: &Args, network: &Network, settings: Settings) -> Result<()> {
             100.0 * calibration.raw_coverage,
             RulCalibration::path(&args.model).display()
         );
+    }
+    Ok(())
+}
+
+/// α of the α-λ accuracy, which scoring and calibrating both use.
+fn check_alpha(alpha: f64) -> Result<()> {
+    if !(alpha > 0.0 && alpha < 1.0) {
+        bail!("--alpha {alpha} must be in (0, 1)");
     }
     Ok(())
 }

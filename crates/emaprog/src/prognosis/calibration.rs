@@ -89,19 +89,19 @@ pub fn stretch_needed(prediction: &Prediction, eol: f64) -> f64 {
 impl RulCalibration {
     /// Learns the stretch of `network`'s intervals from its predictions on `runs` (each a
     /// scenario file and where it came from), made with `settings` but the tracker's own
-    /// intervals (no stretch); returns those evaluations too.
+    /// intervals (no stretch).
     pub fn learn(
         network: &Network,
         runs: &[(&Scenarios, String)],
         settings: &EvaluationSettings,
-    ) -> Result<(Self, Vec<ScenarioEvaluation>), PrognosisError> {
+    ) -> Result<Self, PrognosisError> {
         let mut settings = settings.clone();
         settings.prognosis.interval_scale = 1.0;
         settings.prognosis.validate()?;
-        let evaluations = runs
+        let evaluations: Vec<ScenarioEvaluation> = runs
             .iter()
             .map(|(scenarios, _)| evaluate(network, scenarios, &settings))
-            .collect::<Result<Vec<_>, _>>()?;
+            .collect::<Result<_, _>>()?;
         let mut scores: Vec<f64> = evaluations
             .iter()
             .flat_map(|e| &e.per_scenario)
@@ -153,7 +153,7 @@ impl RulCalibration {
                 })
                 .collect(),
         };
-        Ok((calibration, evaluations))
+        Ok(calibration)
     }
 
     /// The file of the RUL calibration of the model in `dir`.

@@ -404,7 +404,7 @@ pub(super) fn prognosis(
     // A small study may score too few predictions for the level: its intervals stay the
     // tracker's own, and the report says so.
     let calibration = match RulCalibration::learn(net, &calibration_runs, &settings) {
-        Ok((calibration, _)) => Some(calibration),
+        Ok(calibration) => Some(calibration),
         Err(PrognosisError::TooFewToCalibrate { .. }) => None,
         Err(e) => return Err(e.into()),
     };
