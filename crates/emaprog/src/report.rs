@@ -492,16 +492,17 @@ pub fn write_prognosis(
     let settings = &first.settings;
     let lambdas: Vec<String> = settings.lambdas.iter().map(|l| l.to_string()).collect();
     let mut csv = String::from(
-        "law,lambda,alpha_lambda_accuracy,interval_coverage,relative_accuracy,mean_interval_width,scored,median_horizon_fraction\n",
+        "law,lambda,alpha_lambda_accuracy,interval_coverage,relative_accuracy,no_crossing_predicted,mean_interval_width,scored,median_horizon_fraction\n",
     );
     for (law, _, e) in evaluations {
         for m in &e.per_lambda {
             csv.push_str(&format!(
-                "{law},{},{},{},{},{},{},{}\n",
+                "{law},{},{},{},{},{},{},{},{}\n",
                 m.lambda,
                 m.alpha_lambda_accuracy,
                 m.interval_coverage,
                 m.relative_accuracy,
+                m.no_crossing_predicted,
                 m.mean_interval_width,
                 e.scored,
                 e.median_horizon_fraction
@@ -560,17 +561,19 @@ pub fn write_prognosis(
     doc.table(header.to_vec(), rows);
     doc.paragraph(match calibration {
         Some(c) => format!(
-            "The RUL intervals are stretched ×{:.2} about their median: the split-conformal \
-             stretch learnt on as many scenarios per law under another seed \
-             (`scenarios/LAW-calibration.parquet`; the model folder's `rul_calibration.json`), on \
-             whose {} predictions the tracker's own intervals covered {:.0} % of the true RULs.",
+            "Calibrated on as many scenarios per law under another seed \
+             (`scenarios/LAW-calibration.parquet`; the model folder's `rul_calibration.json`): \
+             each estimate is corrected by the network's mean error at that estimate on their \
+             cycles before the end of life, then the RUL intervals are stretched ×{:.2} about \
+             their median, the split-conformal stretch at which they cover the truth on those \
+             scenarios' {} predictions (the tracker's own intervals covered {:.0} %).",
             c.scale,
             c.predictions,
             100.0 * c.raw_coverage
         ),
-        None => "The RUL intervals are the tracker's own, not calibrated: the calibration \
-                 scenarios scored too few predictions for the level (more or longer scenarios \
-                 calibrate them)."
+        None => "The estimates are not corrected and the RUL intervals are the tracker's own, \
+                 not calibrated: the calibration scenarios scored too few predictions for the \
+                 level (more or longer scenarios calibrate them)."
             .to_string(),
     });
     for (law, _, e) in evaluations {

@@ -235,6 +235,20 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     assert_eq!(learnt["sources"][0]["law"], "exponential");
     assert_eq!(learnt["sources"][0]["seed"], 11);
     assert!(Path::new(model).join("rul_calibration.json").is_file());
+    // The estimate correction is learnt first, a table per fault of the network.
+    let correction = &learnt["estimate_correction"];
+    let faults = correction["per_k"].as_array().unwrap();
+    assert!(!faults.is_empty(), "{correction}");
+    for fault in faults {
+        let bins = fault["estimate"].as_array().unwrap().len();
+        assert_eq!(fault["mean_error"].as_array().unwrap().len(), bins);
+    }
+    let growing = &faults[0];
+    assert_eq!(growing["k"], "k1");
+    assert!(
+        !growing["estimate"].as_array().unwrap().is_empty(),
+        "k1 grows through the box, so its bins fill: {growing}"
+    );
 
     // On the runs it was learnt from, the stretched intervals cover at least the level (the
     // conformal rank is ⌈(n + 1)·0.9⌉ of n), pooled over the three λ.
@@ -247,6 +261,10 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
         "--json",
     ]));
     assert_eq!(scored["settings"]["prognosis"]["interval_scale"], scale);
+    assert_eq!(
+        &scored["settings"]["prognosis"]["estimate_correction"],
+        correction
+    );
     let per_lambda = scored["per_lambda"].as_array().unwrap();
     let pooled = per_lambda
         .iter()
@@ -276,10 +294,9 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     assert!(
         String::from_utf8_lossy(&other.stderr).contains("learnt at threshold 0.7 and level 0.9")
     );
-    assert_eq!(
-        json_of(&other)["settings"]["prognosis"]["interval_scale"],
-        1.0
-    );
+    let other = json_of(&other);
+    assert_eq!(other["settings"]["prognosis"]["interval_scale"], 1.0);
+    assert!(other["settings"]["prognosis"]["estimate_correction"].is_null());
     let both = refusal(&[
         "prognose",
         "--model",

@@ -128,12 +128,17 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
     let second = reproduce(&config, out, &mut Silent).unwrap();
     assert!(second.databases.values().all(|d| d.reused));
     assert!(second.networks.values().all(|n| n.reused));
+    assert!(first.prognosis.values().all(|p| !p.scenarios_reused));
+    assert!(second.prognosis.values().all(|p| p.scenarios_reused));
     for (label, net) in &first.networks {
         let again = &second.networks[label];
         assert_eq!(net.evaluation.per_k, again.evaluation.per_k, "N = {label}");
         assert_eq!(net.training.epochs, again.training.epochs);
     }
-    let scores = |r: &emaprog::reproduce::StudyResults| serde_json::to_value(&r.prognosis).unwrap();
+    let scores = |r: &emaprog::reproduce::StudyResults| {
+        let per_lambda: Vec<_> = r.prognosis.values().map(|p| &p.per_lambda).collect();
+        serde_json::to_value(per_lambda).unwrap()
+    };
     assert_eq!(
         scores(&first),
         scores(&second),
@@ -206,7 +211,12 @@ fn check_prognosis(out: &std::path::Path, md: &str) {
         assert_eq!(record["interval_scale"], calibration["scale"]);
     }
     assert!(
-        md.contains("RUL intervals are stretched"),
-        "report.md lacks the stretch"
+        !calibration["estimate_correction"]["per_k"]
+            .as_array()
+            .unwrap()
+            .is_empty()
     );
+    for needle in ["each estimate is corrected", "RUL intervals are stretched"] {
+        assert!(md.contains(needle), "report.md lacks {needle:?}");
+    }
 }

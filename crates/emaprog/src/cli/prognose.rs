@@ -31,9 +31,10 @@ pub struct Args {
     /// Score the predictions over every scenario of this file instead.
     #[arg(long, value_name = "SCENARIOS.parquet", conflicts_with = "calibrate")]
     evaluate: Option<PathBuf>,
-    /// Learn how far the RUL intervals must be stretched to cover at --level from these scenario
-    /// files (comma-separated; other seeds than the ones evaluated), and save it in the model
-    /// folder as rul_calibration.json, which later prognoses apply.
+    /// Learn the network's mean error by estimate and how far the RUL intervals must then be
+    /// stretched to cover at --level from these scenario files (comma-separated; other seeds
+    /// than the ones evaluated), and save both in the model folder as rul_calibration.json,
+    /// which later prognoses apply.
     #[arg(long, value_name = "SCENARIOS.parquet,...", value_delimiter = ',', num_args = 1..)]
     calibrate: Vec<PathBuf>,
     /// The fault level whose crossing ends the useful life.
@@ -78,9 +79,9 @@ pub fn run(args: Args) -> Result<()> {
         return calibrate(&args, &network, settings);
     }
     match RulCalibration::load(&args.model, &network)? {
-        Some(c) if c.applies_to(args.threshold, args.level) => settings.interval_scale = c.scale,
+        Some(c) if c.applies_to(args.threshold, args.level) => c.apply_to(&mut settings),
         Some(c) => eprintln!(
-            "note: {} was learnt at threshold {} and level {}, so the RUL intervals are the tracker's own (uncalibrated)",
+            "note: {} was learnt at threshold {} and level {}, so the estimates are not corrected and the RUL intervals are the tracker's own (uncalibrated)",
             RulCalibration::path(&args.model).display(),
             c.threshold,
             c.level
@@ -253,7 +254,23 @@ fn print_table(p: &Prognosis, elapsed_ms: f64) {
         ),
         None => println!("no fault is predicted to cross within the horizon"),
     }
+    if let Some(line) = calibration_line(&p.settings) {
+        println!("{line}");
+    }
     println!("({elapsed_ms:.1} ms)");
+}
+
+/// What the model's RUL calibration did to the prognosis, if anything.
+fn calibration_line(settings: &Settings) -> Option<String> {
+    let corrected = settings.estimate_correction.is_some();
+    let stretched = settings.interval_scale != 1.0;
+    (corrected || stretched).then(|| {
+        format!(
+            "calibrated by the model's rul_calibration.json: estimates {}corrected by the network's mean error, RUL intervals stretched ×{:.3} about the median",
+            if corrected { "" } else { "not " },
+            settings.interval_scale
+        )
+    })
 }
 
 fn print_evaluation(e: &ScenarioEvaluation, as_json: bool) -> Result<()> {
@@ -266,28 +283,29 @@ fn print_evaluation(e: &ScenarioEvaluation, as_json: bool) -> Result<()> {
         e.scored, e.scenarios, e.settings.prognosis.threshold, e.settings.alpha
     );
     println!(
-        "{:>6} {:>10} {:>10} {:>10} {:>12}",
-        "λ", "α-λ acc.", "RA", "coverage", "mean width"
+        "{:>6} {:>10} {:>10} {:>10} {:>12} {:>12}",
+        "λ", "α-λ acc.", "RA", "coverage", "mean width", "no crossing"
     );
     for m in &e.per_lambda {
         println!(
-            "{:>6} {:>10.3} {:>10.3} {:>10.3} {:>12.1}",
+            "{:>6} {:>10.3} {:>10.3} {:>10.3} {:>12.1} {:>12}",
             m.lambda,
             m.alpha_lambda_accuracy,
             m.relative_accuracy,
             m.interval_coverage,
-            m.mean_interval_width
+            m.mean_interval_width,
+            m.no_crossing_predicted
         );
     }
+    println!(
+        "(RA: over the predictions of a crossing; no crossing: scenarios predicted not to cross within the horizon)"
+    );
     println!(
         "median prognostic horizon: {:.3} of the end of life",
         e.median_horizon_fraction
     );
-    if e.settings.prognosis.interval_scale != 1.0 {
-        println!(
-            "RUL intervals stretched ×{:.3} about the median (the model's rul_calibration.json)",
-            e.settings.prognosis.interval_scale
-        );
+    if let Some(line) = calibration_line(&e.settings.prognosis) {
+        println!("{line}");
     }
     Ok(())
 }

@@ -1,5 +1,6 @@
-//! Calibrated RUL intervals: a split-conformal stretch of the tracker's intervals about their
-//! median, learnt on simulated runs to failure.
+//! Calibrated RUL intervals, learnt on simulated runs to failure: the estimator's mean error by
+//! estimate, taken off the estimates before they are tracked ([`EstimateCorrection`]), then a
+//! split-conformal stretch of the tracker's intervals about their median.
 //!
 //! The tracker's posterior intervals assume that a track scatters about its growth law. An
 //! estimator's error is not like that: its bias moves smoothly with k, so the track bends where
@@ -9,9 +10,11 @@
 //! score; its ⌈(n + 1)·level⌉-th smallest value stretches every later interval so that, on runs
 //! like the calibration's, the intervals cover at the stated level.
 
+use super::correction::EstimateCorrection;
 use super::metrics::Prediction;
-use super::{EvaluationSettings, PrognosisError, ScenarioEvaluation, evaluate};
+use super::{EvaluationSettings, PrognosisError, ScenarioEvaluation, Settings, evaluate};
 use crate::calibration::{CalibrationError, conformal_half_width, load_for_weights, save_json};
+use crate::evaluate::Estimator;
 use crate::network::Network;
 use crate::provenance::CODE_VERSION;
 use ema_data::scenario::Scenarios;
@@ -21,8 +24,8 @@ use std::path::{Path, PathBuf};
 /// The file in a model folder that holds its RUL interval calibration.
 pub const RUL_CALIBRATION_FILE: &str = "rul_calibration.json";
 
-const FORMAT_VERSION: u32 = 1;
-const METHOD: &str = "split_conformal_interval_stretch";
+const FORMAT_VERSION: u32 = 2;
+const METHOD: &str = "estimate_correction_then_split_conformal_interval_stretch";
 
 /// How much a network's RUL intervals are stretched about their median, and what that was
 /// learnt from.
@@ -42,6 +45,9 @@ pub struct RulCalibration {
     pub level: f64,
     /// The stretch about the median (1: the tracker's own intervals).
     pub scale: f64,
+    /// The estimator's mean error by estimate, taken off the estimates before the stretch was
+    /// learnt (and before every calibrated prediction).
+    pub estimate_correction: EstimateCorrection,
     /// Predictions the stretch was learnt from (every scenario at every λ).
     pub predictions: usize,
     /// The coverage of the unstretched intervals on those predictions.
@@ -87,9 +93,9 @@ pub fn stretch_needed(prediction: &Prediction, eol: f64) -> f64 {
 }
 
 impl RulCalibration {
-    /// Learns the stretch of `network`'s intervals from its predictions on `runs` (each a
-    /// scenario file and where it came from), made with `settings` but the tracker's own
-    /// intervals (no stretch).
+    /// Learns, from `runs` (each a scenario file and where it came from), `network`'s mean
+    /// error by estimate, then the stretch of its intervals from its predictions on the same
+    /// runs with that correction, made with `settings` but the tracker's own intervals.
     pub fn learn(
         network: &Network,
         runs: &[(&Scenarios, String)],
@@ -97,7 +103,10 @@ impl RulCalibration {
     ) -> Result<Self, PrognosisError> {
         let mut settings = settings.clone();
         settings.prognosis.interval_scale = 1.0;
+        settings.prognosis.estimate_correction = None;
         settings.prognosis.validate()?;
+        let estimate_correction = learn_correction(network, runs, settings.prognosis.threshold)?;
+        settings.prognosis.estimate_correction = Some(estimate_correction.clone());
         let evaluations: Vec<ScenarioEvaluation> = runs
             .iter()
             .map(|(scenarios, _)| evaluate(network, scenarios, &settings))
@@ -140,6 +149,7 @@ impl RulCalibration {
             threshold: settings.prognosis.threshold,
             level,
             scale,
+            estimate_correction,
             predictions: scores.len(),
             raw_coverage: covered as f64 / scores.len().max(1) as f64,
             sources: runs
@@ -178,7 +188,7 @@ impl RulCalibration {
             } else if !(c.scale.is_finite() && c.scale > 0.0) {
                 Err(format!("scale {}", c.scale))
             } else {
-                Ok(())
+                c.estimate_correction.check(&network.fault_names())
             }
         };
         load_for_weights(&Self::path(dir), network, layout, |c: &Self| {
@@ -186,11 +196,38 @@ impl RulCalibration {
         })
     }
 
-    /// Whether the stretch applies to predictions at this threshold and level (it was learnt at
-    /// one of each).
+    /// Whether the calibration applies to predictions at this threshold and level (it was
+    /// learnt at one of each).
     pub fn applies_to(&self, threshold: f64, level: f64) -> bool {
         self.threshold == threshold && self.level == level
     }
+
+    /// Makes `settings` predict as calibrated: the estimates corrected, the intervals stretched.
+    pub fn apply_to(&self, settings: &mut Settings) {
+        settings.interval_scale = self.scale;
+        settings.estimate_correction = Some(self.estimate_correction.clone());
+    }
+}
+
+/// `network`'s mean error by estimate on the cycles of `runs` before each run's end of life.
+fn learn_correction(
+    network: &Network,
+    runs: &[(&Scenarios, String)],
+    threshold: f64,
+) -> Result<EstimateCorrection, PrognosisError> {
+    let width = network.model.network.shape().n_in;
+    let estimates = runs
+        .iter()
+        .map(|(s, _)| network.estimate_batch(&s.signals, width))
+        .collect::<Result<Vec<_>, _>>()?;
+    let n = network.fault_indices().len();
+    let per_scenario = runs.iter().zip(&estimates).flat_map(|((s, _), e)| {
+        (0..s.spec.scenarios).map(move |i| {
+            let rows = s.rows_of(i);
+            (&e[rows.start * n..rows.end * n], &s.k[rows])
+        })
+    });
+    EstimateCorrection::learn(&network.training_box(), per_scenario, threshold)
 }
 
 #[cfg(test)]

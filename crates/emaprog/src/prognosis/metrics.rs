@@ -36,14 +36,11 @@ pub fn alpha_lambda_hit(prediction: &Prediction, eol: f64, alpha: f64) -> bool {
         .is_some_and(|m| (1.0 - alpha) * truth <= m && m <= (1.0 + alpha) * truth)
 }
 
-/// Relative accuracy of one prediction: 1 − |r* − r̂| / r* (1 is perfect; a prediction of no
-/// failure scores −∞, so any mean over scenarios says it failed).
-pub fn relative_accuracy(prediction: &Prediction, eol: f64) -> f64 {
+/// Relative accuracy of one prediction: 1 − |r* − r̂| / r* (1 is perfect); `None` for a
+/// prediction of no failure, which has no error to measure (counted apart).
+pub fn relative_accuracy(prediction: &Prediction, eol: f64) -> Option<f64> {
     let truth = eol - prediction.cycle;
-    match prediction.median {
-        Some(m) => 1.0 - (truth - m).abs() / truth,
-        None => f64::NEG_INFINITY,
-    }
+    prediction.median.map(|m| 1.0 - (truth - m).abs() / truth)
 }
 
 /// Whether the prediction's interval contains the true RUL (an open upper end counts as ∞).
@@ -103,7 +100,12 @@ mod tests {
     #[test]
     fn relative_accuracy_and_coverage_against_hand_computed_values() {
         // Truth 100 at cycle 200 of a life of 300; predicted 90: RA = 1 − 10/100.
-        assert!((relative_accuracy(&at(200.0, 90.0), 300.0) - 0.9).abs() < 1e-15);
+        assert!((relative_accuracy(&at(200.0, 90.0), 300.0).unwrap() - 0.9).abs() < 1e-15);
+        let no_failure = Prediction {
+            median: None,
+            ..at(200.0, 0.0)
+        };
+        assert_eq!(relative_accuracy(&no_failure, 300.0), None);
         assert!(interval_covers(&at(200.0, 90.0), 300.0)); // [80, 100] ∋ 100
         assert!(!interval_covers(&at(200.0, 85.0), 300.0)); // [75, 95] ∌ 100
         let open = Prediction {

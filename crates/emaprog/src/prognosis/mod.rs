@@ -3,12 +3,14 @@
 //! predictions.
 
 pub mod calibration;
+pub mod correction;
 pub mod growth;
 pub mod metrics;
 
 use crate::evaluate::{EstimateError, Estimator};
 use crate::network::Network;
 use crate::warnings::{Warning, estimate_warnings, input_warnings};
+use correction::EstimateCorrection;
 use ema_data::history::History;
 use ema_data::scenario::Scenarios;
 use ema_sim::K_NAMES;
@@ -99,6 +101,10 @@ pub struct Settings {
     /// Every RUL interval is stretched about its median by this factor: the conformal stretch
     /// of a [`calibration::RulCalibration`] (1: the tracker's posterior intervals as they are).
     pub interval_scale: f64,
+    /// The estimator's mean error by estimate, taken off every estimate before it is tracked
+    /// (learnt with the RUL calibration; `None`: the estimates as they are).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub estimate_correction: Option<EstimateCorrection>,
 }
 
 impl Default for Settings {
@@ -110,11 +116,19 @@ impl Default for Settings {
             sigma_floor: 1e-3,
             systematic_std: None,
             interval_scale: 1.0,
+            estimate_correction: None,
         }
     }
 }
 
 impl Settings {
+    /// Takes the estimate correction, if any, off `estimates` (row-major, a column per fault).
+    fn correct(&self, estimates: &mut [f64]) {
+        if let Some(c) = &self.estimate_correction {
+            c.apply(estimates);
+        }
+    }
+
     fn validate(&self) -> Result<(), PrognosisError> {
         let bad = |name, value, allowed| {
             Err(PrognosisError::Setting {
@@ -282,7 +296,10 @@ pub fn prognose(
             expected: width,
         });
     }
-    let estimates = network.estimate_batch(&history.signals, width)?;
+    let mut estimates = network.estimate_batch(&history.signals, width)?;
+    // The warnings judge the network's own answers, before any correction.
+    let warnings = history_warnings(network, history, &estimates);
+    settings.correct(&mut estimates);
     let cycles: Vec<f64> = history.cycles.iter().map(|&c| c as f64).collect();
     let (per_k, first) = predict(network.fault_indices(), &cycles, &estimates, settings)?;
     Ok(Prognosis {
@@ -290,7 +307,7 @@ pub fn prognose(
         settings: settings.clone(),
         per_k,
         first,
-        warnings: history_warnings(network, history, &estimates),
+        warnings,
     })
 }
 
@@ -408,8 +425,12 @@ pub struct LambdaMetrics {
     pub lambda: f64,
     /// Fraction of scenarios whose median RUL lies within ±α of the truth.
     pub alpha_lambda_accuracy: f64,
-    /// Mean relative accuracy.
+    /// Mean relative accuracy of the predictions of a crossing.
     pub relative_accuracy: f64,
+    /// Scenarios whose prediction was of no crossing within the horizon (left out of the
+    /// relative accuracy, and misses of the α-λ accuracy).
+    #[serde(default)]
+    pub no_crossing_predicted: usize,
     /// Fraction of scenarios whose RUL interval contains the truth.
     pub interval_coverage: f64,
     /// Mean width of the RUL intervals, cycles (scenarios with an open interval left out).
@@ -444,7 +465,8 @@ pub fn evaluate(
     check_compatible(network, scenarios)?;
     let width = network.model.network.shape().n_in;
     let faults = network.fault_indices();
-    let estimates = network.estimate_batch(&scenarios.signals, width)?;
+    let mut estimates = network.estimate_batch(&scenarios.signals, width)?;
+    settings.prognosis.correct(&mut estimates);
     let n = faults.len();
     let per_scenario: Vec<ScenarioScore> = (0..scenarios.spec.scenarios)
         .into_par_iter()
@@ -582,16 +604,21 @@ fn summarise(
                 .iter()
                 .filter_map(|s| Some(s.at_lambda[i].hi? - s.at_lambda[i].lo?))
                 .collect();
+            let ras: Vec<f64> = per_scenario
+                .iter()
+                .filter_map(|s| metrics::relative_accuracy(&s.at_lambda[i], s.eol))
+                .collect();
             LambdaMetrics {
                 lambda,
                 alpha_lambda_accuracy: fraction(&|p, eol| {
                     metrics::alpha_lambda_hit(p, eol, settings.alpha)
                 }),
-                relative_accuracy: per_scenario
-                    .iter()
-                    .map(|s| metrics::relative_accuracy(&s.at_lambda[i], s.eol))
-                    .sum::<f64>()
-                    / count,
+                relative_accuracy: if ras.is_empty() {
+                    f64::NAN
+                } else {
+                    ras.iter().sum::<f64>() / ras.len() as f64
+                },
+                no_crossing_predicted: per_scenario.len() - ras.len(),
                 interval_coverage: fraction(&metrics::interval_covers),
                 mean_interval_width: widths.iter().sum::<f64>() / widths.len().max(1) as f64,
             }

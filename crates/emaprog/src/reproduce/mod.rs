@@ -212,6 +212,10 @@ pub struct PrognosisRecord {
     /// (`scenarios/LAW-calibration.parquet`).
     #[serde(default = "unit_scale")]
     pub interval_scale: f64,
+    /// Whether the scored scenario file was an earlier run's of the same spec, read instead of
+    /// simulated again.
+    #[serde(default)]
+    pub scenarios_reused: bool,
 }
 
 fn unit_scale() -> f64 {

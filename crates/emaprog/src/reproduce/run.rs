@@ -381,25 +381,38 @@ pub(super) fn prognosis(
                 channels: net.channels().to_vec(),
                 params: net.identity.params.clone(),
             };
-            reporter.stage(&format!(
-                "prognosis: {} {law} scenarios × {} cycles at {} % noise (seed {seed}), N = {}",
-                spec.scenarios, spec.cycles, spec.noise_percent, section.network
-            ));
-            let scenarios = spec.generate(&AtomicU64::new(0))?;
             let suffix = if seed == section.seed {
                 ""
             } else {
                 "-calibration"
             };
             let path = folder.join(format!("{law}{suffix}.parquet"));
-            scenarios.write(&path)?;
-            runs.push((law, path, scenarios));
+            let what = format!(
+                "prognosis: {} {law} scenarios × {} cycles at {} % noise (seed {seed}), N = {}",
+                spec.scenarios, spec.cycles, spec.noise_percent, section.network
+            );
+            // An earlier run's file of the same spec is the same simulation: read, not redone.
+            let earlier = Scenarios::read(&path).ok().filter(|s| s.spec == spec);
+            let reused = earlier.is_some();
+            let scenarios = match earlier {
+                Some(scenarios) => {
+                    reporter.stage(&format!("{what}: reusing {}", path.display()));
+                    scenarios
+                }
+                None => {
+                    reporter.stage(&what);
+                    let scenarios = spec.generate(&AtomicU64::new(0))?;
+                    scenarios.write(&path)?;
+                    scenarios
+                }
+            };
+            runs.push((law, path, scenarios, reused));
         }
     }
     let (calibrating, scored) = runs.split_at(section.laws.len());
     let calibration_runs: Vec<(&Scenarios, String)> = calibrating
         .iter()
-        .map(|(_, path, s)| (s, path.display().to_string()))
+        .map(|(_, path, s, _)| (s, path.display().to_string()))
         .collect();
     // A small study may score too few predictions for the level: its intervals stay the
     // tracker's own, and the report says so.
@@ -410,11 +423,11 @@ pub(super) fn prognosis(
     };
     if let Some(c) = &calibration {
         c.save(&chosen.dir)?;
-        settings.prognosis.interval_scale = c.scale;
+        c.apply_to(&mut settings.prognosis);
     }
     let evaluations = scored
         .iter()
-        .map(|(law, path, scenarios)| {
+        .map(|(law, path, scenarios, _)| {
             Ok((
                 *law,
                 path.clone(),
@@ -425,7 +438,8 @@ pub(super) fn prognosis(
     write_prognosis(doc, section, &evaluations, calibration.as_ref(), out, out)?;
     Ok(evaluations
         .into_iter()
-        .map(|(law, path, e)| {
+        .zip(scored)
+        .map(|((law, path, e), &(_, _, _, reused))| {
             let record = PrognosisRecord {
                 network: section.network.clone(),
                 scenario_file: path.display().to_string(),
@@ -435,6 +449,7 @@ pub(super) fn prognosis(
                 median_horizon_fraction: e.median_horizon_fraction,
                 systematic_std: systematic_std.clone(),
                 interval_scale: settings.prognosis.interval_scale,
+                scenarios_reused: reused,
             };
             (law.to_string(), record)
         })
