@@ -260,14 +260,11 @@ fn print_table(p: &Prognosis, elapsed_ms: f64) {
     println!("({elapsed_ms:.1} ms)");
 }
 
-/// What the model's RUL calibration did to the prognosis, if anything.
+/// What the model's RUL calibration did to the prognosis, if it applied.
 fn calibration_line(settings: &Settings) -> Option<String> {
-    let corrected = settings.estimate_correction.is_some();
-    let stretched = settings.interval_scale != 1.0;
-    (corrected || stretched).then(|| {
+    settings.estimate_correction.as_ref().map(|_| {
         format!(
-            "calibrated by the model's rul_calibration.json: estimates {}corrected by the network's mean error, RUL intervals stretched ×{:.3} about the median",
-            if corrected { "" } else { "not " },
+            "calibrated by the model's rul_calibration.json: estimates corrected by the network's mean error, RUL intervals stretched ×{:.3} about the median",
             settings.interval_scale
         )
     })

@@ -12,7 +12,10 @@
 
 use super::correction::EstimateCorrection;
 use super::metrics::Prediction;
-use super::{EvaluationSettings, PrognosisError, ScenarioEvaluation, Settings, evaluate};
+use super::{
+    EvaluationSettings, PrognosisError, ScenarioEvaluation, Settings, evaluate_estimates,
+    scenario_estimates,
+};
 use crate::calibration::{CalibrationError, conformal_half_width, load_for_weights, save_json};
 use crate::evaluate::Estimator;
 use crate::network::Network;
@@ -105,11 +108,21 @@ impl RulCalibration {
         settings.prognosis.interval_scale = 1.0;
         settings.prognosis.estimate_correction = None;
         settings.prognosis.validate()?;
-        let estimate_correction = learn_correction(network, runs, settings.prognosis.threshold)?;
+        // Each run is estimated once: the raw estimates teach the correction, then are
+        // corrected and scored.
+        let estimates = runs
+            .iter()
+            .map(|(scenarios, _)| scenario_estimates(network, scenarios))
+            .collect::<Result<Vec<_>, _>>()?;
+        let estimate_correction =
+            learn_correction(network, runs, &estimates, settings.prognosis.threshold);
         settings.prognosis.estimate_correction = Some(estimate_correction.clone());
         let evaluations: Vec<ScenarioEvaluation> = runs
             .iter()
-            .map(|(scenarios, _)| evaluate(network, scenarios, &settings))
+            .zip(estimates)
+            .map(|((scenarios, _), e)| {
+                evaluate_estimates(network.fault_indices(), scenarios, e, &settings)
+            })
             .collect::<Result<_, _>>()?;
         let mut scores: Vec<f64> = evaluations
             .iter()
@@ -209,19 +222,16 @@ impl RulCalibration {
     }
 }
 
-/// `network`'s mean error by estimate on the cycles of `runs` before each run's end of life.
+/// `network`'s mean error by estimate (`estimates`: its own, one block per run) on the cycles of
+/// `runs` before each run's end of life.
 fn learn_correction(
     network: &Network,
     runs: &[(&Scenarios, String)],
+    estimates: &[Vec<f64>],
     threshold: f64,
-) -> Result<EstimateCorrection, PrognosisError> {
-    let width = network.model.network.shape().n_in;
-    let estimates = runs
-        .iter()
-        .map(|(s, _)| network.estimate_batch(&s.signals, width))
-        .collect::<Result<Vec<_>, _>>()?;
+) -> EstimateCorrection {
     let n = network.fault_indices().len();
-    let per_scenario = runs.iter().zip(&estimates).flat_map(|((s, _), e)| {
+    let per_scenario = runs.iter().zip(estimates).flat_map(|((s, _), e)| {
         (0..s.spec.scenarios).map(move |i| {
             let rows = s.rows_of(i);
             (&e[rows.start * n..rows.end * n], &s.k[rows])

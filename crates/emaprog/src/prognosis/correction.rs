@@ -10,7 +10,6 @@
 //! the estimate, what a corrected estimate should be); subtracting it, linearly interpolated
 //! between bins, straightens the tracks.
 
-use super::PrognosisError;
 use crate::fault_box::FaultBox;
 use ema_sim::K_NAMES;
 use serde::{Deserialize, Serialize};
@@ -76,7 +75,7 @@ impl EstimateCorrection {
         training_box: &FaultBox,
         runs: impl IntoIterator<Item = (&'a [f64], &'a [[f64; ema_sim::N_FAULTS]])>,
         threshold: f64,
-    ) -> Result<Self, PrognosisError> {
+    ) -> Self {
         let faults = training_box.indices();
         let n = faults.len();
         let bins_of = |j: usize| {
@@ -87,13 +86,6 @@ impl EstimateCorrection {
         let mut sums = vec![[0.0; BINS]; n];
         let mut counts = vec![[0usize; BINS]; n];
         for (estimates, truths) in runs {
-            if estimates.len() != truths.len() * n {
-                return Err(PrognosisError::Setting {
-                    name: "estimates",
-                    value: estimates.len() as f64,
-                    allowed: "one estimate per fault of the network for every cycle of the run",
-                });
-            }
             let before_end = truths
                 .iter()
                 .zip(estimates.chunks_exact(n))
@@ -129,7 +121,7 @@ impl EstimateCorrection {
                 }
             })
             .collect();
-        Ok(Self { per_k })
+        Self { per_k }
     }
 
     /// Takes each fault's mean error off its estimates (row-major, a column per fault).
@@ -221,8 +213,7 @@ mod tests {
                 [k[0] + off, k[1]]
             })
             .collect();
-        let c =
-            EstimateCorrection::learn(&unit_box(), [(&estimates[..], &truths[..])], 0.7).unwrap();
+        let c = EstimateCorrection::learn(&unit_box(), [(&estimates[..], &truths[..])], 0.7);
         for (j, fault) in c.per_k.iter().enumerate() {
             assert!(!fault.estimate.is_empty());
             let expected = if j == 0 { 0.02 } else { 0.0 };
@@ -241,8 +232,7 @@ mod tests {
     fn bins_with_too_few_estimates_are_left_out() {
         let truths = vec![[0.3; ema_sim::N_FAULTS]; MIN_PER_BIN - 1];
         let estimates = vec![0.31; 2 * truths.len()];
-        let c =
-            EstimateCorrection::learn(&unit_box(), [(&estimates[..], &truths[..])], 0.7).unwrap();
+        let c = EstimateCorrection::learn(&unit_box(), [(&estimates[..], &truths[..])], 0.7);
         assert!(c.per_k.iter().all(|f| f.estimate.is_empty()));
         let mut row = [0.31, 0.31];
         c.apply(&mut row);

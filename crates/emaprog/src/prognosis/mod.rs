@@ -462,10 +462,29 @@ pub fn evaluate(
     settings: &EvaluationSettings,
 ) -> Result<ScenarioEvaluation, PrognosisError> {
     settings.prognosis.validate()?;
+    let estimates = scenario_estimates(network, scenarios)?;
+    evaluate_estimates(network.fault_indices(), scenarios, estimates, settings)
+}
+
+/// `network`'s own estimates of every row of a scenario file (row-major, a column per fault),
+/// once the file is checked to be simulated like the network's training data.
+fn scenario_estimates(
+    network: &Network,
+    scenarios: &Scenarios,
+) -> Result<Vec<f64>, PrognosisError> {
     check_compatible(network, scenarios)?;
     let width = network.model.network.shape().n_in;
-    let faults = network.fault_indices();
-    let mut estimates = network.estimate_batch(&scenarios.signals, width)?;
+    Ok(network.estimate_batch(&scenarios.signals, width)?)
+}
+
+/// [`evaluate`] from the network's own estimates of the file's rows (`settings` validated by
+/// the caller): the estimates are corrected as `settings` says, then every scenario scored.
+fn evaluate_estimates(
+    faults: &[usize],
+    scenarios: &Scenarios,
+    mut estimates: Vec<f64>,
+    settings: &EvaluationSettings,
+) -> Result<ScenarioEvaluation, PrognosisError> {
     settings.prognosis.correct(&mut estimates);
     let n = faults.len();
     let per_scenario: Vec<ScenarioScore> = (0..scenarios.spec.scenarios)
