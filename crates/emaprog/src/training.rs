@@ -82,7 +82,8 @@ impl NoiseAugmentation {
                 "at least one level, each a % in (0, 100]",
             );
         }
-        if self.copies == 0 || self.copies * self.percents.len() > MAX_NOISY_COPIES {
+        let rows_per_row = self.copies.checked_mul(self.percents.len());
+        if self.copies == 0 || rows_per_row.is_none_or(|n| n > MAX_NOISY_COPIES) {
             return bad(
                 format!("{} copies of {} levels", self.copies, self.percents.len()),
                 "at least 1 copy, at most 64 noisy rows per clean row in all",
@@ -276,5 +277,7 @@ mod tests {
         assert!(bad(vec![-1.0], 1).contains("(0, 100]"));
         assert!(bad(vec![1.0], 0).contains("at least 1 copy"));
         assert!(bad(vec![1.0; 8], 9).contains("at most 64"));
+        // A count whose product with the levels overflows is refused, not a panic.
+        assert!(bad(vec![1.0; 2], usize::MAX).contains("at most 64"));
     }
 }

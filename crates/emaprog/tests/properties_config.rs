@@ -345,7 +345,7 @@ proptest! {
 }
 
 /// Every key of the study-configuration schema (the design's included).
-const STUDY_KEYS: [&str; 29] = [
+const STUDY_KEYS: [&str; 31] = [
     "case",
     "design",
     "seed",
@@ -361,6 +361,8 @@ const STUDY_KEYS: [&str; 29] = [
     "curvature_samples",
     "solve",
     "window",
+    "window_noise",
+    "noise_copies",
     "topup",
     "sobol",
     "evaluation",

@@ -29,6 +29,10 @@ max_epochs = 4
 [window]
 hidden = [3]
 
+[window_noise]
+hidden = [3]
+noise_percent = [1.0]
+
 [evaluation]
 tests = 10
 heldout = 20
@@ -38,7 +42,7 @@ latency_repeats = 2
 calibration_signals = 50
 
 [prognosis]
-network = "3-window"
+network = "3-window-noise"
 scenarios = 4
 cycles = 30
 laws = ["linear", "power"]
@@ -52,7 +56,8 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path();
     let first = reproduce(&config, out, &mut Silent).unwrap();
-    assert_eq!(first.networks.keys().collect::<Vec<_>>(), ["3", "3-window"]);
+    let labels = ["3", "3-window", "3-window-noise"];
+    assert_eq!(first.networks.keys().collect::<Vec<_>>(), labels);
     assert!(first.databases.values().all(|d| !d.reused && d.rows == 49));
     assert!(
         first
@@ -75,6 +80,9 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
         "Max |error| per k",
         "Computational cost",
         "N=3-window",
+        "N=3-window-noise",
+        "`-window-noise`: trained on the same window means and noisy copies",
+        "every signal also once with noise at 1 % of its RMS",
         "| k1 |",
         "Provenance",
         "figures/N_3_resimulation.svg",
@@ -87,7 +95,7 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
     assert!(html.contains("<svg") && html.contains("<table>"));
     let results: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
-    for key in ["3", "3-window"] {
+    for key in labels {
         let per_k = &results[key]["per_k"];
         for k in ["k1", "k2"] {
             for field in ["mean", "std", "min", "max", "max_abs", "rmse"] {
@@ -98,7 +106,7 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
             }
         }
     }
-    for key in ["3", "3-window"] {
+    for key in labels {
         // Calibrated on 50 signals, checked on the 20 held-out ones at each noise level.
         let intervals = &results[key]["intervals"];
         assert_eq!(intervals["signals"], 20);
@@ -145,12 +153,34 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
         "seeded scenarios score the same"
     );
 
-    // Another training setting is another model.
+    // Another training setting or other noisy copies are another model; the rest is reused.
     let mut changed = config.clone();
-    changed.training.max_epochs = 2;
+    changed.window.max_epochs = Some(2);
+    changed.window_noise.noise_percent = vec![2.0];
     let third = reproduce(&changed, out, &mut Silent).unwrap();
     assert!(third.databases.values().all(|d| d.reused));
-    assert!(third.networks.values().all(|n| !n.reused));
+    let reused: Vec<bool> = labels.iter().map(|l| third.networks[*l].reused).collect();
+    assert_eq!(reused, [true, false, false]);
+    check_noise_identity(out);
+}
+
+/// The noise-trained network's folders record the noisy copies each was trained on.
+fn check_noise_identity(out: &std::path::Path) {
+    let mut levels: Vec<f64> = out
+        .join("models")
+        .read_dir()
+        .unwrap()
+        .map(|d| d.unwrap().path().join("model.json"))
+        .filter(|p| p.is_file())
+        .filter_map(|p| {
+            let model: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap();
+            let noise = &model["data_identity"]["noise_augmentation"];
+            noise.is_object().then(|| noise["percents"][0].as_f64().unwrap())
+        })
+        .collect();
+    levels.sort_by(f64::total_cmp);
+    assert_eq!(levels, [1.0, 2.0]);
 }
 
 /// The `[prognosis]` section's scenario files, table, cones and scores.
@@ -167,7 +197,7 @@ fn check_prognosis(out: &std::path::Path, md: &str) {
     let prognosis = run["prognosis"].as_object().unwrap();
     assert_eq!(prognosis.keys().collect::<Vec<_>>(), ["linear", "power"]);
     for (law, record) in prognosis {
-        assert_eq!(record["network"], "3-window");
+        assert_eq!(record["network"], "3-window-noise");
         assert_eq!(record["scenarios"], 4);
         assert!(record["scored"].as_u64().unwrap() <= 4);
         let file = out.join("scenarios").join(format!("{law}.parquet"));

@@ -2,7 +2,7 @@
 //! hash of everything it depends on, so a name that exists holds exactly what this run would make.
 
 use crate::dataset::DatasetSpec;
-use crate::network::Network;
+use crate::network::{Network, NoiseAugmentation};
 use crate::provenance::CODE_VERSION;
 use crate::report::{ReportError, write_atomic};
 use ema_nn::{HistorySummary, TrainConfig};
@@ -68,29 +68,37 @@ pub(super) fn generation_seconds(
 }
 
 /// The folder of the network `label`, under `out/models`: named by a hash of its database, its
-/// training configuration and the code version.
+/// training configuration, its noisy copies and the code version.
 pub(super) fn model_dir(
     out: &Path,
     label: &str,
     database_sha256: &str,
     config: &TrainConfig,
+    noise: Option<&NoiseAugmentation>,
 ) -> PathBuf {
     let config_json =
         serde_json::to_string(config).expect("a training configuration always serialises");
-    let identity = short_hash(&[database_sha256, &config_json, CODE_VERSION]);
+    let mut parts = vec![database_sha256, &config_json, CODE_VERSION];
+    // Only a noise-trained network hashes its noise, so the others keep their folders.
+    let noise_json = noise.map(|n| serde_json::to_string(n).expect("noise always serialises"));
+    parts.extend(noise_json.as_deref());
+    let identity = short_hash(&parts);
     out.join("models").join(format!("N{label}-{identity}"))
 }
 
 /// The model in `dir` and how its training went, if it finished training with exactly `config`
-/// on the database `database_sha256`.
+/// on the database `database_sha256` and the noisy copies `noise`.
 pub(super) fn finished_model(
     dir: &Path,
     config: &TrainConfig,
     database_sha256: &str,
+    noise: Option<&NoiseAugmentation>,
 ) -> Option<(Network, HistorySummary)> {
     let net = Network::load(dir).ok()?;
     let info = net.model.training.as_ref()?;
-    let same = info.config == *config && net.identity.dataset_sha256 == database_sha256;
+    let same = info.config == *config
+        && net.identity.dataset_sha256 == database_sha256
+        && net.identity.noise_augmentation.as_ref() == noise;
     let summary = info.summary.clone();
     same.then_some((net, summary))
 }

@@ -4,6 +4,7 @@
 use super::ReproduceError;
 use crate::dataset::{DatasetSpec, Preset};
 use crate::doe::{Design, DesignFile};
+use crate::network::NoiseAugmentation;
 use crate::scenario::GrowthLaw;
 use ema_nn::{JtjForm, LmParams, Method, MethodKind, SolveKind, TrainConfig};
 use ema_sim::Sampling;
@@ -92,9 +93,10 @@ impl CurvatureSamples {
     }
 }
 
-/// `[window]` or `[topup]`: networks beside the paper's, each section with its own training
-/// settings. `[window]` trains on 5 ms window means; `[topup]` on the main sampling of the design
-/// topped up with `sobol` Sobol points, to show what more data buys.
+/// `[window]`, `[window_noise]` or `[topup]`: networks beside the paper's, each section with its
+/// own training settings. `[window]` trains on 5 ms window means; `[window_noise]` on the same
+/// window means and noisy copies of them, for measured signals; `[topup]` on the main sampling
+/// of the design topped up with `sobol` Sobol points, to show what more data buys.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct ExtraSection {
@@ -103,6 +105,12 @@ pub struct ExtraSection {
     /// `[topup]` only: Owen-scrambled Sobol points appended to the design (at least 1).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub sobol: u64,
+    /// `[window_noise]` only: noise levels of the noisy copies, % of the signal's RMS.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub noise_percent: Vec<f64>,
+    /// `[window_noise]` only: noisy copies of every signal per level [default: 1].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_copies: Option<usize>,
     /// LM only: the L2 penalty of these networks [default: training.weight_decay].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weight_decay: Option<f64>,
@@ -182,6 +190,9 @@ pub struct ReproduceConfig {
     /// Extra window-mean networks.
     #[serde(default)]
     pub window: ExtraSection,
+    /// Extra window-mean networks trained on noisy copies too.
+    #[serde(default)]
+    pub window_noise: ExtraSection,
     /// Extra networks on the topped-up design.
     #[serde(default)]
     pub topup: ExtraSection,
@@ -251,6 +262,7 @@ impl ReproduceConfig {
         self.check_design()?;
         self.check_hidden()?;
         self.check_sobol()?;
+        self.check_noise()?;
         self.check_weight_decays()?;
         self.check_lm_forms()?;
         self.check_curvature()?;
@@ -296,8 +308,12 @@ impl ReproduceConfig {
     }
 
     /// The sections beside `[training]`, by name.
-    fn extras(&self) -> [(&'static str, &ExtraSection); 2] {
-        [("window", &self.window), ("topup", &self.topup)]
+    fn extras(&self) -> [(&'static str, &ExtraSection); 3] {
+        [
+            ("window", &self.window),
+            ("window_noise", &self.window_noise),
+            ("topup", &self.topup),
+        ]
     }
 
     fn check_design(&self) -> Result<(), String> {
@@ -321,7 +337,8 @@ impl ReproduceConfig {
             .chain(self.extras().into_iter().flat_map(|(_, x)| &x.hidden));
         if hidden.clone().next().is_none() {
             return Err(
-                "training.hidden (or window.hidden, topup.hidden) must name at least one hidden size"
+                "training.hidden (or window.hidden, window_noise.hidden, topup.hidden) must name at \
+                 least one hidden size"
                     .into(),
             );
         }
@@ -332,13 +349,49 @@ impl ReproduceConfig {
     }
 
     fn check_sobol(&self) -> Result<(), String> {
-        if self.window.sobol != 0 {
-            return Err("window.sobol: only [topup] tops the design up".into());
+        for (name, section) in [("window", &self.window), ("window_noise", &self.window_noise)] {
+            if section.sobol != 0 {
+                return Err(format!("{name}.sobol: only [topup] tops the design up"));
+            }
         }
         if !self.topup.hidden.is_empty() && self.topup.sobol == 0 {
             return Err("topup.sobol = 0: a topped-up design needs at least 1 Sobol point".into());
         }
         Ok(())
+    }
+
+    /// Noisy copies in `[window_noise]` only, where they are checked as the trainer checks them.
+    fn check_noise(&self) -> Result<(), String> {
+        for (name, section) in [("window", &self.window), ("topup", &self.topup)] {
+            if !section.noise_percent.is_empty() || section.noise_copies.is_some() {
+                return Err(format!(
+                    "{name}.noise_percent/noise_copies: only [window_noise] trains on noisy copies"
+                ));
+            }
+        }
+        let section = &self.window_noise;
+        if section.hidden.is_empty() {
+            return Ok(());
+        }
+        match self.noise_of(section) {
+            None => Err(
+                "window_noise.noise_percent is empty: name the noise levels (% of the signal's \
+                 RMS) of its noisy copies"
+                    .into(),
+            ),
+            Some(noise) => noise
+                .validate()
+                .map_err(|e| format!("window_noise.noise_percent/noise_copies: {e}")),
+        }
+    }
+
+    /// The noisy copies a section's networks train on, seeded by `[training]`'s seed.
+    fn noise_of(&self, section: &ExtraSection) -> Option<NoiseAugmentation> {
+        (!section.noise_percent.is_empty()).then(|| NoiseAugmentation {
+            percents: section.noise_percent.clone(),
+            copies: section.noise_copies.unwrap_or(1),
+            seed: self.training.seed,
+        })
     }
 
     fn check_weight_decays(&self) -> Result<(), String> {
@@ -410,7 +463,8 @@ impl ReproduceConfig {
         let extras = self.extras();
         if self.training.max_epochs == 0 || extras.iter().any(|(_, x)| x.max_epochs == Some(0)) {
             return Err(
-                "training.max_epochs, window.max_epochs and topup.max_epochs must be at least 1"
+                "training.max_epochs, window.max_epochs, window_noise.max_epochs and \
+                 topup.max_epochs must be at least 1"
                     .into(),
             );
         }
@@ -490,7 +544,9 @@ impl ReproduceConfig {
             ..DatabasePlan::of(self.sampling)
         };
         let mut plans = self.plans(&main, "", DatabasePlan::of(self.sampling));
-        plans.extend(self.plans(&self.window, "-window", DatabasePlan::of(Sampling::Window)));
+        let window = DatabasePlan::of(Sampling::Window);
+        plans.extend(self.plans(&self.window, "-window", window));
+        plans.extend(self.plans(&self.window_noise, "-window-noise", window));
         plans.extend(self.plans(&self.topup, "-topup", topped_up));
         plans
     }
@@ -522,6 +578,7 @@ impl ReproduceConfig {
                     .input_pca
                     .or(t.input_pca)
                     .filter(|&fraction| fraction != 0.0),
+                noise: self.noise_of(section),
             })
             .collect()
     }
@@ -565,8 +622,9 @@ impl DatabasePlan {
 /// One network of a study.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NetworkPlan {
-    /// Its key in `results.json`: the hidden size, with `-window` for window-mean networks and
-    /// `-topup` for those on the topped-up design.
+    /// Its key in `results.json`: the hidden size, with `-window` for window-mean networks,
+    /// `-window-noise` for those also trained on noisy copies and `-topup` for those on the
+    /// topped-up design.
     pub label: String,
     /// Hidden neurons.
     pub hidden: usize,
@@ -584,6 +642,8 @@ pub struct NetworkPlan {
     pub solve: SolveKind,
     /// The principal-component input processing (`None`: the inputs as they are).
     pub input_pca: Option<f64>,
+    /// The noisy copies of its signals it also trains on (`None`: the clean signals only).
+    pub noise: Option<NoiseAugmentation>,
 }
 
 /// The noise of the identifiability analysis, % of the signal's RMS.
@@ -608,23 +668,92 @@ mod tests {
         assert_eq!(c.design().unwrap().len(), 6_125);
         let plans = c.networks();
         let labels: Vec<&str> = plans.iter().map(|n| n.label.as_str()).collect();
-        assert_eq!(labels, ["40", "60", "80", "80-window", "80-topup"]);
-        // The paper's networks are plain trainlm; the window one has its own penalty and cap.
+        assert_eq!(
+            labels,
+            ["40", "60", "80", "80-window", "80-window-noise", "80-topup"]
+        );
+        // The paper's networks are plain trainlm; the window ones have their own penalty and cap.
         let decays: Vec<f64> = plans.iter().map(|n| n.weight_decay).collect();
-        assert_eq!(decays, [0.0, 0.0, 0.0, 3e-3, 0.0]);
+        assert_eq!(decays, [0.0, 0.0, 0.0, 3e-3, 3e-3, 0.0]);
         let epochs: Vec<usize> = plans.iter().map(|n| n.max_epochs).collect();
-        assert_eq!(epochs, [40, 40, 40, 100, 25]);
-        // f32 JᵀJ everywhere but the window network, whose damping falls to where it matters.
-        let mixed: Vec<bool> = plans
-            .iter()
-            .map(|n| n.jtj == JtjForm::StructuredMixed)
-            .collect();
-        assert_eq!(mixed, [true, true, true, false, true]);
+        assert_eq!(epochs, [40, 40, 40, 100, 40, 25]);
+        let jtj: Vec<JtjForm> = plans.iter().map(|n| n.jtj).collect();
+        use JtjForm::{Adaptive, Structured, StructuredMixed};
+        assert_eq!(
+            jtj,
+            [StructuredMixed, StructuredMixed, StructuredMixed, Structured, Adaptive, StructuredMixed]
+        );
         let keys: Vec<String> = plans.iter().map(|n| n.database.key()).collect();
-        assert_eq!(keys, ["point", "point", "point", "window", "point-topup"]);
-        assert!(plans.iter().all(|n| n.curvature_samples.is_none()));
-        let topped = plans[4].database.design(&c.design().unwrap()).unwrap();
+        assert_eq!(
+            keys,
+            ["point", "point", "point", "window", "window", "point-topup"]
+        );
+        let curvature: Vec<Option<usize>> = plans.iter().map(|n| n.curvature_samples).collect();
+        assert_eq!(curvature, [None, None, None, None, Some(4096), None]);
+        // Only the noise network trains on noisy copies: once per level, seeded by the training.
+        let noise = NoiseAugmentation {
+            percents: vec![0.5, 1.0],
+            copies: 1,
+            seed: c.training.seed,
+        };
+        let noises: Vec<Option<&NoiseAugmentation>> =
+            plans.iter().map(|n| n.noise.as_ref()).collect();
+        assert_eq!(noises, [None, None, None, None, Some(&noise), None]);
+        let topped = plans[5].database.design(&c.design().unwrap()).unwrap();
         assert_eq!(topped.len(), 6_125 + 16_384);
+    }
+
+    #[test]
+    fn noisy_copies_belong_to_window_noise_and_are_checked_as_the_trainer_checks_them() {
+        let c = ReproduceConfig::embedded();
+        let plan = &c.networks()[4];
+        let words = trainer_words(&c.train_config(plan), plan.noise.as_ref());
+        assert!(
+            words.contains("every signal also once with noise at 0.5 % and 1 % of its RMS"),
+            "{words}"
+        );
+        for (from, to, complaint) in [
+            (
+                "[window]\n",
+                "[window]\nnoise_percent = [1.0]\n",
+                "window.noise_percent/noise_copies: only [window_noise]",
+            ),
+            (
+                "[topup]\n",
+                "[topup]\nnoise_copies = 2\n",
+                "topup.noise_percent/noise_copies: only [window_noise]",
+            ),
+            (
+                "noise_percent = [0.5, 1.0]",
+                "noise_percent = []",
+                "window_noise.noise_percent is empty",
+            ),
+            (
+                "noise_percent = [0.5, 1.0]",
+                "noise_percent = [0.5, -1.0]",
+                "window_noise.noise_percent/noise_copies: noise levels [0.5, -1.0]",
+            ),
+            (
+                "noise_copies = 1",
+                "noise_copies = 0",
+                "window_noise.noise_percent/noise_copies: 0 copies",
+            ),
+            (
+                "[window_noise]\n",
+                "[window_noise]\nsobol = 4\n",
+                "window_noise.sobol: only [topup]",
+            ),
+        ] {
+            assert!(DEFAULT_CONFIG.contains(from), "{from}");
+            let bad = DEFAULT_CONFIG.replacen(from, to, 1);
+            assert!(refusal(&bad).contains(complaint), "{to}: {}", refusal(&bad));
+        }
+        // Without networks the section's levels are not needed.
+        let none = DEFAULT_CONFIG
+            .replace("hidden = [80]\nnoise_percent = [0.5, 1.0]\n", "hidden = []\n")
+            .replace("network = \"80-window-noise\"", "network = \"80-window\"");
+        let c = ReproduceConfig::from_toml(&none, "t").unwrap();
+        assert!(c.networks().iter().all(|n| n.noise.is_none()));
     }
 
     #[test]
@@ -653,22 +782,25 @@ mod tests {
             .replace("jtj = \"structured_mixed\"", "curvature_samples = 2048");
         let c = ReproduceConfig::from_toml(&text, "t").unwrap();
         let m: Vec<Option<usize>> = c.networks().iter().map(|n| n.curvature_samples).collect();
-        assert_eq!(m, [Some(2048), Some(2048), Some(2048), None, Some(2048)]);
+        assert_eq!(
+            m,
+            [Some(2048), Some(2048), Some(2048), None, Some(4096), Some(2048)]
+        );
         let Method::Lm(lm) = c.train_config(&c.networks()[0]).method else {
             panic!("lm")
         };
         assert_eq!(lm.curvature_samples, Some(2048));
-        assert!(trainer_words(&c.train_config(&c.networks()[0])).contains("2048 random signals"));
+        assert!(trainer_words(&c.train_config(&c.networks()[0]), None).contains("2048 random signals"));
     }
 
     #[test]
     fn the_prognosis_section_names_one_of_the_studys_networks() {
         let p = ReproduceConfig::embedded().prognosis.unwrap();
-        assert_eq!(p.network, "80-window");
+        assert_eq!(p.network, "80-window-noise");
         assert_eq!(p.laws.len(), 3);
         for (from, to, complaint) in [
             (
-                "network = \"80-window\"",
+                "network = \"80-window-noise\"",
                 "network = \"90\"",
                 "not one of the study's networks",
             ),
@@ -708,17 +840,18 @@ mod tests {
         let c = ReproduceConfig::from_toml(DEFAULT_CONFIG, "t").unwrap();
         let solves: Vec<SolveKind> = c.networks().iter().map(|n| n.solve).collect();
         use SolveKind::{Cholesky, Pcg};
-        assert_eq!(solves, [Cholesky, Cholesky, Cholesky, Pcg, Cholesky]);
+        assert_eq!(solves, [Cholesky, Cholesky, Cholesky, Pcg, Cholesky, Cholesky]);
         let window = c.train_config(&c.networks()[3]);
         let Method::Lm(lm) = &window.method else {
             panic!("lm")
         };
         assert_eq!(lm.solve, LmSolve::PCG);
-        assert!(trainer_words(&window).contains("further damping trials by CG"));
+        assert!(trainer_words(&window, None).contains("further damping trials by CG"));
         let bad = DEFAULT_CONFIG
             .replace("method = \"lm\"", "method = \"adam\"")
             .replace("jtj = \"structured_mixed\"", "solve = \"pcg\"")
             .replace("jtj = \"structured\"", "")
+            .replace("jtj = \"adaptive\"", "")
             .replace("weight_decay = 3e-3", "");
         assert!(
             refusal(&bad).contains("solve applies to method"),
@@ -763,6 +896,7 @@ mod tests {
             .replace("weight_decay = 3e-3", "weight_decay = 0.0")
             .replace("jtj = \"structured_mixed\"", "curvature_samples = 512")
             .replace("jtj = \"structured\"", "")
+            .replace("jtj = \"adaptive\"", "")
             .replace("solve = \"pcg\"", "");
         assert!(refusal(&bad).contains("training.curvature_samples applies to method"));
         let bad = DEFAULT_CONFIG.replace("val_fraction = 0.05", "val_fraction = 0.9");

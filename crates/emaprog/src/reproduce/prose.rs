@@ -4,6 +4,7 @@
 use super::{Case, DatabasePlan, NetworkRecord, StudyResults};
 use crate::document::Document;
 use crate::identifiability::Identifiability;
+use crate::network::NoiseAugmentation;
 use crate::report::num;
 use ema_nn::{JtjForm, LmSolve, Method, TrainConfig};
 use ema_sim::{MODEL_VERSION, Params};
@@ -18,8 +19,31 @@ pub(super) fn report(results: &StudyResults, sections: Document, config_text: &s
     doc
 }
 
-/// How a network is trained, in the report's words.
-pub fn trainer_words(config: &TrainConfig) -> String {
+/// How a network is trained, in the report's words, with the noisy copies it also trains on.
+pub fn trainer_words(config: &TrainConfig, noise: Option<&NoiseAugmentation>) -> String {
+    let mut words = vec![optimiser_words(config)];
+    if let Some(noise) = noise {
+        words.push(noise_words(noise));
+    }
+    words.join(", ")
+}
+
+/// The noisy copies, in the report's words.
+fn noise_words(noise: &NoiseAugmentation) -> String {
+    let levels: Vec<String> = noise.percents.iter().map(|p| format!("{p} %")).collect();
+    format!(
+        "every signal also {} with noise at {} of its RMS (seed {})",
+        match noise.copies {
+            1 => "once".to_string(),
+            n => format!("{n} times"),
+        },
+        levels.join(" and "),
+        noise.seed
+    )
+}
+
+/// The optimiser and its settings.
+fn optimiser_words(config: &TrainConfig) -> String {
     let Method::Lm(lm) = &config.method else {
         return config.method.name().to_string();
     };
@@ -131,6 +155,13 @@ fn introduction(doc: &mut Document, results: &StudyResults) {
     let mut suffixes = Vec::new();
     if !c.window.hidden.is_empty() {
         suffixes.push("`-window`: trained on 5 ms window means (anti-aliased)".to_string());
+    }
+    if !c.window_noise.hidden.is_empty() {
+        suffixes.push(
+            "`-window-noise`: trained on the same window means and noisy copies of them, for \
+             measured signals"
+                .to_string(),
+        );
     }
     if !c.topup.hidden.is_empty() {
         let rows = results

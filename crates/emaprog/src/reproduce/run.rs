@@ -22,7 +22,7 @@ use crate::report::{
     write_atomic, write_evaluation, write_intervals, write_prognosis, write_report,
 };
 use crate::scenario::{ScenarioError, ScenarioSpec, Scenarios};
-use crate::training::train_on_dataset;
+use crate::training::train_with_noise;
 use ema_nn::{EpochRecord, HistorySummary};
 use ema_sim::{MODEL_VERSION, Params, Sampling, Simulator};
 use std::collections::BTreeMap;
@@ -153,8 +153,9 @@ fn network<'a>(
 ) -> Result<Trained<'a>, ReproduceError> {
     let label = plan.label.as_str();
     let train_config = config.train_config(plan);
-    let dir = model_dir(out, label, &database.sha256, &train_config);
-    if let Some((net, summary)) = finished_model(&dir, &train_config, &database.sha256) {
+    let noise = plan.noise.as_ref();
+    let dir = model_dir(out, label, &database.sha256, &train_config, noise);
+    if let Some((net, summary)) = finished_model(&dir, &train_config, &database.sha256, noise) {
         reporter.stage(&format!(
             "network {position} N = {label}: reusing {}",
             dir.display()
@@ -178,10 +179,11 @@ fn network<'a>(
         ControlFlow::Continue(())
     };
     // An interrupted training resumes from its checkpoint in the same folder.
-    let output = train_on_dataset(
+    let output = train_with_noise(
         &dataset,
         &database.sha256,
         &train_config,
+        noise,
         &dir,
         true,
         &mut observer,
@@ -254,7 +256,7 @@ impl<'a> Evaluator<'a> {
             sampling,
             database: plan.database.key(),
             model_dir: trained.dir.display().to_string(),
-            trainer: trainer_words(&self.config.train_config(plan)),
+            trainer: trainer_words(&self.config.train_config(plan), plan.noise.as_ref()),
             training: trained.summary.clone(),
             reused: trained.reused,
             intervals,
