@@ -690,10 +690,10 @@ mod tests {
         );
         let curvature: Vec<Option<usize>> = plans.iter().map(|n| n.curvature_samples).collect();
         assert_eq!(curvature, [None, None, None, None, Some(4096), None]);
-        // Only the noise network trains on noisy copies: once per level, seeded by the training.
+        // Only the noise network trains on noisy copies: 4 per level, seeded by the training.
         let noise = NoiseAugmentation {
             percents: vec![0.5, 1.0],
-            copies: 1,
+            copies: 4,
             seed: c.training.seed,
         };
         let noises: Vec<Option<&NoiseAugmentation>> =
@@ -709,7 +709,7 @@ mod tests {
         let plan = &c.networks()[4];
         let words = trainer_words(&c.train_config(plan), plan.noise.as_ref());
         assert!(
-            words.contains("every signal also once with noise at 0.5 % and 1 % of its RMS"),
+            words.contains("every signal also 4 times with noise at 0.5 % and 1 % of its RMS"),
             "{words}"
         );
         for (from, to, complaint) in [
@@ -734,7 +734,7 @@ mod tests {
                 "window_noise.noise_percent/noise_copies: noise levels [0.5, -1.0]",
             ),
             (
-                "noise_copies = 1",
+                "noise_copies = 4",
                 "noise_copies = 0",
                 "window_noise.noise_percent/noise_copies: 0 copies",
             ),
