@@ -176,7 +176,9 @@ fn check_noise_identity(out: &std::path::Path) {
             let model: serde_json::Value =
                 serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap();
             let noise = &model["data_identity"]["noise_augmentation"];
-            noise.is_object().then(|| noise["percents"][0].as_f64().unwrap())
+            noise
+                .is_object()
+                .then(|| noise["percents"][0].as_f64().unwrap())
         })
         .collect();
     levels.sort_by(f64::total_cmp);

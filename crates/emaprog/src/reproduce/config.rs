@@ -349,7 +349,10 @@ impl ReproduceConfig {
     }
 
     fn check_sobol(&self) -> Result<(), String> {
-        for (name, section) in [("window", &self.window), ("window_noise", &self.window_noise)] {
+        for (name, section) in [
+            ("window", &self.window),
+            ("window_noise", &self.window_noise),
+        ] {
             if section.sobol != 0 {
                 return Err(format!("{name}.sobol: only [topup] tops the design up"));
             }
@@ -681,7 +684,14 @@ mod tests {
         use JtjForm::{Adaptive, Structured, StructuredMixed};
         assert_eq!(
             jtj,
-            [StructuredMixed, StructuredMixed, StructuredMixed, Structured, Adaptive, StructuredMixed]
+            [
+                StructuredMixed,
+                StructuredMixed,
+                StructuredMixed,
+                Structured,
+                Adaptive,
+                StructuredMixed
+            ]
         );
         let keys: Vec<String> = plans.iter().map(|n| n.database.key()).collect();
         assert_eq!(
@@ -750,7 +760,10 @@ mod tests {
         }
         // Without networks the section's levels are not needed.
         let none = DEFAULT_CONFIG
-            .replace("hidden = [80]\nnoise_percent = [0.5, 1.0]\n", "hidden = []\n")
+            .replace(
+                "hidden = [80]\nnoise_percent = [0.5, 1.0]\n",
+                "hidden = []\n",
+            )
             .replace("network = \"80-window-noise\"", "network = \"80-window\"");
         let c = ReproduceConfig::from_toml(&none, "t").unwrap();
         assert!(c.networks().iter().all(|n| n.noise.is_none()));
@@ -784,13 +797,22 @@ mod tests {
         let m: Vec<Option<usize>> = c.networks().iter().map(|n| n.curvature_samples).collect();
         assert_eq!(
             m,
-            [Some(2048), Some(2048), Some(2048), None, Some(4096), Some(2048)]
+            [
+                Some(2048),
+                Some(2048),
+                Some(2048),
+                None,
+                Some(4096),
+                Some(2048)
+            ]
         );
         let Method::Lm(lm) = c.train_config(&c.networks()[0]).method else {
             panic!("lm")
         };
         assert_eq!(lm.curvature_samples, Some(2048));
-        assert!(trainer_words(&c.train_config(&c.networks()[0]), None).contains("2048 random signals"));
+        assert!(
+            trainer_words(&c.train_config(&c.networks()[0]), None).contains("2048 random signals")
+        );
     }
 
     #[test]
@@ -840,7 +862,10 @@ mod tests {
         let c = ReproduceConfig::from_toml(DEFAULT_CONFIG, "t").unwrap();
         let solves: Vec<SolveKind> = c.networks().iter().map(|n| n.solve).collect();
         use SolveKind::{Cholesky, Pcg};
-        assert_eq!(solves, [Cholesky, Cholesky, Cholesky, Pcg, Cholesky, Cholesky]);
+        assert_eq!(
+            solves,
+            [Cholesky, Cholesky, Cholesky, Pcg, Cholesky, Cholesky]
+        );
         let window = c.train_config(&c.networks()[3]);
         let Method::Lm(lm) = &window.method else {
             panic!("lm")
