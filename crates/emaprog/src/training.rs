@@ -82,8 +82,8 @@ impl NoiseAugmentation {
                 "at least one level, each a % in (0, 100]",
             );
         }
-        let rows_per_row = self.copies.checked_mul(self.percents.len());
-        if self.copies == 0 || rows_per_row.is_none_or(|n| n > MAX_NOISY_COPIES) {
+        let noisy_rows_per_row = self.copies.checked_mul(self.percents.len());
+        if self.copies == 0 || noisy_rows_per_row.is_none_or(|n| n > MAX_NOISY_COPIES) {
             return bad(
                 format!("{} copies of {} levels", self.copies, self.percents.len()),
                 "at least 1 copy, at most 64 noisy rows per clean row in all",
