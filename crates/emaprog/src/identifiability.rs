@@ -9,6 +9,12 @@
 //! so a very small difference step sees those jumps or nothing at all. The step is therefore a
 //! resolution, chosen at the scale of the errors that matter (0.01, the paper's error level), and
 //! every analysis also reports the bound at a range of steps around it so its stability is shown.
+//!
+//! The bound is local information, not learnability: a network interpolates between the signals
+//! of its database, which lie a grid spacing apart. The analysis therefore also measures how far
+//! the signal is from affine in each k at that spacing H, the *fold ratio*
+//! ‖x(k+H) − 2x(k) + x(k−H)‖ / ‖x(k+H) − x(k−H)‖ (each channel weighted by its RMS): 0 for a
+//! signal affine in k, about √3 for one whose three values are as unrelated as independent noise.
 
 use crate::evaluate::uniform_faults;
 use crate::fault_box::FaultBox;
@@ -24,6 +30,8 @@ pub const DEFAULT_STEP: f64 = 0.01;
 pub const STEP_MULTIPLES: [f64; 5] = [0.25, 0.5, 1.0, 2.0, 4.0];
 /// The largest step allowed (a quarter of the unit interval).
 pub const MAX_STEP: f64 = 0.25;
+/// The default spacing of the fold ratio: the paper's 5-level grid over [0.25, 0.75].
+pub const DEFAULT_FOLD_SPACING: f64 = 0.125;
 
 /// What to analyse.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -48,6 +56,9 @@ pub struct Settings {
     pub hi: Vec<f64>,
     /// Central difference step in k.
     pub step: f64,
+    /// Spacing in k of the fold ratio (a design's grid spacing).
+    #[serde(default = "default_fold_spacing")]
+    pub fold_spacing: f64,
 }
 
 impl Settings {
@@ -63,6 +74,7 @@ impl Settings {
             points: 200,
             seed: 0,
             step: DEFAULT_STEP,
+            fold_spacing: DEFAULT_FOLD_SPACING,
         }
     }
 
@@ -108,6 +120,13 @@ impl Settings {
         if !(self.step > 0.0 && self.step <= MAX_STEP) {
             return bad("step", self.step.to_string(), "0 < step <= 0.25");
         }
+        if !(self.fold_spacing > 0.0 && self.fold_spacing <= 0.5) {
+            return bad(
+                "fold spacing",
+                self.fold_spacing.to_string(),
+                "0 < spacing <= 0.5",
+            );
+        }
         Ok(())
     }
 
@@ -132,6 +151,10 @@ impl Settings {
 
 fn current_only() -> Vec<Channel> {
     vec![Channel::I]
+}
+
+fn default_fold_spacing() -> f64 {
+    DEFAULT_FOLD_SPACING
 }
 
 /// `faults` as the names k1..k8 in files, as indices in code.
@@ -251,6 +274,10 @@ pub struct Identifiability {
     pub singular_points: usize,
     /// The median bound at [`STEP_MULTIPLES`] of the step, to show it does not hang on the step.
     pub step_study: Vec<StepBound>,
+    /// Median over the points of each k's fold ratio at the fold spacing (module docs): near 0
+    /// the signal is affine in k between neighbouring grid points, near √3 it is folded there.
+    #[serde(default)]
+    pub fold_median: BTreeMap<String, f64>,
 }
 
 impl Identifiability {
@@ -305,6 +332,7 @@ pub fn analyse(
             .map(|(j, name)| (name.clone(), quantile(&column(bounds, j, of), q)))
             .collect::<BTreeMap<_, _>>()
     };
+    let folds = fold_ratios(model, settings, &points);
     let chosen = &per_step[STEP_MULTIPLES
         .iter()
         .position(|&m| m == 1.0)
@@ -335,7 +363,65 @@ pub fn analyse(
                 crb_median: by_k(bounds, 0.5, |b| &b.crb),
             })
             .collect(),
+        fold_median: names
+            .iter()
+            .enumerate()
+            .map(|(j, name)| {
+                let mut column: Vec<f64> = folds.iter().map(|f| f[j]).collect();
+                column.sort_by(f64::total_cmp);
+                (name.clone(), quantile(&column, 0.5))
+            })
+            .collect(),
     })
+}
+
+/// Each point's fold ratio per considered fault at `settings.fold_spacing`, narrowed where the
+/// point lies closer than that to 0 or 1 so the stencil stays central. +∞ where the fault moves
+/// the signal not at all.
+fn fold_ratios(
+    model: &dyn SignalModel,
+    settings: &Settings,
+    points: &[FaultVector],
+) -> Vec<Vec<f64>> {
+    let d = settings.faults.len();
+    let per_point = 1 + 2 * d;
+    let mut faults = Vec::with_capacity(points.len() * per_point);
+    for point in points {
+        faults.push(*point);
+        for &index in &settings.faults {
+            let k = point.values()[index];
+            let h = settings.fold_spacing.min(k).min(1.0 - k);
+            faults.push(with_fault(point, index, k - h));
+            faults.push(with_fault(point, index, k + h));
+        }
+    }
+    let n = model.samples();
+    let segment = n / model.channels().max(1);
+    let signals = model.signals(&faults);
+    signals
+        .chunks(per_point * n)
+        .map(|block| {
+            let base = &block[..n];
+            let weights: Vec<f64> = base.chunks(segment).map(|c| 1.0 / rms(c)).collect();
+            (0..d)
+                .map(|j| {
+                    let down = &block[(1 + 2 * j) * n..(2 + 2 * j) * n];
+                    let up = &block[(2 + 2 * j) * n..(3 + 2 * j) * n];
+                    let (mut second, mut first) = (0.0, 0.0);
+                    for i in 0..n {
+                        let w = weights[i / segment];
+                        second += (w * (up[i] - 2.0 * base[i] + down[i])).powi(2);
+                        first += (w * (up[i] - down[i])).powi(2);
+                    }
+                    if first > 0.0 {
+                        (second / first).sqrt()
+                    } else {
+                        f64::INFINITY
+                    }
+                })
+                .collect()
+        })
+        .collect()
 }
 
 /// One point's bound and sensitivities, per considered fault.
@@ -504,6 +590,10 @@ mod tests {
             }
         }
         assert_eq!(result.singular_points, 0);
+        // An affine signal does not fold.
+        for name in ["k1", "k4"] {
+            assert!(result.fold_median[name].abs() < 1e-9, "{name}");
+        }
         // Files name the faults; reading them back gives the same settings.
         let json = serde_json::to_value(&result.settings).unwrap();
         assert_eq!(json["faults"], serde_json::json!(["k1", "k4"]));
@@ -528,6 +618,54 @@ mod tests {
         let result = analyse(&model, &settings).unwrap();
         assert_eq!(result.singular_points, 3);
         assert!(result.crb_median["k1"].is_infinite());
+        assert!(result.fold_median["k2"].is_infinite());
+    }
+
+    /// y = offset + Σ a·k² over the considered faults.
+    struct Quadratic {
+        faults: Vec<usize>,
+        a: Vec<f64>,
+    }
+
+    impl SignalModel for Quadratic {
+        fn samples(&self) -> usize {
+            self.a.len()
+        }
+        fn signals(&self, faults: &[FaultVector]) -> Vec<f64> {
+            faults
+                .iter()
+                .flat_map(|k| {
+                    let square: f64 = self.faults.iter().map(|&i| k.values()[i].powi(2)).sum();
+                    self.a.iter().map(move |a| 1.0 + a * square)
+                })
+                .collect()
+        }
+    }
+
+    #[test]
+    fn the_fold_ratio_of_a_parabola_is_its_analytic_value() {
+        // Second difference 2aH², central first difference 4aHk: the ratio is H / (2k).
+        let model = Quadratic {
+            faults: vec![1, 2],
+            a: vec![0.5, -2.0, 1.0],
+        };
+        for spacing in [0.125, 0.05] {
+            let settings = Settings {
+                points: 1,
+                fold_spacing: spacing,
+                ..Settings::new(vec![1, 2], Sampling::Point)
+            };
+            let result = analyse(&model, &settings).unwrap();
+            let point = uniform_faults(&settings.points_box().unwrap(), 1, 0)[0];
+            for (name, index) in [("k2", 1), ("k3", 2)] {
+                let want = spacing / (2.0 * point.values()[index]);
+                let got = result.fold_median[name];
+                assert!(
+                    (got - want).abs() < 1e-9,
+                    "{name} at {spacing}: {got} vs {want}"
+                );
+            }
+        }
     }
 
     #[test]
@@ -555,6 +693,13 @@ mod tests {
                     ..base.clone()
                 },
                 "step",
+            ),
+            (
+                Settings {
+                    fold_spacing: 0.0,
+                    ..base.clone()
+                },
+                "fold spacing",
             ),
             (
                 Settings {

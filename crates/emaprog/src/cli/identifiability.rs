@@ -3,7 +3,9 @@
 
 use anyhow::Result;
 use ema_sim::{Channel, Command, K_NAMES, Simulator};
-use emaprog::identifiability::{Channels, DEFAULT_STEP, Identifiability, Settings, analyse};
+use emaprog::identifiability::{
+    Channels, DEFAULT_FOLD_SPACING, DEFAULT_STEP, Identifiability, Settings, analyse,
+};
 use emaprog::report::num;
 
 /// Arguments of `emaprog identifiability`.
@@ -30,6 +32,10 @@ pub struct Args {
     /// Central difference step in k (the analysis also reports 1/4..4 times it).
     #[arg(long, default_value_t = DEFAULT_STEP)]
     step: f64,
+    /// Spacing in k of the fold ratio, how far from affine the signal is between grid points
+    /// that far apart (default: the paper's 5-level grid over [0.25, 0.75]).
+    #[arg(long, value_name = "H", default_value_t = DEFAULT_FOLD_SPACING)]
+    fold_spacing: f64,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -45,6 +51,7 @@ pub fn run(args: Args) -> Result<()> {
         points: args.points,
         seed: args.seed,
         step: args.step,
+        fold_spacing: args.fold_spacing,
         channels: channels.clone(),
         ..Settings::new(faults, sampling)
     };
@@ -82,7 +89,7 @@ fn print_table(result: &Identifiability) {
     for step in &result.step_study {
         print!(" {:>10}", format!("h={}", step.step));
     }
-    println!();
+    println!(" {:>10}", format!("fold@{}", s.fold_spacing));
     for &i in &s.faults {
         let k = K_NAMES[i];
         print!(
@@ -95,7 +102,7 @@ fn print_table(result: &Identifiability) {
         for step in &result.step_study {
             print!(" {:>10}", num(step.crb_median[k]));
         }
-        println!();
+        println!(" {:>10}", num(result.fold_median[k]));
     }
     if result.singular_points > 0 {
         println!(
@@ -103,4 +110,8 @@ fn print_table(result: &Identifiability) {
             result.singular_points, s.points
         );
     }
+    println!(
+        "fold@H: median of ‖x(k+H) − 2x(k) + x(k−H)‖ / ‖x(k+H) − x(k−H)‖, 0 for a signal affine in k, \
+         about 1.7 for one as rough as noise between grid points H apart."
+    );
 }
