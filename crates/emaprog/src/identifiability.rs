@@ -385,16 +385,10 @@ fn fold_ratios(
 ) -> Vec<Vec<f64>> {
     let d = settings.faults.len();
     let per_point = 1 + 2 * d;
-    let mut faults = Vec::with_capacity(points.len() * per_point);
-    for point in points {
-        faults.push(*point);
-        for &index in &settings.faults {
-            let k = point.values()[index];
-            let h = settings.fold_spacing.min(k).min(1.0 - k);
-            faults.push(with_fault(point, index, k - h));
-            faults.push(with_fault(point, index, k + h));
-        }
-    }
+    let (faults, _) = stencil(settings, points, |k| {
+        let h = settings.fold_spacing.min(k).min(1.0 - k);
+        (k - h, k + h)
+    });
     let n = model.samples();
     let segment = n / model.channels().max(1);
     let signals = model.signals(&faults);
@@ -439,19 +433,8 @@ fn point_bounds(
 ) -> Vec<PointBound> {
     let d = settings.faults.len();
     let per_point = 1 + 2 * d;
-    let mut faults = Vec::with_capacity(points.len() * per_point);
-    let mut spans = Vec::with_capacity(points.len() * d);
-    for point in points {
-        faults.push(*point);
-        for &index in &settings.faults {
-            let k = point.values()[index];
-            // Central where the box allows; one-sided against k = 0 or 1.
-            let (down, up) = ((k - h).max(0.0), (k + h).min(1.0));
-            faults.push(with_fault(point, index, down));
-            faults.push(with_fault(point, index, up));
-            spans.push(up - down);
-        }
-    }
+    // Central where the box allows; one-sided against k = 0 or 1.
+    let (faults, spans) = stencil(settings, points, |k| ((k - h).max(0.0), (k + h).min(1.0)));
     let n = model.samples();
     let segment = n / model.channels().max(1);
     let signals = model.signals(&faults);
@@ -490,6 +473,28 @@ fn point_bounds(
             }
         })
         .collect()
+}
+
+/// The batch of a difference stencil: each point, then per considered fault the point with that
+/// fault at `around(k)`'s lower and upper value; with the spans (upper − lower), point by point.
+fn stencil(
+    settings: &Settings,
+    points: &[FaultVector],
+    around: impl Fn(f64) -> (f64, f64),
+) -> (Vec<FaultVector>, Vec<f64>) {
+    let d = settings.faults.len();
+    let mut faults = Vec::with_capacity(points.len() * (1 + 2 * d));
+    let mut spans = Vec::with_capacity(points.len() * d);
+    for point in points {
+        faults.push(*point);
+        for &index in &settings.faults {
+            let (down, up) = around(point.values()[index]);
+            faults.push(with_fault(point, index, down));
+            faults.push(with_fault(point, index, up));
+            spans.push(up - down);
+        }
+    }
+    (faults, spans)
 }
 
 fn with_fault(point: &FaultVector, index: usize, value: f64) -> FaultVector {
