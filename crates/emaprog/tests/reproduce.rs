@@ -88,9 +88,16 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
         "figures/N_3_resimulation.svg",
         "90 % intervals of `identify`",
         "figures/N_3_reliability.svg",
+        "Information is not learnability",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");
     }
+    // The fold ratio of every sampling, per k.
+    let folds = md
+        .lines()
+        .find(|l| l.starts_with("Information is not learnability"))
+        .unwrap();
+    assert!(folds.contains("point sampling k1 ") && folds.contains("window sampling k1 "));
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("<svg") && html.contains("<table>"));
     let results: serde_json::Value =

@@ -290,11 +290,45 @@ fn bound_section(doc: &mut Document, results: &StudyResults) {
             .collect::<Vec<_>>()
             .join("; "),
     ));
+    let folds: Vec<String> = results
+        .identifiability
+        .values()
+        .filter_map(fold_summary)
+        .collect();
+    if !folds.is_empty() {
+        doc.paragraph(format!(
+            "Information is not learnability: a network interpolates between its database's \
+             signals. How far the sampled current is from affine in each k between points a \
+             grid spacing H = {} apart (the fold ratio ‖x(k+H) − 2x(k) + x(k−H)‖ / \
+             ‖x(k+H) − x(k−H)‖, median over the same points; 0 for a signal affine in k, about \
+             1.7 for one as rough as noise there): {}. The higher the fold, the less the \
+             network can interpolate between neighbouring signals.",
+            first.settings.fold_spacing,
+            folds.join("; "),
+        ));
+    }
     for (label, net) in &results.networks {
         if let Some(bound) = results.identifiability.get(net.sampling.as_str()) {
             bound_table(doc, label, net, bound);
         }
     }
+}
+
+/// One sampling's fold ratio per k (`None` for an analysis recorded before it existed).
+fn fold_summary(b: &Identifiability) -> Option<String> {
+    if b.fold_median.is_empty() {
+        return None;
+    }
+    let per_k: Vec<String> = b
+        .fold_median
+        .iter()
+        .map(|(k, fold)| format!("{k} {fold:.2}"))
+        .collect();
+    Some(format!(
+        "{} sampling {}",
+        b.settings.sampling,
+        per_k.join(", ")
+    ))
 }
 
 /// How much the bound of one sampling moves over the steps of its step study.
