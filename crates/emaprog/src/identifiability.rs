@@ -377,7 +377,7 @@ pub fn analyse(
 
 /// Each point's fold ratio per considered fault at `settings.fold_spacing`, narrowed where the
 /// point lies closer than that to 0 or 1 so the stencil stays central. +∞ where the fault moves
-/// the signal not at all.
+/// the signal not at all (or sits at 0 or 1, leaving no room for a stencil).
 fn fold_ratios(
     model: &dyn SignalModel,
     settings: &Settings,
