@@ -320,17 +320,8 @@ pub fn analyse(
         .map(|&h| point_bounds(model, settings, &points, h))
         .collect();
     let names = settings.names();
-    let column = |bounds: &[PointBound], j: usize, of: fn(&PointBound) -> &[f64]| {
-        let mut values: Vec<f64> = bounds.iter().map(|b| of(b)[j]).collect();
-        values.sort_by(f64::total_cmp);
-        values
-    };
     let by_k = |bounds: &[PointBound], q: f64, of: fn(&PointBound) -> &[f64]| {
-        names
-            .iter()
-            .enumerate()
-            .map(|(j, name)| (name.clone(), quantile(&column(bounds, j, of), q)))
-            .collect::<BTreeMap<_, _>>()
+        quantile_by_k(&names, bounds.iter().map(of), q)
     };
     let folds = fold_ratios(model, settings, &points);
     let chosen = &per_step[STEP_MULTIPLES
@@ -345,7 +336,7 @@ pub fn analyse(
             .iter()
             .enumerate()
             .map(|(j, name)| {
-                let column = column(chosen, j, |b| &b.crb);
+                let column = sorted_column(chosen.iter().map(|b| b.crb.as_slice()), j);
                 let mean_square = column.iter().map(|b| b * b).sum::<f64>() / column.len() as f64;
                 (name.clone(), mean_square.sqrt())
             })
@@ -363,16 +354,28 @@ pub fn analyse(
                 crb_median: by_k(bounds, 0.5, |b| &b.crb),
             })
             .collect(),
-        fold_median: names
-            .iter()
-            .enumerate()
-            .map(|(j, name)| {
-                let mut column: Vec<f64> = folds.iter().map(|f| f[j]).collect();
-                column.sort_by(f64::total_cmp);
-                (name.clone(), quantile(&column, 0.5))
-            })
-            .collect(),
+        fold_median: quantile_by_k(&names, folds.iter().map(Vec::as_slice), 0.5),
     })
+}
+
+/// Entry `j` of every point's row, sorted.
+fn sorted_column<'a>(rows: impl Iterator<Item = &'a [f64]>, j: usize) -> Vec<f64> {
+    let mut values: Vec<f64> = rows.map(|row| row[j]).collect();
+    values.sort_by(f64::total_cmp);
+    values
+}
+
+/// Quantile `q` over the points of each fault's entry, keyed by the fault's name.
+fn quantile_by_k<'a>(
+    names: &[String],
+    rows: impl Iterator<Item = &'a [f64]> + Clone,
+    q: f64,
+) -> BTreeMap<String, f64> {
+    names
+        .iter()
+        .enumerate()
+        .map(|(j, name)| (name.clone(), quantile(&sorted_column(rows.clone(), j), q)))
+        .collect()
 }
 
 /// Each point's fold ratio per considered fault at `settings.fold_spacing`, narrowed where the
