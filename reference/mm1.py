@@ -30,7 +30,12 @@ NOMINAL = np.array([0, 0, 0, 0, 0, 0, 0.5, 0.5], dtype=float)
 
 
 CHANNELS = ("i", "i_a", "i_b", "i_c", "theta_u", "omega_m")
-SAMPLINGS = ("point", "window", "window_rms")
+SAMPLINGS = ("point", "window", "window_rms", "hall", "window_hall")
+# The Hall samplings: the mean over each of the first 28 commutation intervals. Interval m
+# (0-based) runs from the step after the rotor first stood m sectors away from its start sector
+# (either direction) to the step at which it first stands m + 1 away. An interval the horizon
+# cuts ends at the last step; intervals a step jumps over, or never begun, take that step's value.
+HALL_INTERVALS = 28
 
 
 def simulate(k, sampling="window"):
@@ -42,8 +47,9 @@ def simulate(k, sampling="window"):
 def simulate_channels(k, channels, samplings=("window",)):
     """The output channels of section 2.7 (`i`, `i_a`, `i_b`, `i_c` in A, `theta_u` in rad,
     `omega_m` in rad/s) of each fault vector, sampled every 5 ms in each of `samplings`: point
-    samples at t_n = n·5 ms, window means or window RMS over the steps of each window, all from
-    one simulation. Returns {sampling: {channel: (B, 100)}}."""
+    samples at t_n = n·5 ms, window means or window RMS over the steps of each window, the means
+    over the first 28 commutation intervals (`hall`) or the window means followed by those
+    (`window_hall`), all from one simulation. Returns {sampling: {channel: (B, samples)}}."""
     k = np.atleast_2d(np.asarray(k, dtype=float))
     if k.shape[1] != 8 or np.any(~np.isfinite(k)) or np.any((k < 0) | (k > 1)):
         raise ValueError("k must have 8 columns, each in [0, 1]")
@@ -75,9 +81,10 @@ def simulate_channels(k, channels, samplings=("window",)):
 
     steps = round(HORIZON / DT)
     per_sample = round(DT_SAMPLE / DT)
-    out = {x: {c: np.zeros((b, steps // per_sample)) for c in channels} for x in samplings}
+    out = {x: {c: np.zeros((b, steps // per_sample)) for c in channels} for x in SAMPLINGS[:3]}
     sums = {c: np.zeros(b) for c in channels}
     squares = {c: np.zeros(b) for c in channels}
+    hall = HallIntervals(b, channels)
     for s in range(steps):
         # 2.2 controller.
         e = STEP_COMMAND - theta_u
@@ -117,6 +124,7 @@ def simulate_channels(k, channels, samplings=("window",)):
         i = i + di * DT
         # 2.7 the channels, from the updated state (the phases from the updated angle).
         now = read_channels(channels, i, theta_m, theta_u, omega_m)
+        hall.take(now, theta_m, last=s == steps - 1)
         for c in channels:
             sums[c] += now[c]
             squares[c] += now[c] ** 2
@@ -125,11 +133,42 @@ def simulate_channels(k, channels, samplings=("window",)):
             for c in channels:
                 sampled = {"point": now[c], "window": sums[c] / per_sample,
                            "window_rms": np.sqrt(squares[c] / per_sample)}
-                for x in samplings:
+                for x in SAMPLINGS[:3]:
                     out[x][c][:, column] = sampled[x]
                 sums[c] = np.zeros(b)
                 squares[c] = np.zeros(b)
-    return out
+    out["hall"] = hall.out
+    out["window_hall"] = {c: np.hstack([out["window"][c], hall.out[c]]) for c in channels}
+    return {x: out[x] for x in samplings}
+
+
+class HallIntervals:
+    """The running means of the Hall samplings (see HALL_INTERVALS)."""
+
+    def __init__(self, b, channels):
+        self.sums = {c: np.zeros(b) for c in channels}
+        self.steps = np.zeros(b)
+        self.done = np.zeros(b, dtype=int)
+        self.out = {c: np.zeros((b, HALL_INTERVALS)) for c in channels}
+
+    def take(self, now, theta_m, last):
+        # Sector boundaries of section 2.3 (θ_e0 = 0) at P·θ_m = π/6 + j·π/3, counted unwrapped;
+        # the start angle θ_m = 0 lies in the sector just below the boundary j = 0.
+        away = np.abs(np.floor((POLE_PAIRS * theta_m - math.pi / 6) / (math.pi / 3)) + 1)
+        away = np.minimum(away, HALL_INTERVALS).astype(int)
+        running = self.done < HALL_INTERVALS
+        for c in self.sums:
+            self.sums[c] += now[c]
+        self.steps += 1
+        closing = running & ((away > self.done) | last)
+        for r in np.flatnonzero(closing):
+            through = HALL_INTERVALS if last else away[r]
+            for c in self.sums:
+                self.out[c][r, self.done[r]] = self.sums[c][r] / self.steps[r]
+                self.out[c][r, self.done[r] + 1:through] = now[c][r]
+                self.sums[c][r] = 0.0
+            self.steps[r] = 0
+            self.done[r] = through
 
 
 def conducting_pair(theta_m):

@@ -141,7 +141,11 @@ fn read_dataset<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyAn
     meta.set_item("channels", channels)?;
     meta.set_item(
         "columns",
-        signal_column_names(data.channels(), data.sample_times()),
+        signal_column_names(
+            data.channels(),
+            data.sample_times(),
+            data.metadata().sampling,
+        ),
     )?;
     meta.set_item("sample_times", data.sample_times().to_vec())?;
     meta.set_item("index", PyArray1::from_slice(py, data.index()))?;

@@ -14,7 +14,10 @@ import mm1  # noqa: E402
 
 # Three seeded fault vectors inside [0, 1]^8 (shorts, eccentricity and gain drift all active).
 RANDOM_K = np.random.default_rng(7).uniform(0.05, 0.95, (3, 8))
-SAMPLING_FLAGS = {"point": "point", "window": "window", "window_rms": "window-rms"}
+SAMPLING_FLAGS = {
+    "point": "point", "window": "window", "window_rms": "window-rms", "hall": "hall",
+    "window_hall": "window-hall",
+}
 
 
 @pytest.fixture(scope="module")

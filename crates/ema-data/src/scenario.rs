@@ -367,7 +367,7 @@ fn schema(spec: &ScenarioSpec, sample_times: &[f64]) -> SchemaRef {
             .map(|k| Field::new(*k, DataType::Float64, false)),
     );
     fields.extend(
-        signal_column_names(&spec.channels, sample_times)
+        signal_column_names(&spec.channels, sample_times, spec.sampling)
             .into_iter()
             .map(|name| Field::new(name, DataType::Float64, false)),
     );
@@ -377,7 +377,11 @@ fn schema(spec: &ScenarioSpec, sample_times: &[f64]) -> SchemaRef {
 impl Scenarios {
     /// Values per signal: every channel's samples.
     pub fn signal_width(&self) -> usize {
-        self.spec.channels.len() * self.sample_times.len()
+        self.spec.channels.len()
+            * self
+                .spec
+                .sampling
+                .samples_per_channel(self.sample_times.len())
     }
 
     /// The signal of row `row`.

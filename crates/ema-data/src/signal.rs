@@ -41,10 +41,7 @@ pub enum SignalError {
         value: f64,
     },
     /// A signal with a number of samples that is neither the output length nor a fine trace.
-    #[error(
-        "{path}: {got} samples without a `t` column; allowed are {samples} samples (one per {period_ms} ms) \
-         or a fine trace with a `t` column in s"
-    )]
+    #[error("{path}: {got} samples without a `t` column; allowed are {allowed}")]
     WrongLength {
         /// The file.
         path: String,
@@ -52,8 +49,8 @@ pub enum SignalError {
         got: usize,
         /// Samples expected.
         samples: usize,
-        /// Sampling period, ms.
-        period_ms: f64,
+        /// What the model reads, in words.
+        allowed: String,
     },
     /// The file declares a model version, command or sampling other than the network's.
     #[error(
@@ -292,6 +289,26 @@ pub struct SignalSpec {
     pub identity: BTreeMap<String, String>,
 }
 
+impl SignalSpec {
+    /// What a signal file may hold, in words, for error messages.
+    fn allowed(&self) -> String {
+        let (samples, period_ms) = (self.samples, self.period * 1e3);
+        let intervals = self.sampling.hall_intervals();
+        match self.sampling {
+            Sampling::Hall => format!(
+                "{samples} samples: the means over the first {intervals} commutation intervals"
+            ),
+            Sampling::WindowHall => format!(
+                "{samples} samples: {} window means, one per {period_ms} ms, then the means over the first {intervals} commutation intervals",
+                samples - intervals
+            ),
+            _ => format!(
+                "{samples} samples (one per {period_ms} ms) or a fine trace with a `t` column in s"
+            ),
+        }
+    }
+}
+
 impl RawSignal {
     /// The network input: each channel's samples as they are, or its fine trace resampled at
     /// t_n = n · period (linear interpolation for point sampling, the mean or the RMS over each
@@ -332,9 +349,19 @@ impl RawSignal {
                 path: name,
                 got: values.len(),
                 samples: spec.samples,
-                period_ms: spec.period * 1e3,
+                allowed: spec.allowed(),
             });
         };
+        if spec.sampling.hall_intervals() > 0 {
+            return Err(SignalError::Format {
+                path: name,
+                message: format!(
+                    "the model reads {} sampling: {} samples per channel, as its training data holds them \
+                     (a fine trace with a `t` column cannot be resampled without the Hall sensors' edges)",
+                    spec.sampling, spec.samples
+                ),
+            });
+        }
         if t.windows(2).any(|w| w[1] <= w[0]) {
             return Err(SignalError::Format {
                 path: name,
@@ -357,6 +384,7 @@ impl RawSignal {
         let samples = (1..=spec.samples).map(|n| n as f64 * spec.period);
         Ok(match spec.sampling {
             Sampling::Point => samples.map(|tn| interpolate(t, values, tn)).collect(),
+            Sampling::Hall | Sampling::WindowHall => unreachable!("refused above"),
             Sampling::Window | Sampling::WindowRms => samples
                 .map(|tn| {
                     let (from, to) = (tn - spec.period + tolerance, tn + tolerance);

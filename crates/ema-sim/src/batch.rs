@@ -36,8 +36,8 @@ pub(crate) fn run_chunk(sim: &Simulator, ks: &[FaultVector], out: &mut [f64]) ->
         "a chunk holds 1..={LANES} fault vectors"
     );
     assert_eq!(out.len(), ks.len() * sim.n_samples(), "output buffer size");
-    if sim.sampling() == Sampling::WindowRms {
-        // Not lane-batched: the scalar path, run by run (the same values).
+    if !matches!(sim.sampling(), Sampling::Point | Sampling::Window) {
+        // Not lane-batched (window RMS, the Hall samplings): the scalar path, run by run.
         let n = sim.n_samples();
         return from_fn(|l| match ks.get(l) {
             Some(k) => sim.run_into(k, &mut out[l * n..(l + 1) * n]),

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 
-use crate::command::Sampling;
+use crate::command::{HALL_INTERVALS, Sampling};
 use crate::model::{PAIRS, floor_to_int};
 use crate::params::Params;
 
@@ -142,8 +142,9 @@ pub(crate) struct ChannelState {
     pub(crate) theta_u: f64,
 }
 
-/// Samples channels step by step into a channel-major buffer (`channels.len()` × n_samples):
-/// point samples, window means or window RMS over each `dt_sample` window.
+/// Samples channels step by step into a channel-major buffer (`channels.len()` × samples per
+/// channel): point samples, window means or window RMS over each `dt_sample` window, and/or the
+/// mean over each commutation interval (the Hall samplings).
 pub(crate) struct Readout<'a> {
     channels: &'a [Channel],
     sampling: Sampling,
@@ -151,46 +152,87 @@ pub(crate) struct Readout<'a> {
     inv_window: f64,
     pole_pairs: f64,
     sector_shift: f64,
-    n_samples: usize,
+    time_samples: usize,
+    per_channel: usize,
+    values: Vec<f64>,
     sums: Vec<f64>,
     step_in_window: usize,
     sample: usize,
+    hall: Option<HallIntervals>,
     out: &'a mut [f64],
+}
+
+/// The running state of the Hall samplings: interval m (0-based) runs from the step after the
+/// rotor first came m sectors away from its start sector, in either direction, to the step at
+/// which it first comes m + 1 away (that step included).
+struct HallIntervals {
+    start_sector: i64,
+    finished: usize,
+    sums: Vec<f64>,
+    steps: usize,
+    steps_left: usize,
 }
 
 impl<'a> Readout<'a> {
     /// # Panics
-    /// If `out` is not `channels.len()` × n_samples long (a programming error).
+    /// If `out` is not `channels.len()` × samples per channel long (a programming error).
     pub(crate) fn new(
         p: &Params,
         channels: &'a [Channel],
         sampling: Sampling,
         out: &'a mut [f64],
     ) -> Self {
-        let n_samples = p.n_samples();
-        assert_eq!(out.len(), channels.len() * n_samples, "output buffer size");
+        let time_samples = p.n_samples();
+        let per_channel = sampling.samples_per_channel(time_samples);
+        assert_eq!(
+            out.len(),
+            channels.len() * per_channel,
+            "output buffer size"
+        );
         let steps_per_sample = p.steps_per_sample();
-        Self {
+        let mut readout = Self {
             channels,
             sampling,
             steps_per_sample,
             inv_window: 1.0 / steps_per_sample as f64,
             pole_pairs: p.pole_pairs,
             sector_shift: p.theta_e0 - std::f64::consts::PI / 6.0,
-            n_samples,
+            time_samples: if sampling.has_time_samples() {
+                time_samples
+            } else {
+                0
+            },
+            per_channel,
+            values: vec![0.0; channels.len()],
             sums: vec![0.0; channels.len()],
             step_in_window: 0,
             sample: 0,
+            hall: None,
             out,
+        };
+        if sampling.hall_intervals() > 0 {
+            readout.hall = Some(HallIntervals {
+                // The motor starts at θ_m = 0 (§2.6).
+                start_sector: readout.sector(0.0),
+                finished: 0,
+                sums: vec![0.0; channels.len()],
+                steps: 0,
+                steps_left: time_samples * steps_per_sample,
+            });
         }
+        readout
+    }
+
+    /// The commutation sector (§2.3) at motor angle `theta_m`, unwrapped: it counts on past 5.
+    fn sector(&self, theta_m: f64) -> i64 {
+        let scale = 3.0 / std::f64::consts::PI;
+        floor_to_int((self.pole_pairs * theta_m + self.sector_shift) * scale)
     }
 
     /// The phase currents (A, B, C) for pair current `i` at motor angle `theta_m`: the sector
     /// of θ_m (§2.3) routes +i to the pair's positive phase and −i to its negative one.
     fn phase_currents(&self, i: f64, theta_m: f64) -> [f64; 3] {
-        let scale = 3.0 / std::f64::consts::PI;
-        let sector = floor_to_int((self.pole_pairs * theta_m + self.sector_shift) * scale);
-        let (positive, negative) = PAIRS[sector.rem_euclid(6) as usize];
+        let (positive, negative) = PAIRS[self.sector(theta_m).rem_euclid(6) as usize];
         let mut phases = [0.0; 3];
         phases[positive] = i;
         phases[negative] = -i;
@@ -211,11 +253,22 @@ impl<'a> Readout<'a> {
     /// Takes the state after one step.
     pub(crate) fn take(&mut self, state: &ChannelState) {
         for c in 0..self.channels.len() {
-            let v = self.value(self.channels[c], state);
+            self.values[c] = self.value(self.channels[c], state);
+        }
+        if self.hall.is_some() {
+            self.take_hall(state.theta_m);
+        }
+        if self.time_samples > 0 {
+            self.take_window();
+        }
+    }
+
+    fn take_window(&mut self) {
+        for (sum, &v) in self.sums.iter_mut().zip(&self.values) {
             match self.sampling {
-                Sampling::Point => self.sums[c] = v,
-                Sampling::Window => self.sums[c] += v,
-                Sampling::WindowRms => self.sums[c] += v * v,
+                Sampling::Point => *sum = v,
+                Sampling::WindowRms => *sum += v * v,
+                _ => *sum += v,
             }
         }
         self.step_in_window += 1;
@@ -223,15 +276,53 @@ impl<'a> Readout<'a> {
             return;
         }
         for (c, sum) in self.sums.iter_mut().enumerate() {
-            self.out[c * self.n_samples + self.sample] = match self.sampling {
+            self.out[c * self.per_channel + self.sample] = match self.sampling {
                 Sampling::Point => *sum,
-                Sampling::Window => *sum * self.inv_window,
                 Sampling::WindowRms => (*sum * self.inv_window).sqrt(),
+                _ => *sum * self.inv_window,
             };
             *sum = 0.0;
         }
         self.step_in_window = 0;
         self.sample += 1;
+    }
+
+    /// Closes the running interval when the rotor reaches a new sector edge. Intervals that a
+    /// single step jumps over, and those the horizon never reaches, take the step's own value:
+    /// the limit of an interval's mean as it shrinks to that step.
+    fn take_hall(&mut self, theta_m: f64) {
+        let sector = self.sector(theta_m);
+        let (offset, per_channel) = (self.time_samples, self.per_channel);
+        let Some(hall) = self.hall.as_mut() else {
+            return;
+        };
+        hall.steps_left -= 1;
+        if hall.finished == HALL_INTERVALS {
+            return;
+        }
+        for (sum, &v) in hall.sums.iter_mut().zip(&self.values) {
+            *sum += v;
+        }
+        hall.steps += 1;
+        let distance = usize::try_from((sector - hall.start_sector).unsigned_abs())
+            .unwrap_or(usize::MAX)
+            .min(HALL_INTERVALS);
+        let last_step = hall.steps_left == 0;
+        if distance <= hall.finished && !last_step {
+            return;
+        }
+        let inv_steps = 1.0 / hall.steps as f64;
+        let through = if last_step { HALL_INTERVALS } else { distance };
+        for (c, (sum, &v)) in hall.sums.iter_mut().zip(&self.values).enumerate() {
+            let base = c * per_channel + offset;
+            self.out[base + hall.finished] = *sum * inv_steps;
+            for m in hall.finished + 1..through {
+                self.out[base + m] = v;
+            }
+            *sum = 0.0;
+        }
+        hall.steps = 0;
+        hall.finished = through;
     }
 }
 
@@ -292,5 +383,90 @@ mod tests {
                 "sector {k} + 360°"
             );
         }
+    }
+
+    /// θ_m in the middle of the sector `away` sectors above (or below, if negative) the start one.
+    fn sectors_away(p: &Params, away: i64) -> f64 {
+        // The start sector spans P·θ_m in [−π/6, π/6) (θ_e0 = 0); each sector is π/3 wide.
+        away as f64 * std::f64::consts::PI / 3.0 / p.pole_pairs
+    }
+
+    #[test]
+    fn hall_intervals_close_at_first_crossings_in_either_direction() {
+        let p = Params::default();
+        let steps = p.n_samples() * p.steps_per_sample();
+        let mut out = vec![0.0; 2 * HALL_INTERVALS];
+        let channels = [Channel::I, Channel::ThetaU];
+        let mut readout = Readout::new(&p, &channels, Sampling::Hall, &mut out);
+        // Steps 1..=10 in the start sector, step 11 one sector up, step 12 three up (interval 2
+        // jumped over), steps 13..=20 back to the start, step 21 four sectors down, then there
+        // to the horizon: i is the step number, θ_U its square.
+        let angle = |s: usize| match s {
+            1..=10 => 0.0,
+            11 => sectors_away(&p, 1),
+            12 => sectors_away(&p, 3),
+            13..=20 => 0.0,
+            _ => sectors_away(&p, -4),
+        };
+        for s in 1..=steps {
+            let i = s as f64;
+            readout.take(&ChannelState {
+                i,
+                theta_m: angle(s),
+                omega_m: 0.0,
+                theta_u: i * i,
+            });
+        }
+        let mean = |range: std::ops::RangeInclusive<usize>| {
+            let n = range.clone().count() as f64;
+            range.map(|s| s as f64).sum::<f64>() / n
+        };
+        let last = steps as f64;
+        let mut want = vec![mean(1..=11), 12.0, 12.0, mean(13..=21), mean(22..=steps)];
+        want.resize(HALL_INTERVALS, last);
+        assert_eq!(&out[..HALL_INTERVALS], &want[..]);
+        assert_eq!(out[HALL_INTERVALS + 1], 144.0);
+        assert_eq!(out[2 * HALL_INTERVALS - 1], last * last);
+    }
+
+    #[test]
+    fn window_hall_is_the_window_means_then_the_interval_means() {
+        let p = Params::default();
+        let (n, h) = (p.n_samples(), HALL_INTERVALS);
+        let channels = [Channel::I, Channel::IA];
+        let run = |sampling: Sampling, per_channel: usize| {
+            let mut out = vec![0.0; channels.len() * per_channel];
+            let mut readout = Readout::new(&p, &channels, sampling, &mut out);
+            for s in 1..=n * p.steps_per_sample() {
+                let t = s as f64 * p.dt;
+                readout.take(&ChannelState {
+                    i: (40.0 * t).sin(),
+                    theta_m: 20.0 * t,
+                    omega_m: 20.0,
+                    theta_u: 0.2 * t,
+                });
+            }
+            out
+        };
+        let (window, hall, both) = (
+            run(Sampling::Window, n),
+            run(Sampling::Hall, h),
+            run(Sampling::WindowHall, n + h),
+        );
+        for c in 0..channels.len() {
+            let row = &both[c * (n + h)..(c + 1) * (n + h)];
+            assert_eq!(&row[..n], &window[c * n..(c + 1) * n]);
+            assert_eq!(&row[n..], &hall[c * h..(c + 1) * h]);
+        }
+        // θ_m = 20 t first reaches the edge P·θ_m = π/6 at step ⌈π / (24 · 20 · dt)⌉ = 655.
+        let first: f64 = (1..=655)
+            .map(|s| (40.0 * s as f64 * p.dt).sin())
+            .sum::<f64>()
+            / 655.0;
+        assert!(
+            (hall[0] - first).abs() < 1e-12,
+            "{} against {first}",
+            hall[0]
+        );
     }
 }

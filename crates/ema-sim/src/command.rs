@@ -211,16 +211,61 @@ pub enum Sampling {
     Window,
     /// The root mean square over each sampling window, as a true-RMS sensor reports it.
     WindowRms,
+    /// The mean over each of the first 28 commutation intervals (between two Hall-sensor
+    /// edges): samples that follow the rotor, not the clock.
+    Hall,
+    /// The window means, then the 28 commutation-interval means (hall), channel by channel.
+    WindowHall,
 }
 
+/// Commutation intervals a Hall sampling reads. Under the step command every signal of the
+/// simple preset's database crosses at least 29 sector edges before the horizon, the slowest
+/// corner of the complete box (k1, k2, k4, k5, k7 at 0.75, the others at 0.25) 27: an interval
+/// the horizon cuts ends there, and its mean moves continuously as its end edge leaves the run.
+pub const HALL_INTERVALS: usize = 28;
+
 impl Sampling {
-    /// `"point"`, `"window"` or `"window_rms"`.
+    /// Every sampling, in the order of the command line's list.
+    pub const ALL: [Sampling; 5] = [
+        Sampling::Point,
+        Sampling::Window,
+        Sampling::WindowRms,
+        Sampling::Hall,
+        Sampling::WindowHall,
+    ];
+
+    /// `"point"`, `"window"`, `"window_rms"`, `"hall"` or `"window_hall"`.
     pub fn as_str(self) -> &'static str {
         match self {
             Sampling::Point => "point",
             Sampling::Window => "window",
             Sampling::WindowRms => "window_rms",
+            Sampling::Hall => "hall",
+            Sampling::WindowHall => "window_hall",
         }
+    }
+
+    /// Whether the samples include one per `dt_sample` window (all but [`Sampling::Hall`]).
+    pub fn has_time_samples(self) -> bool {
+        self != Sampling::Hall
+    }
+
+    /// Commutation-interval samples per channel: [`HALL_INTERVALS`] or 0.
+    pub fn hall_intervals(self) -> usize {
+        match self {
+            Sampling::Hall | Sampling::WindowHall => HALL_INTERVALS,
+            _ => 0,
+        }
+    }
+
+    /// Samples per channel when the horizon holds `time_samples` sampling windows.
+    pub fn samples_per_channel(self, time_samples: usize) -> usize {
+        let time = if self.has_time_samples() {
+            time_samples
+        } else {
+            0
+        };
+        time + self.hall_intervals()
     }
 }
 
@@ -233,14 +278,13 @@ impl fmt::Display for Sampling {
 impl std::str::FromStr for Sampling {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "point" => Ok(Sampling::Point),
-            "window" => Ok(Sampling::Window),
-            "window_rms" => Ok(Sampling::WindowRms),
-            other => Err(format!(
-                "unknown sampling {other:?}: allowed are point, window, window_rms"
-            )),
-        }
+        Sampling::ALL
+            .into_iter()
+            .find(|x| x.as_str() == s)
+            .ok_or_else(|| {
+                let allowed: Vec<&str> = Sampling::ALL.iter().map(|x| x.as_str()).collect();
+                format!("unknown sampling {s:?}: allowed are {}", allowed.join(", "))
+            })
     }
 }
 

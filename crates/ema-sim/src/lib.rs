@@ -33,7 +33,7 @@ mod params;
 mod stage;
 
 pub use channel::{Channel, ChannelError};
-pub use command::{Command, CommandError, CommandKind, Sampling};
+pub use command::{Command, CommandError, CommandKind, HALL_INTERVALS, Sampling};
 pub use fault::{FaultError, FaultVector, K_MEANINGS, K_NAMES, K_NOMINAL, N_FAULTS, fault_index};
 pub use model::{FineTrace, Signal, SimError, Simulator};
 pub use noise::{add_measurement_noise, rms, standard_normal};

@@ -58,6 +58,7 @@ pub struct FineTrace {
 }
 
 /// The values of one step offered to an observer.
+#[derive(Clone, Copy)]
 struct StepRecord {
     i: f64,
     i_ref: f64,
@@ -78,6 +79,17 @@ struct NoObserver;
 impl Observer for NoObserver {
     #[inline(always)]
     fn record(&mut self, _: StepRecord) {}
+}
+
+/// Two observers of the same run, the first one first.
+struct Both<'o, A, B>(&'o mut A, B);
+
+impl<A: Observer, B: Observer> Observer for Both<'_, A, B> {
+    #[inline(always)]
+    fn record(&mut self, r: StepRecord) {
+        self.0.record(r);
+        self.1.record(r);
+    }
 }
 
 impl Observer for Readout<'_> {
@@ -223,9 +235,10 @@ impl Simulator {
         self.sampling
     }
 
-    /// Number of output samples per run.
+    /// Number of output samples per channel and run: one per `dt_sample` window, one per
+    /// commutation interval, or both, as the sampling says.
     pub fn n_samples(&self) -> usize {
-        self.params.n_samples()
+        self.sampling.samples_per_channel(self.params.n_samples())
     }
 
     /// Number of integration steps per run.
@@ -233,9 +246,13 @@ impl Simulator {
         self.params.n_samples() * self.params.steps_per_sample()
     }
 
-    /// The output sample times t_n = n · dt_sample, n = 1..=n_samples, s.
+    /// The times of the per-window samples t_n = n · dt_sample, n = 1..=horizon / dt_sample, s
+    /// (none for [`Sampling::Hall`], whose samples follow the rotor, not the clock).
     pub fn sample_times(&self) -> Vec<f64> {
-        (1..=self.n_samples())
+        if !self.sampling.has_time_samples() {
+            return Vec::new();
+        }
+        (1..=self.params.n_samples())
             .map(|n| n as f64 * self.params.dt_sample)
             .collect()
     }
@@ -258,7 +275,7 @@ impl Simulator {
             ..FineTrace::default()
         };
         let mut current = vec![0.0; self.n_samples()];
-        let theta_u_final = self.integrate(k, &mut current, &mut trace);
+        let theta_u_final = self.integrate_i(k, &mut current, &mut trace);
         (
             Signal {
                 current,
@@ -273,7 +290,21 @@ impl Simulator {
     /// # Panics
     /// If `out` has the wrong length (a programming error, not user input).
     pub fn run_into(&self, k: &FaultVector, out: &mut [f64]) -> f64 {
-        self.integrate(k, out, &mut NoObserver)
+        self.integrate_i(k, out, &mut NoObserver)
+    }
+
+    /// The `i` channel into `out`: straight from the integrator for the per-window samplings,
+    /// through the channel readout (which follows the sectors) for the Hall ones.
+    fn integrate_i<O: Observer>(&self, k: &FaultVector, out: &mut [f64], observer: &mut O) -> f64 {
+        if self.sampling.hall_intervals() == 0 {
+            return self.integrate(k, out, observer);
+        }
+        let mut windows = vec![0.0; self.params.n_samples()];
+        let mut both = Both(
+            observer,
+            Readout::new(&self.params, &[Channel::I], self.sampling, out),
+        );
+        self.integrate(k, &mut windows, &mut both)
     }
 
     /// Simulates one fault vector and samples `channels` (§2.7) into `out`, channel-major
@@ -283,9 +314,9 @@ impl Simulator {
     /// # Panics
     /// If `out` has the wrong length (a programming error, not user input).
     pub fn run_channels_into(&self, k: &FaultVector, channels: &[Channel], out: &mut [f64]) -> f64 {
-        let mut current = vec![0.0; self.n_samples()];
+        let mut windows = vec![0.0; self.params.n_samples()];
         let mut readout = Readout::new(&self.params, channels, self.sampling, out);
-        self.integrate(k, &mut current, &mut readout)
+        self.integrate(k, &mut windows, &mut readout)
     }
 
     /// [`Self::run_channels_into`] for many fault vectors on all cores, row-major: row r holds
@@ -299,7 +330,7 @@ impl Simulator {
         channels: &[Channel],
         out: &mut [f64],
     ) {
-        if channels == [Channel::I] {
+        if channels == [Channel::I] && self.sampling.hall_intervals() == 0 {
             // The lane-batched integrator gives the same bits, twice as fast.
             return self.run_batch_into(ks, out);
         }
@@ -354,8 +385,9 @@ impl Simulator {
             });
     }
 
+    /// Integrates one run; `out` (horizon / dt_sample long) takes the per-window samples of `i`.
     fn integrate<O: Observer>(&self, k: &FaultVector, out: &mut [f64], observer: &mut O) -> f64 {
-        assert_eq!(out.len(), self.n_samples(), "output buffer size");
+        assert_eq!(out.len(), self.params.n_samples(), "output buffer size");
         match &self.demand {
             Demand::Constant(c) => self.integrate_with(k, out, observer, |_| *c),
             Demand::Table(table) => self.integrate_with(k, out, observer, |s| table[s]),
@@ -377,7 +409,7 @@ impl Simulator {
         let dt = p.dt;
         let inv_n = 1.0 / p.gear_ratio;
         let steps_per_sample = p.steps_per_sample();
-        let window = self.sampling == Sampling::Window;
+        let window = matches!(self.sampling, Sampling::Window | Sampling::WindowHall);
         let rms = self.sampling == Sampling::WindowRms;
         let inv_window = 1.0 / steps_per_sample as f64;
 

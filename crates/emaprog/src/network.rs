@@ -189,12 +189,12 @@ impl Network {
             .validate()
             .map_err(|e| format!("`data_identity.command`: {e}"))?;
         let inputs = self.model.network.shape().n_in;
-        let samples = id.params.n_samples().saturating_mul(id.channels.len());
+        let per_channel = id.sampling.samples_per_channel(id.params.n_samples());
+        let samples = per_channel.saturating_mul(id.channels.len());
         if samples != inputs {
             return Err(format!(
-                "the data identity describes {} channel(s) × {} samples = {samples} inputs, the network has {inputs}",
+                "the data identity describes {} channel(s) × {per_channel} samples = {samples} inputs, the network has {inputs}",
                 id.channels.len(),
-                id.params.n_samples()
             ));
         }
         Ok(())

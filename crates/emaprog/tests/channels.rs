@@ -252,3 +252,85 @@ fn identify_resamples_a_fine_trace_at_the_models_own_period() {
         );
     }
 }
+
+#[test]
+fn a_hall_network_reads_interval_means_and_refuses_what_it_cannot_resample() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("hall.parquet");
+    let channels = [Channel::I, Channel::OmegaM];
+    let mut spec = spec(&channels);
+    spec.sampling = Sampling::WindowHall;
+    generate(&spec, &data);
+    let table = Dataset::open(&data).unwrap();
+    assert_eq!((table.n_samples(), table.signal_width()), (128, 256));
+    let names = dataset::signal_column_names(&channels, table.sample_times(), Sampling::WindowHall);
+    assert_eq!(
+        [
+            &names[99],
+            &names[100],
+            &names[127],
+            &names[128],
+            &names[255]
+        ],
+        [
+            "i_500ms",
+            "i_hall01",
+            "i_hall28",
+            "omega_m_005ms",
+            "omega_m_hall28"
+        ]
+    );
+    let (model, net) = train_small(&data, dir.path());
+    assert_eq!(net.model.network.shape().n_in, 256);
+
+    let sim = net.simulator().unwrap();
+    let k = FaultVector::with_levels(&[0, 2], &[0.4, 0.6]).unwrap();
+    let mut samples = vec![0.0; 256];
+    sim.run_channels_into(&k, &channels, &mut samples);
+    let identify = |rows: &str, name: &str| {
+        let signal = dir.path().join(name);
+        std::fs::write(&signal, rows).unwrap();
+        emaprog(&[
+            "identify",
+            "--model",
+            model.to_str().unwrap(),
+            "--signal",
+            signal.to_str().unwrap(),
+            "--json",
+        ])
+    };
+    let rows: String = (0..128)
+        .map(|s| format!("{},{}\n", samples[s], samples[128 + s]))
+        .collect();
+    let run = identify(&format!("i,omega_m\n{rows}"), "both.csv");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let answer: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(
+        answer["k"]["k3"].as_f64().unwrap(),
+        net.model.predict(&samples).unwrap()[1]
+    );
+
+    // The window means alone are not the model's signal; nor is a fine trace.
+    let windows: String = (0..100)
+        .map(|s| format!("{},{}\n", samples[s], samples[128 + s]))
+        .collect();
+    let short = identify(&format!("i,omega_m\n{windows}"), "short.csv");
+    let message = String::from_utf8_lossy(&short.stderr);
+    assert!(!short.status.success());
+    assert!(
+        message.contains("allowed are 128 samples: 100 window means"),
+        "{message}"
+    );
+    let (_, fine) = sim.run_fine(&k);
+    let trace: String = (0..fine.t.len())
+        .map(|s| format!("{},{},{}\n", fine.t[s], fine.current[s], fine.omega_m[s]))
+        .collect();
+    let refused = identify(&format!("t,i,omega_m\n{trace}"), "fine.csv");
+    let message = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(message.contains("window_hall sampling"), "{message}");
+}

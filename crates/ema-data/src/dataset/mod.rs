@@ -448,7 +448,7 @@ impl Metadata {
 
     /// Samples per channel and row.
     pub fn n_samples(&self) -> usize {
-        self.sample_times.len()
+        self.sampling.samples_per_channel(self.sample_times.len())
     }
 
     /// Signal values per row: every channel's samples, one channel after another.
@@ -473,32 +473,8 @@ impl Metadata {
     pub fn to_key_values(&self) -> Vec<(String, String)> {
         let params = serde_json::to_string(&self.params).expect("parameters always serialise");
         let command = serde_json::to_string(&self.command).expect("a command always serialises");
-        let names = signal_column_names(&[Channel::I], &self.sample_times);
-        let (first, last) = (
-            names.first().map_or("", |s| s.as_str()),
-            names.last().map_or("", |s| s.as_str()),
-        );
-        let (t0, t1) = (
-            self.sample_times.first().map_or(0.0, |t| t * 1e3),
-            self.sample_times.last().map_or(0.0, |t| t * 1e3),
-        );
         let fixed = "index: design point (uint64); part: grid|lhs|sobol|random; k1..k8: fault levels in [0,1] (unchosen at nominal)";
-        let columns = if self.channels == [Channel::I] {
-            format!("{fixed}; {first}..{last}: motor current in A at t = {t0}..{t1} ms")
-        } else {
-            let described: Vec<String> = self
-                .channels
-                .iter()
-                .map(|c| format!("{c} [{}]", c.unit()))
-                .collect();
-            format!(
-                "{fixed}; then per channel ({}) its samples <channel>_{}..<channel>_{} at t = {t0}..{t1} ms ({} sampling)",
-                described.join(", "),
-                &first[2..],
-                &last[2..],
-                self.sampling
-            )
-        };
+        let columns = format!("{fixed}{}", self.signal_columns_described());
         let channels = (self.channels != [Channel::I])
             .then(|| (keys::CHANNELS, Channel::join(&self.channels)));
         [
@@ -525,6 +501,58 @@ impl Metadata {
         ])
         .map(|(k, v)| (k.to_string(), v))
         .collect()
+    }
+
+    /// The signal columns in words, for [`keys::COLUMNS`] (unchanged from before the Hall
+    /// samplings for the others).
+    fn signal_columns_described(&self) -> String {
+        let intervals = self.sampling.hall_intervals();
+        let hall = format!("mean over each of the first {intervals} commutation intervals");
+        let (t0, t1) = (
+            self.sample_times.first().map_or(0.0, |t| t * 1e3),
+            self.sample_times.last().map_or(0.0, |t| t * 1e3),
+        );
+        let names = signal_column_names(&[Channel::I], &self.sample_times, self.sampling);
+        let (first, last) = (
+            names.first().map_or("", |s| s.as_str()),
+            names
+                .get(self.sample_times.len().saturating_sub(1))
+                .map_or("", |s| s.as_str()),
+        );
+        if self.channels == [Channel::I] {
+            let mut text = String::new();
+            if !self.sample_times.is_empty() {
+                text += &format!("; {first}..{last}: motor current in A at t = {t0}..{t1} ms");
+            }
+            if intervals > 0 {
+                text += &format!("; i_hall01..i_hall{intervals:02}: motor current in A, {hall}");
+            }
+            return text;
+        }
+        let described: Vec<String> = self
+            .channels
+            .iter()
+            .map(|c| format!("{c} [{}]", c.unit()))
+            .collect();
+        let mut parts = Vec::new();
+        if !self.sample_times.is_empty() {
+            parts.push(format!(
+                "<channel>_{}..<channel>_{} at t = {t0}..{t1} ms",
+                &first[2..],
+                &last[2..]
+            ));
+        }
+        if intervals > 0 {
+            parts.push(format!(
+                "<channel>_hall01..<channel>_hall{intervals:02}, the {hall}"
+            ));
+        }
+        format!(
+            "; then per channel ({}) its samples {} ({} sampling)",
+            described.join(", "),
+            parts.join(", then "),
+            self.sampling
+        )
     }
 
     /// The `emaprog.*` pairs as a sorted map (the manifest's `metadata`).

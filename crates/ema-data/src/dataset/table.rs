@@ -7,7 +7,7 @@ use arrow_array::cast::AsArray;
 use arrow_array::types::{Float64Type, UInt64Type};
 use arrow_array::{Array, ArrayRef, Float64Array, RecordBatch, StringArray, UInt64Array};
 use arrow_schema::{DataType, Field, Schema, SchemaRef};
-use ema_sim::{Channel, K_NAMES, N_FAULTS};
+use ema_sim::{Channel, K_NAMES, N_FAULTS, Sampling};
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::Compression;
@@ -25,29 +25,36 @@ use std::sync::Arc;
 /// Columns before the current samples: `index`, `part`, `k1`..`k8`.
 pub(crate) const FIXED_COLUMNS: usize = 2 + N_FAULTS;
 
-/// Names of the signal columns, channel after channel, for these sample times (s):
-/// `<channel>_005ms` … `<channel>_500ms` (`i_005ms`, `i_a_005ms`, …) for whole milliseconds,
-/// otherwise `<channel>_{µs:06}us`.
-pub fn signal_column_names(channels: &[Channel], sample_times: &[f64]) -> Vec<String> {
+/// Names of the signal columns, channel after channel, for these sample times (s) and
+/// sampling: `<channel>_005ms` … `<channel>_500ms` (`i_005ms`, `i_a_005ms`, …) for whole
+/// milliseconds, otherwise `<channel>_{µs:06}us`; then, for the Hall samplings,
+/// `<channel>_hall01` … `<channel>_hall28`, one per commutation interval.
+pub fn signal_column_names(
+    channels: &[Channel],
+    sample_times: &[f64],
+    sampling: Sampling,
+) -> Vec<String> {
     let whole_ms = sample_times
         .iter()
         .all(|t| ((t * 1e3) - (t * 1e3).round()).abs() < 1e-6);
+    let intervals = 1..=sampling.hall_intervals();
     channels
         .iter()
         .flat_map(|c| {
-            sample_times.iter().map(move |t| {
+            let times = sample_times.iter().map(move |t| {
                 if whole_ms {
                     format!("{c}_{:03}ms", (t * 1e3).round() as u64)
                 } else {
                     format!("{c}_{:06}us", (t * 1e6).round() as u64)
                 }
-            })
+            });
+            times.chain(intervals.clone().map(move |m| format!("{c}_hall{m:02}")))
         })
         .collect()
 }
 
 /// The Arrow schema of a dataset with these channels and sample times.
-pub(crate) fn schema(channels: &[Channel], sample_times: &[f64]) -> SchemaRef {
+pub(crate) fn schema(channels: &[Channel], sample_times: &[f64], sampling: Sampling) -> SchemaRef {
     let mut fields = vec![
         Field::new("index", DataType::UInt64, false),
         Field::new("part", DataType::Utf8, false),
@@ -58,7 +65,7 @@ pub(crate) fn schema(channels: &[Channel], sample_times: &[f64]) -> SchemaRef {
             .map(|k| Field::new(*k, DataType::Float64, false)),
     );
     fields.extend(
-        signal_column_names(channels, sample_times)
+        signal_column_names(channels, sample_times, sampling)
             .into_iter()
             .map(|name| Field::new(name, DataType::Float64, false)),
     );
@@ -111,7 +118,7 @@ impl TableWriter {
     pub(crate) fn create(path: &Path, meta: &Metadata) -> Result<Self, DatasetError> {
         let tmp = super::generate::sibling(path, ".tmp");
         let file = File::create(&tmp).map_err(|e| DatasetError::io(&tmp, e))?;
-        let schema = schema(&meta.channels, &meta.sample_times);
+        let schema = schema(&meta.channels, &meta.sample_times, meta.sampling);
         let mut props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
             .set_max_row_group_row_count(Some(meta.chunk_rows as usize))
@@ -304,7 +311,7 @@ pub(crate) fn for_each_batch(
         path,
         builder.metadata().file_metadata().key_value_metadata(),
     )?;
-    let expected = schema(&meta.channels, &meta.sample_times);
+    let expected = schema(&meta.channels, &meta.sample_times, meta.sampling);
     let found = builder.schema();
     let names = |s: &Schema| {
         s.fields()

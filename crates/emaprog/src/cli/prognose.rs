@@ -173,7 +173,8 @@ fn read_history(path: &Path, scenario: Option<usize>, network: &Network) -> Resu
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
     if !is_parquet {
-        let samples = network.identity.params.n_samples();
+        let id = &network.identity;
+        let samples = id.sampling.samples_per_channel(id.params.n_samples());
         return Ok(History::read_csv(path, network.channels(), samples)?);
     }
     let scenarios = Scenarios::read(path)?;

@@ -21,7 +21,8 @@ pub struct Args {
     /// A CSV of position demands (header `t,position`, s and rad) instead of --command.
     #[arg(long, value_name = "FILE.csv", conflicts_with = "command")]
     series: Option<PathBuf>,
-    /// Output resampling: point samples (the paper's), window means (anti-aliased) or window RMS.
+    /// Output resampling: point samples (the paper's), window means (anti-aliased), window RMS,
+    /// commutation-interval means (hall) or window means then interval means (window-hall).
     #[arg(long, value_enum, default_value = "point")]
     sampling: Sampling,
     /// Output channels, comma-separated: i (the pair current), i_a, i_b, i_c (phase currents),
@@ -97,7 +98,8 @@ pub fn run(args: Args) -> Result<()> {
             write_fine_csv(path, &fine)?;
         }
         if let Some(path) = &args.plot {
-            fine_and_coarse_chart(k, sim, &fine, &t, coarse).save(path)?;
+            // The per-window samples only: the Hall ones have no fixed time.
+            fine_and_coarse_chart(k, sim, &fine, &t, &coarse[..t.len()]).save(path)?;
         }
     }
     if simulation.channels != [Channel::I] {
@@ -116,7 +118,7 @@ pub fn run(args: Args) -> Result<()> {
             "current": current,
             "theta_u_final": simulation.theta_u_final,
         });
-        println!("{out}");
+        println!("{}", with_hall_intervals(out, sim));
     } else {
         println!(
             "# model {MODEL_VERSION}, command {}, sampling {}, k = [{k}]",
@@ -124,8 +126,8 @@ pub fn run(args: Args) -> Result<()> {
             sim.sampling()
         );
         println!("{:>8} {:>12}", "t [s]", "current [A]");
-        for (t, i) in t.iter().zip(current) {
-            println!("{t:>8.3} {i:>12.6}");
+        for (label, i) in sample_labels(sim).iter().zip(current) {
+            println!("{label:>8} {i:>12.6}");
         }
         println!("# theta_u(end) = {:.6} rad", simulation.theta_u_final);
     }
@@ -153,7 +155,7 @@ fn print_channels(json: bool, k: &FaultVector, simulation: &Simulation, t: &[f64
             "channels": map,
             "theta_u_final": simulation.theta_u_final,
         });
-        println!("{out}");
+        println!("{}", with_hall_intervals(out, sim));
         return;
     }
     println!(
@@ -166,13 +168,31 @@ fn print_channels(json: bool, k: &FaultVector, simulation: &Simulation, t: &[f64
         .map(|c| format!("{:>14}", format!("{} [{}]", c.name(), c.unit())))
         .collect();
     println!("{:>8} {}", "t [s]", header.join(" "));
-    for (s, t) in t.iter().enumerate() {
+    for (s, label) in sample_labels(sim).iter().enumerate() {
         let row: Vec<String> = (0..channels.len())
             .map(|c| format!("{:>14.6}", simulation.channel(c)[s]))
             .collect();
-        println!("{t:>8.3} {}", row.join(" "));
+        println!("{label:>8} {}", row.join(" "));
     }
     println!("# theta_u(end) = {:.6} rad", simulation.theta_u_final);
+}
+
+/// The JSON answer, with `hall_intervals` (the interval means that follow the `t` samples in
+/// each array) for the Hall samplings.
+fn with_hall_intervals(mut out: serde_json::Value, sim: &ema_sim::Simulator) -> serde_json::Value {
+    let intervals = sim.sampling().hall_intervals();
+    if intervals > 0 {
+        out["hall_intervals"] = json!(intervals);
+    }
+    out
+}
+
+/// The first column of the printed table: each per-window sample's time in s, then `hall01` …
+/// for the commutation-interval means.
+fn sample_labels(sim: &ema_sim::Simulator) -> Vec<String> {
+    let times = sim.sample_times().into_iter().map(|t| format!("{t:.3}"));
+    let intervals = (1..=sim.sampling().hall_intervals()).map(|m| format!("hall{m:02}"));
+    times.chain(intervals).collect()
 }
 
 /// Writes every step of the fine trace as CSV, durably.
