@@ -322,6 +322,22 @@ mod tests {
     }
 
     #[test]
+    fn samplings_round_trip_and_size_their_signals() {
+        for sampling in Sampling::ALL {
+            assert_eq!(sampling.as_str().parse::<Sampling>(), Ok(sampling));
+            let json = serde_json::to_string(&sampling).unwrap();
+            assert_eq!(json, format!("\"{}\"", sampling.as_str()));
+        }
+        let unknown = "hal".parse::<Sampling>().unwrap_err();
+        assert!(
+            unknown.contains("point, window, window_rms, hall, window_hall"),
+            "{unknown}"
+        );
+        let sizes = Sampling::ALL.map(|s| s.samples_per_channel(100));
+        assert_eq!(sizes, [100, 100, 100, HALL_INTERVALS, 100 + HALL_INTERVALS]);
+    }
+
+    #[test]
     fn labels_identify_commands() {
         assert_eq!(Command::step().label(), "step(0.1)");
         assert_eq!(Command::sine().label(), "sine(0.05,4)");

@@ -1,6 +1,8 @@
 //! The output channels of ema-model.md §2.7 against an independent reading of the fine trace.
 
-use ema_sim::{Channel, Command, FaultVector, FineTrace, Params, Sampling, Simulator};
+use ema_sim::{
+    Channel, Command, FaultVector, FineTrace, HALL_INTERVALS, Params, Sampling, Simulator,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
@@ -42,30 +44,68 @@ fn fine_channel(p: &Params, fine: &FineTrace, channel: Channel) -> Vec<f64> {
         .collect()
 }
 
-/// Point samples, window means or window RMS of a per-step series.
-fn resample(steps: &[f64], per_sample: usize, sampling: Sampling) -> Vec<f64> {
-    steps
-        .chunks(per_sample)
-        .map(|w| match sampling {
-            Sampling::Point => w[w.len() - 1],
-            Sampling::Window => w.iter().sum::<f64>() / w.len() as f64,
-            Sampling::WindowRms => (w.iter().map(|x| x * x).sum::<f64>() / w.len() as f64).sqrt(),
+/// Point samples, window means or window RMS of a per-step series, then, for the Hall
+/// samplings, its commutation-interval means.
+fn resample(p: &Params, fine: &FineTrace, steps: &[f64], sampling: Sampling) -> Vec<f64> {
+    let mean = |w: &[f64]| w.iter().sum::<f64>() / w.len() as f64;
+    let windows = steps.chunks(p.steps_per_sample());
+    let mut out: Vec<f64> = match sampling {
+        Sampling::Point => windows.map(|w| w[w.len() - 1]).collect(),
+        Sampling::Window | Sampling::WindowHall => windows.map(mean).collect(),
+        Sampling::WindowRms => windows
+            .map(|w| mean(&w.iter().map(|x| x * x).collect::<Vec<_>>()).sqrt())
+            .collect(),
+        Sampling::Hall => Vec::new(),
+    };
+    if sampling.hall_intervals() > 0 {
+        out.extend(hall_means(p, fine, steps));
+    }
+    out
+}
+
+/// The means of a per-step series over the first commutation intervals, read off θ_m: interval m
+/// ends at the first step at which the rotor stands m + 1 sectors from its start sector; one that
+/// a step jumps over, or one after the horizon's cut, takes that step's value.
+fn hall_means(p: &Params, fine: &FineTrace, steps: &[f64]) -> Vec<f64> {
+    let sector = |theta: f64| ((p.pole_pairs * theta + p.theta_e0 - PI / 6.0) / (PI / 3.0)).floor();
+    let start = sector(0.0);
+    let mut ends = Vec::new();
+    for (s, &theta) in fine.theta_m.iter().enumerate() {
+        let away = ((sector(theta) - start).abs() as usize).min(HALL_INTERVALS);
+        while ends.len() < away {
+            ends.push(s);
+        }
+    }
+    let last = steps.len() - 1;
+    let mut from = 0;
+    (0..HALL_INTERVALS)
+        .map(|m| {
+            let end = ends.get(m).copied().unwrap_or(last);
+            if end < from {
+                return steps[end];
+            }
+            let value = steps[from..=end].iter().sum::<f64>() / (end + 1 - from) as f64;
+            from = end + 1;
+            value
         })
         .collect()
 }
 
 #[test]
 fn channels_agree_with_an_independent_reading_of_the_fine_trace() {
-    let samplings = [Sampling::Point, Sampling::Window, Sampling::WindowRms];
-    for (dt_sample, sampling) in [(5e-3, 0), (5e-3, 1), (5e-3, 2), (1e-3, 1)] {
-        let sampling = samplings[sampling];
+    let cases = Sampling::ALL
+        .map(|sampling| (5e-3, sampling))
+        .into_iter()
+        .chain([(1e-3, Sampling::Window), (1e-3, Sampling::WindowHall)]);
+    for (dt_sample, sampling) in cases {
         let params = Params {
             dt_sample,
             ..Params::default()
         };
         let sim = Simulator::new(params.clone(), Command::step(), sampling).unwrap();
         let n = sim.n_samples();
-        assert_eq!(n, (0.5 / dt_sample).round() as usize);
+        let windows = (0.5 / dt_sample).round() as usize;
+        assert_eq!(n, sampling.samples_per_channel(windows));
         for k in random_faults(6, 11) {
             let mut out = vec![0.0; Channel::ALL.len() * n];
             let theta_u = sim.run_channels_into(&k, &Channel::ALL, &mut out);
@@ -73,7 +113,8 @@ fn channels_agree_with_an_independent_reading_of_the_fine_trace() {
             assert_eq!(theta_u, *fine.theta_u.last().unwrap());
             for (c, channel) in Channel::ALL.into_iter().enumerate() {
                 let steps = fine_channel(&params, &fine, channel);
-                let want = resample(&steps, params.steps_per_sample(), sampling);
+                let want = resample(&params, &fine, &steps, sampling);
+                assert_eq!(want.len(), n);
                 let got = &out[c * n..(c + 1) * n];
                 for (s, (g, w)) in got.iter().zip(&want).enumerate() {
                     assert!(
@@ -88,7 +129,7 @@ fn channels_agree_with_an_independent_reading_of_the_fine_trace() {
 
 #[test]
 fn the_i_channel_is_the_current_bit_for_bit() {
-    for sampling in [Sampling::Point, Sampling::Window, Sampling::WindowRms] {
+    for sampling in Sampling::ALL {
         let sim = Simulator::new(Params::default(), Command::step(), sampling).unwrap();
         let ks = random_faults(9, 3);
         let n = sim.n_samples();
