@@ -52,6 +52,18 @@ fn emaprog(args: &[&str]) -> Output {
         .expect("emaprog runs")
 }
 
+/// `emaprog identify --model MODEL --signal SIGNAL --json`.
+fn identify_json(model: &Path, signal: &Path) -> Output {
+    emaprog(&[
+        "identify",
+        "--model",
+        model.to_str().unwrap(),
+        "--signal",
+        signal.to_str().unwrap(),
+        "--json",
+    ])
+}
+
 #[test]
 fn a_database_holds_each_channel_under_its_own_columns() {
     let dir = tempfile::tempdir().unwrap();
@@ -228,14 +240,7 @@ fn identify_resamples_a_fine_trace_at_the_models_own_period() {
         .collect();
     let signal = dir.path().join("fine.csv");
     std::fs::write(&signal, format!("t,current\n{trace}")).unwrap();
-    let out = emaprog(&[
-        "identify",
-        "--model",
-        model.to_str().unwrap(),
-        "--signal",
-        signal.to_str().unwrap(),
-        "--json",
-    ]);
+    let out = identify_json(&model, &signal);
     assert!(
         out.status.success(),
         "{}",
@@ -290,14 +295,7 @@ fn a_hall_network_reads_interval_means_and_refuses_what_it_cannot_resample() {
     let identify = |rows: &str, name: &str| {
         let signal = dir.path().join(name);
         std::fs::write(&signal, rows).unwrap();
-        emaprog(&[
-            "identify",
-            "--model",
-            model.to_str().unwrap(),
-            "--signal",
-            signal.to_str().unwrap(),
-            "--json",
-        ])
+        identify_json(&model, &signal)
     };
     let rows: String = (0..128)
         .map(|s| format!("{},{}\n", samples[s], samples[128 + s]))
