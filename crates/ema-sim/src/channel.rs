@@ -197,11 +197,7 @@ impl<'a> Readout<'a> {
             inv_window: 1.0 / steps_per_sample as f64,
             pole_pairs: p.pole_pairs,
             sector_shift: p.theta_e0 - std::f64::consts::PI / 6.0,
-            time_samples: if sampling.has_time_samples() {
-                time_samples
-            } else {
-                0
-            },
+            time_samples: per_channel - sampling.hall_intervals(),
             per_channel,
             values: vec![0.0; channels.len()],
             sums: vec![0.0; channels.len()],

@@ -512,12 +512,10 @@ impl Metadata {
             self.sample_times.first().map_or(0.0, |t| t * 1e3),
             self.sample_times.last().map_or(0.0, |t| t * 1e3),
         );
-        let names = signal_column_names(&[Channel::I], &self.sample_times, self.sampling);
+        let names = signal_column_names(&[Channel::I], &self.sample_times, Sampling::Point);
         let (first, last) = (
             names.first().map_or("", |s| s.as_str()),
-            names
-                .get(self.sample_times.len().saturating_sub(1))
-                .map_or("", |s| s.as_str()),
+            names.last().map_or("", |s| s.as_str()),
         );
         if self.channels == [Channel::I] {
             let mut text = String::new();
