@@ -396,3 +396,117 @@ fn threads_used(par: faer::Par, requested: usize) -> usize {
         }),
     }
 }
+
+/// Shape and length of the prediction-latency benchmark (defaults: the richer-signals issue's
+/// 300-input network, N = 80, five outputs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PredictBenchConfig {
+    /// Inputs (300).
+    pub n_inputs: usize,
+    /// Hidden neurons (80).
+    pub hidden: usize,
+    /// Outputs (5).
+    pub n_outputs: usize,
+    /// Timed calls of each variant (20,000), interleaved.
+    pub calls: usize,
+    /// Seed of the synthetic weights, scalings and signal.
+    pub seed: u64,
+}
+
+impl Default for PredictBenchConfig {
+    fn default() -> Self {
+        Self {
+            n_inputs: 300,
+            hidden: 80,
+            n_outputs: 5,
+            calls: 20_000,
+            seed: 0,
+        }
+    }
+}
+
+/// Median latencies of single-signal prediction on one thread, µs per call.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PredictBenchReport {
+    /// The configuration measured.
+    pub config: PredictBenchConfig,
+    /// The vector unit the dispatched pass ran on (`"avx2"` or `"baseline"`).
+    pub vector_unit: String,
+    /// `Model::predict_into` (the call `emaprog identify` times): input scaling, the dispatched
+    /// forward pass, output scaling.
+    pub predict_us: f64,
+    /// The dispatched forward pass alone.
+    pub forward_us: f64,
+    /// The same pass on the baseline target's instructions (the reference).
+    pub forward_baseline_us: f64,
+    /// `forward_baseline_us / forward_us`.
+    pub forward_speedup: f64,
+    /// The `hidden` tanh of one pass alone (libm's, on the pass's own arguments).
+    pub tanh_us: f64,
+}
+
+/// Times single-signal prediction on a synthetic model: the dispatched and the baseline forward
+/// pass and the whole `predict_into`, call by call in turn (so that a change of machine speed
+/// during the run hits all alike), and reports each median.
+pub fn predict_latency_bench(config: &PredictBenchConfig) -> Result<PredictBenchReport> {
+    if config.calls == 0 {
+        return Err(invalid("calls", 0, "at least 1"));
+    }
+    let shape = Shape::new(config.n_inputs, config.hidden, config.n_outputs)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let mut uniform =
+        |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+    let model = crate::Model {
+        network: Network::nguyen_widrow(shape, config.seed)?,
+        input_scaler: crate::MinMaxScaler::fit(&uniform(8 * shape.n_in), shape.n_in)?,
+        target_scaler: crate::MinMaxScaler::fit(&uniform(8 * shape.n_out), shape.n_out)?,
+        output_names: (1..=shape.n_out).map(|k| format!("k{k}")).collect(),
+        data_identity: serde_json::Value::Null,
+        training: None,
+    };
+    let signal = uniform(shape.n_in);
+    let x = model.input_scaler.transform(&signal);
+    let params = model.network.params();
+    let stride = shape.n_in + 1;
+    let pre_activations: Vec<f64> = params
+        .chunks_exact(stride)
+        .take(shape.n_hidden)
+        .map(|row| ema_infer::dot(&row[..shape.n_in], &x) + row[shape.n_in])
+        .collect();
+    let mut scratch = crate::PredictScratch::new(&model);
+    let (mut hidden, mut out) = (vec![0.0; shape.n_hidden], vec![0.0; shape.n_out]);
+    let mut k = vec![0.0; shape.n_out];
+    let mut times = [(); 4].map(|()| Vec::with_capacity(config.calls));
+    for _ in 0..config.calls {
+        let start = Instant::now();
+        model.predict_into(&signal, &mut scratch, &mut k)?;
+        times[0].push(start.elapsed());
+        let start = Instant::now();
+        crate::dot::forward(shape, params, &x, &mut hidden, &mut out);
+        times[1].push(start.elapsed());
+        let start = Instant::now();
+        crate::dot::forward_scalar(shape, params, &x, &mut hidden, &mut out);
+        times[2].push(start.elapsed());
+        let start = Instant::now();
+        for (h, &a) in hidden.iter_mut().zip(&pre_activations) {
+            *h = ema_infer::Real::tanh(std::hint::black_box(a));
+        }
+        times[3].push(start.elapsed());
+        std::hint::black_box((&k, &out));
+    }
+    let [predict_us, forward_us, forward_baseline_us, tanh_us] = times.map(|mut t| {
+        t.sort_unstable();
+        t.get(t.len() / 2)
+            .map_or(f64::NAN, |d| d.as_secs_f64() * 1e6)
+    });
+    Ok(PredictBenchReport {
+        config: config.clone(),
+        vector_unit: crate::dot::vector_unit().to_string(),
+        predict_us,
+        forward_us,
+        forward_baseline_us,
+        forward_speedup: forward_baseline_us / forward_us,
+        tanh_us,
+    })
+}

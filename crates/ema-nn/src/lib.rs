@@ -7,10 +7,12 @@
 //!   MATLAB `trainlm`, with the structured JᵀJ), Adam and L-BFGS; per-epoch JSON-lines logs,
 //!   atomic checkpoints and resume.
 //! - [`Model`]: weights in safetensors + `model.json` sidecar, verified on load; [`predict`].
-//! - [`bench::lm_epoch_bench`]: one LM epoch timed with the structured and the textbook JᵀJ.
+//! - [`bench::lm_epoch_bench`]: one LM epoch timed with the structured and the textbook JᵀJ;
+//!   [`bench::predict_latency_bench`]: single-signal prediction, vectorised ([`dot`]) and not.
 
 pub mod bench;
 pub mod data;
+pub mod dot;
 pub mod durable;
 pub mod error;
 pub mod gram;

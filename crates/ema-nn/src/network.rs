@@ -252,28 +252,8 @@ impl Network {
     }
 }
 
-/// The dot product of single-signal prediction: ema-infer's, so that a network exported for
-/// flight software adds in the order `Model::predict` (and so `emaprog identify`) does.
-pub(crate) use ema_infer::dot;
-
-/// Single-sample forward on the flat layout; buffers must have the right lengths.
-#[inline]
-pub(crate) fn forward_unchecked(
-    s: Shape,
-    params: &[f64],
-    x: &[f64],
-    hidden: &mut [f64],
-    out: &mut [f64],
-) {
-    let stride = s.n_in + 1;
-    for (j, h) in hidden.iter_mut().enumerate() {
-        let row = &params[j * stride..(j + 1) * stride];
-        *h = (dot(&row[..s.n_in], x) + row[s.n_in]).tanh();
-    }
-    let base = s.n_hidden_params();
-    let ostride = s.n_hidden + 1;
-    for (o, y) in out.iter_mut().enumerate() {
-        let row = &params[base + o * ostride..base + (o + 1) * ostride];
-        *y = dot(&row[..s.n_hidden], hidden) + row[s.n_hidden];
-    }
-}
+/// Single-sample forward on the flat layout; buffers must have the right lengths. Adds in the
+/// order of ema-infer's dot product, so that a network exported for flight software adds as
+/// `Model::predict` (and so `emaprog identify`) does; vectorised where the CPU allows
+/// ([`crate::dot`]).
+pub(crate) use crate::dot::forward as forward_unchecked;

@@ -57,6 +57,26 @@ pub enum Bench {
         #[arg(long, default_value_t = 20)]
         passes: usize,
     },
+    /// In-process prediction latency per signal on one thread (`identify`'s network call): a
+    /// synthetic network of `--inputs` → `--hidden` → `--outputs`, the forward pass on the widest
+    /// vector unit the CPU has (AVX2) and on the baseline instructions, call by call in turn.
+    Predict {
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+        /// Inputs (samples of all channels).
+        #[arg(long, default_value_t = 300)]
+        inputs: usize,
+        /// Hidden neurons.
+        #[arg(long, default_value_t = 80)]
+        hidden: usize,
+        /// Outputs (fault levels).
+        #[arg(long, default_value_t = 5)]
+        outputs: usize,
+        /// Timed calls of each variant (medians reported).
+        #[arg(long, default_value_t = 20_000)]
+        calls: usize,
+    },
 }
 
 /// The case whose network shape a benchmark measures, and its hidden size.
@@ -135,7 +155,50 @@ pub fn run(bench: Bench) -> Result<()> {
             };
             c(json, &config)
         }
+        Bench::Predict {
+            json,
+            inputs,
+            hidden,
+            outputs,
+            calls,
+        } => predict(
+            json,
+            &ema_nn::bench::PredictBenchConfig {
+                n_inputs: inputs,
+                hidden,
+                n_outputs: outputs,
+                calls,
+                ..ema_nn::bench::PredictBenchConfig::default()
+            },
+        ),
     }
+}
+
+fn predict(json: bool, config: &ema_nn::bench::PredictBenchConfig) -> Result<()> {
+    let report = ema_nn::bench::predict_latency_bench(config)?;
+    if json {
+        println!("{}", lm_json(&report, "predict")?);
+    } else {
+        println!(
+            "prediction, {} -> {} -> {}, one thread, on {} ({}; median of {} calls)",
+            config.n_inputs,
+            config.hidden,
+            config.n_outputs,
+            cpu_model(),
+            report.vector_unit,
+            config.calls
+        );
+        println!("  predict (scaling + forward): {:.2} us", report.predict_us);
+        println!(
+            "  forward pass: {:.2} us, baseline instructions {:.2} us ({:.2}x); its {} tanh alone {:.2} us",
+            report.forward_us,
+            report.forward_baseline_us,
+            report.forward_speedup,
+            config.hidden,
+            report.tanh_us
+        );
+    }
+    Ok(())
 }
 
 fn sim(json: bool, batch: usize) -> Result<()> {
