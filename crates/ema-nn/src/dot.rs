@@ -101,14 +101,11 @@ mod avx2 {
         let mut low: f64x4 = simd.splat_f64s(0.0);
         let mut high: f64x4 = simd.splat_f64s(0.0);
         for (p, q) in chunks_a.iter().zip(chunks_b) {
-            let [p0, p1, p2, p3, p4, p5, p6, p7] = *p;
-            let [q0, q1, q2, q3, q4, q5, q6, q7] = *q;
-            let low_terms =
-                simd.mul_f64s(pulp::cast([p0, p1, p2, p3]), pulp::cast([q0, q1, q2, q3]));
-            let high_terms =
-                simd.mul_f64s(pulp::cast([p4, p5, p6, p7]), pulp::cast([q4, q5, q6, q7]));
-            low = simd.add_f64s(low, low_terms);
-            high = simd.add_f64s(high, high_terms);
+            // Whole four-lane loads: [a0..a3] and [a4..a7] of each chunk of eight.
+            let [p_low, p_high]: [f64x4; 2] = pulp::cast(*p);
+            let [q_low, q_high]: [f64x4; 2] = pulp::cast(*q);
+            low = simd.add_f64s(low, simd.mul_f64s(p_low, q_low));
+            high = simd.add_f64s(high, simd.mul_f64s(p_high, q_high));
         }
         let mut tail = 0.0;
         for (&p, &q) in rest_a.iter().zip(rest_b) {
