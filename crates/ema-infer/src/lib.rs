@@ -17,8 +17,9 @@
 //!
 //! The arithmetic is ema-nn's, operation for operation: the same scaling formulas and the same
 //! order of every sum ([`dot`] is the dot product of ema-nn's `Model::predict`), so the
-//! results equal `emaprog identify`'s to the last bits (tanh is musl's, via `libm`, where the
-//! host's std uses its platform's: they differ by an ulp at most).
+//! results equal `emaprog identify`'s but for tanh: musl's here, via `libm`, where `identify`
+//! uses ema-nn's branch-free one (within 4 ulp of the platform's), so a result can differ in its
+//! last few bits (the export tests allow 1e-12).
 #![no_std]
 #![deny(
     clippy::panic,

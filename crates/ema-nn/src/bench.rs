@@ -442,7 +442,8 @@ pub struct PredictBenchReport {
     pub forward_baseline_us: f64,
     /// `forward_baseline_us / forward_us`.
     pub forward_speedup: f64,
-    /// The `hidden` tanh of one pass alone (libm's, on the pass's own arguments).
+    /// The `hidden` tanh of one pass alone, as the dispatched pass runs them (on its own
+    /// arguments).
     pub tanh_us: f64,
 }
 
@@ -483,15 +484,14 @@ pub fn predict_latency_bench(config: &PredictBenchConfig) -> Result<PredictBench
         model.predict_into(&signal, &mut scratch, &mut k)?;
         times[0].push(start.elapsed());
         let start = Instant::now();
-        crate::dot::forward(shape, params, &x, &mut hidden, &mut out);
+        crate::forward::forward(shape, params, &x, &mut hidden, &mut out);
         times[1].push(start.elapsed());
         let start = Instant::now();
-        crate::dot::forward_scalar(shape, params, &x, &mut hidden, &mut out);
+        crate::forward::forward_scalar(shape, params, &x, &mut hidden, &mut out);
         times[2].push(start.elapsed());
         let start = Instant::now();
-        for (h, &a) in hidden.iter_mut().zip(&pre_activations) {
-            *h = ema_infer::Real::tanh(std::hint::black_box(a));
-        }
+        hidden.copy_from_slice(std::hint::black_box(&pre_activations));
+        crate::forward::tanh_layer(&mut hidden);
         times[3].push(start.elapsed());
         std::hint::black_box((&k, &out));
     }
@@ -502,7 +502,7 @@ pub fn predict_latency_bench(config: &PredictBenchConfig) -> Result<PredictBench
     });
     Ok(PredictBenchReport {
         config: config.clone(),
-        vector_unit: crate::dot::vector_unit().to_string(),
+        vector_unit: crate::forward::vector_unit().to_string(),
         predict_us,
         forward_us,
         forward_baseline_us,

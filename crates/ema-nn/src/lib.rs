@@ -8,13 +8,13 @@
 //!   atomic checkpoints and resume.
 //! - [`Model`]: weights in safetensors + `model.json` sidecar, verified on load; [`predict`].
 //! - [`bench::lm_epoch_bench`]: one LM epoch timed with the structured and the textbook JᵀJ;
-//!   [`bench::predict_latency_bench`]: single-signal prediction, vectorised ([`dot`]) and not.
+//!   [`bench::predict_latency_bench`]: single-signal prediction, vectorised ([`forward`]) and not.
 
 pub mod bench;
 pub mod data;
-pub mod dot;
 pub mod durable;
 pub mod error;
+pub mod forward;
 pub mod gram;
 pub mod kernels;
 pub mod model;

@@ -255,5 +255,5 @@ impl Network {
 /// Single-sample forward on the flat layout; buffers must have the right lengths. Adds in the
 /// order of ema-infer's dot product, so that a network exported for flight software adds as
 /// `Model::predict` (and so `emaprog identify`) does; vectorised where the CPU allows
-/// ([`crate::dot`]).
-pub(crate) use crate::dot::forward as forward_unchecked;
+/// ([`crate::forward`]).
+pub(crate) use crate::forward::forward as forward_unchecked;

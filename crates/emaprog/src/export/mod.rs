@@ -4,8 +4,9 @@
 //! The C and Rust exports carry the model's constants unchanged (doubles printed shortest
 //! round-trip, which C and Rust parse back to the same bits) and do its arithmetic operation for
 //! operation: the same scaling formulas and the same order of every sum, so they agree with
-//! `emaprog identify` to the last bits (tanh comes from the target's libm). The ONNX export folds
-//! both scalings into the layers and runs in float32.
+//! `emaprog identify` but for tanh, which comes from the target's libm (identify's own is within
+//! 4 ulp of glibc's: results agree to their last few bits). The ONNX export folds both scalings
+//! into the layers and runs in float32.
 
 pub mod bench;
 mod c;
