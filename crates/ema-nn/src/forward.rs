@@ -7,7 +7,7 @@
 //!   the same products, added in the same order, with no fused multiply-add (which rounds once
 //!   instead of twice), so the sums are ema-infer's to the last bit. The choice is made at run
 //!   time (pulp's checked detection, safe code), so one binary runs on every x86-64 CPU.
-//! - **tanh.** [`tanh`] is branch-free arithmetic, so the 80 of a layer run four at a time; the
+//! - **tanh.** [`tanh`] is branch-free arithmetic, so a layer's neurons run four at a time; the
 //!   platform's (glibc's) is a call per neuron with branches. It is within 4 ulp of glibc's (the
 //!   most over 80 million arguments; 3·10⁻¹⁶ absolute), and both passes use it, so the result
 //!   is the same on every CPU.
