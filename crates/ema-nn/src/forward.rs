@@ -18,7 +18,7 @@
 
 use crate::network::Shape;
 
-/// One forward pass on the flat parameter layout (`forward_unchecked`'s): `hidden` receives
+/// One forward pass on the flat parameter layout (`Network::params`): `hidden` receives
 /// `tanh(W1·x + b1)`, `out` the K outputs. Buffers must have the shape's lengths.
 #[inline]
 pub(crate) fn forward(s: Shape, params: &[f64], x: &[f64], hidden: &mut [f64], out: &mut [f64]) {

@@ -255,7 +255,7 @@ pub(crate) fn forward_batch(s: Shape, p: &[f64], inputs: &[f64], out: &mut [f64]
                 .chunks_exact(s.n_in)
                 .zip(out.chunks_exact_mut(s.n_out))
             {
-                crate::network::forward_unchecked(s, p, x, &mut h, y);
+                crate::forward::forward(s, p, x, &mut h, y);
             }
             return;
         }

@@ -10,7 +10,7 @@ use sha2::{Digest, Sha256};
 
 use crate::data::hex;
 use crate::error::{NnError, Result, io_err, json_err};
-use crate::network::{Network, Shape, forward_unchecked};
+use crate::network::{Network, Shape};
 use crate::scaler::MinMaxScaler;
 use crate::train::{HistorySummary, TrainConfig, atomic_write};
 
@@ -178,7 +178,7 @@ impl Model {
             }
         }
         self.input_scaler.transform_into(signal, &mut scratch.x);
-        forward_unchecked(
+        crate::forward::forward(
             s,
             self.network.params(),
             &scratch.x,

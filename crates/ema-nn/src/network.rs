@@ -224,7 +224,7 @@ impl Network {
                 });
             }
         }
-        forward_unchecked(s, &self.params, x, hidden, out);
+        crate::forward::forward(s, &self.params, x, hidden, out);
         Ok(())
     }
 
@@ -251,9 +251,3 @@ impl Network {
         Ok(out)
     }
 }
-
-/// Single-sample forward on the flat layout; buffers must have the right lengths. Adds in the
-/// order of ema-infer's dot product, so that a network exported for flight software adds as
-/// `Model::predict` (and so `emaprog identify`) does; vectorised where the CPU allows
-/// ([`crate::forward`]).
-pub(crate) use crate::forward::forward as forward_unchecked;
