@@ -10,6 +10,7 @@
 //! - [`bench::lm_epoch_bench`]: one LM epoch timed with the structured and the textbook JᵀJ;
 //!   [`bench::predict_latency_bench`]: single-signal prediction, vectorised ([`forward`]) and not.
 
+pub mod augment;
 pub mod bench;
 pub mod data;
 pub mod durable;
@@ -33,6 +34,7 @@ pub use scaler::MinMaxScaler;
 pub use train::{
     AdamParams, EpochRecord, HistorySummary, LbfgsParams, LmParams, LmSolve, LrSchedule, Method,
     MethodKind, RunOptions, SolveKind, StopReason, TrainConfig, TrainOutput, train,
+    train_augmented,
 };
 
 /// ChaCha8 stream of the weight initialisation.

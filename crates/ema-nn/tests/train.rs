@@ -226,6 +226,7 @@ fn early_stopping_returns_best_validation_weights() {
     let setup = LoopSetup {
         shape,
         train: &train_set,
+        redraw: None,
         validation: Some(&val_set),
         init_params: init.params(),
         config: &config,

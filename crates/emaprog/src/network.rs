@@ -48,6 +48,8 @@ pub struct DataIdentity {
 
 /// Noisy copies of a database's signals added to its training rows: for every level, `copies`
 /// copies of every signal with Gaussian noise of that % of each channel's RMS, seeded per row.
+/// The validation signals get copies of their own; the training signals' copies are drawn once,
+/// or afresh every epoch with `every_epoch`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NoiseAugmentation {
     /// Noise levels, % of each channel's RMS.
@@ -56,6 +58,9 @@ pub struct NoiseAugmentation {
     pub copies: usize,
     /// Seed of the noise.
     pub seed: u64,
+    /// Whether every epoch trains on copies with noise of its own (absent: drawn once).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub every_epoch: bool,
 }
 
 fn current_only() -> Vec<Channel> {

@@ -91,44 +91,62 @@ impl NoiseAugmentation {
         }
         Ok(())
     }
+}
 
-    /// The clean rows followed by, level after level and copy after copy, every row with its
-    /// noise. The noise of (level ℓ, copy c, row r, channel h) is the stream
-    /// ((ℓ·copies + c)·rows + r)·channels + h of the seed, so it is the same whatever the thread
-    /// count.
-    pub fn apply(
+/// The noisy copies of a database's rows, as the trainer draws them ([`ema_nn::augment`]).
+#[derive(Debug)]
+pub struct NoisyCopies<'a> {
+    /// Levels, copies, seed and whether every epoch draws afresh.
+    pub noise: &'a NoiseAugmentation,
+    /// Channels per signal, each `samples` long, one after the other.
+    pub channels: usize,
+    /// Samples per channel.
+    pub samples: usize,
+}
+
+impl ema_nn::augment::Augment for NoisyCopies<'_> {
+    /// Level after level and copy after copy, every row of `rows` with Gaussian noise of that
+    /// level's % of each channel's RMS. The noise of (level ℓ, copy c, dataset row r, channel h)
+    /// in draw d is the stream (((d·levels + ℓ)·copies + c)·rows + r)·channels + h of the seed,
+    /// so it is the same whatever the thread count or the split.
+    fn extra_rows(
         &self,
-        signals: &[f64],
-        targets: &[f64],
-        channels: usize,
-        samples: usize,
-    ) -> (Vec<f64>, Vec<f64>) {
+        data: &ema_nn::Dataset,
+        rows: &[usize],
+        draw: u64,
+    ) -> ema_nn::Result<ema_nn::Dataset> {
         use rayon::prelude::*;
-        let width = channels * samples;
-        let rows = signals.len() / width;
-        let copies = self.percents.len() * self.copies;
-        let mut inputs = Vec::with_capacity(signals.len() * (copies + 1));
-        inputs.extend_from_slice(signals);
-        for (level, &percent) in self.percents.iter().enumerate() {
-            for copy in 0..self.copies {
-                let first_stream = ((level * self.copies + copy) * rows) as u64;
-                let mut noisy = signals.to_vec();
-                noisy
-                    .par_chunks_mut(samples)
-                    .enumerate()
-                    .for_each(|(i, channel)| {
-                        let std = percent / 100.0 * ema_sim::rms(channel);
-                        ema_sim::add_measurement_noise(
-                            channel,
-                            std,
-                            self.seed,
-                            first_stream * channels as u64 + i as u64,
-                        );
-                    });
-                inputs.extend_from_slice(&noisy);
-            }
-        }
-        (inputs, targets.repeat(copies + 1))
+        let noise = self.noise;
+        let (width, all_rows) = (data.n_inputs(), data.n_samples() as u64);
+        let blocks = noise.percents.len() * noise.copies;
+        let mut inputs = vec![0.0; blocks * rows.len() * width];
+        inputs
+            .par_chunks_mut(width)
+            .enumerate()
+            .for_each(|(i, noisy)| {
+                let (block, r) = (i / rows.len(), rows[i % rows.len()]);
+                let percent = noise.percents[block / noise.copies];
+                noisy.copy_from_slice(data.input(r));
+                let row_stream = (draw * blocks as u64 + block as u64) * all_rows + r as u64;
+                for (h, channel) in noisy.chunks_mut(self.samples).enumerate() {
+                    let std = percent / 100.0 * ema_sim::rms(channel);
+                    let stream = row_stream * self.channels as u64 + h as u64;
+                    ema_sim::add_measurement_noise(channel, std, noise.seed, stream);
+                }
+            });
+        let targets: Vec<f64> = (0..blocks)
+            .flat_map(|_| rows.iter().flat_map(|&r| data.target(r)))
+            .copied()
+            .collect();
+        ema_nn::Dataset::new(inputs, targets, width, data.n_outputs())
+    }
+
+    fn redraws_every_epoch(&self) -> bool {
+        self.noise.every_epoch
+    }
+
+    fn identity(&self) -> String {
+        serde_json::to_string(self.noise).unwrap_or_default()
     }
 }
 
@@ -179,21 +197,21 @@ pub fn train_with_noise(
     })?;
     let mut identity = data_identity(dataset, sha256);
     let faults = dataset.chosen_faults().len();
-    let (inputs, targets) = match noise {
-        Some(noise) => {
-            noise.validate()?;
-            identity.noise_augmentation = Some(noise.clone());
-            let channels = dataset.channels().len();
-            noise.apply(
-                dataset.signals(),
-                &dataset.k_chosen(),
-                channels,
-                dataset.n_samples(),
-            )
-        }
-        None => (dataset.signals().to_vec(), dataset.k_chosen()),
-    };
-    let data = ema_nn::Dataset::new(inputs, targets, dataset.signal_width(), faults)?;
+    let data = ema_nn::Dataset::new(
+        dataset.signals().to_vec(),
+        dataset.k_chosen(),
+        dataset.signal_width(),
+        faults,
+    )?;
+    if let Some(noise) = noise {
+        noise.validate()?;
+        identity.noise_augmentation = Some(noise.clone());
+    }
+    let copies = noise.map(|noise| NoisyCopies {
+        noise,
+        channels: dataset.channels().len(),
+        samples: dataset.n_samples(),
+    });
     let meta = ModelMeta {
         output_names: identity.faults.clone(),
         data_identity: serde_json::to_value(&identity).unwrap_or(serde_json::Value::Null),
@@ -203,7 +221,8 @@ pub fn train_with_noise(
         checkpoint_path: Some(out.join(CHECKPOINT_FILE)),
         resume,
     };
-    let output = ema_nn::train(config, &data, meta, &options, observer)?;
+    let augment = copies.as_ref().map(|c| c as &dyn ema_nn::augment::Augment);
+    let output = ema_nn::train_augmented(config, &data, augment, meta, &options, observer)?;
     output.model.save(out)?;
     Ok(output)
 }
@@ -213,26 +232,32 @@ mod tests {
     use super::*;
 
     #[test]
-    fn noisy_copies_follow_the_clean_rows_at_their_level() {
+    fn noisy_copies_follow_their_rows_level_by_level_whatever_the_split_and_threads() {
+        use ema_nn::augment::Augment;
         let samples = 400;
         let signals: Vec<f64> = (0..2 * samples)
             .map(|i| (i as f64 * 0.01).sin() + 2.0)
             .collect();
-        let targets = vec![0.1, 0.2];
+        let data = ema_nn::Dataset::new(signals.clone(), vec![0.1, 0.2], samples, 1).unwrap();
         let noise = NoiseAugmentation {
             percents: vec![1.0, 5.0],
             copies: 2,
             seed: 9,
+            every_epoch: false,
         };
         noise.validate().unwrap();
-        let (inputs, k) = noise.apply(&signals, &targets, 1, samples);
-        assert_eq!(inputs.len(), 5 * signals.len());
-        assert_eq!(k, targets.repeat(5));
-        assert_eq!(inputs[..signals.len()], signals[..]);
+        let copies = NoisyCopies {
+            noise: &noise,
+            channels: 1,
+            samples,
+        };
+        let extra = copies.extra_rows(&data, &[0, 1], 0).unwrap();
+        assert_eq!(extra.n_samples(), 8);
+        assert_eq!(extra.targets(), [0.1, 0.2].repeat(4));
         // Row 0 of each block of two rows: level 1 % twice, then 5 % twice, each its own noise.
         let rms0 = ema_sim::rms(&signals[..samples]);
-        for (copy, percent) in [(2, 1.0), (4, 1.0), (6, 5.0), (8, 5.0)] {
-            let noisy = &inputs[copy * samples..(copy + 1) * samples];
+        for (row, percent) in [(0, 1.0), (2, 1.0), (4, 5.0), (6, 5.0)] {
+            let noisy = extra.input(row);
             let std = (noisy
                 .iter()
                 .zip(&signals[..samples])
@@ -242,23 +267,24 @@ mod tests {
                 .sqrt();
             assert!(
                 (std / (percent / 100.0 * rms0) - 1.0).abs() < 0.15,
-                "copy {copy}: {std}"
+                "row {row}: {std}"
             );
         }
-        assert_ne!(
-            inputs[2 * samples..3 * samples],
-            inputs[6 * samples..7 * samples]
-        );
+        assert_ne!(extra.input(0), extra.input(2));
+        // A row's copies do not depend on which other rows are asked for (the split) ...
+        let row1 = copies.extra_rows(&data, &[1], 0).unwrap();
+        for block in 0..4 {
+            assert_eq!(row1.input(block), extra.input(2 * block + 1));
+        }
+        // ... nor on the threads; another draw is other noise.
         let single = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
             .build()
             .unwrap();
-        assert_eq!(
-            single
-                .install(|| noise.apply(&signals, &targets, 1, samples))
-                .0,
-            inputs
-        );
+        let again = single.install(|| copies.extra_rows(&data, &[0, 1], 0).unwrap());
+        assert_eq!(again, extra);
+        let redrawn = copies.extra_rows(&data, &[0, 1], 1).unwrap();
+        assert_ne!(redrawn.input(0), extra.input(0));
     }
 
     #[test]
@@ -268,6 +294,7 @@ mod tests {
                 percents,
                 copies,
                 seed: 0,
+                every_epoch: false,
             }
             .validate()
             .unwrap_err()

@@ -345,7 +345,7 @@ proptest! {
 }
 
 /// Every key of the study-configuration schema (the design's included).
-const STUDY_KEYS: [&str; 31] = [
+const STUDY_KEYS: [&str; 32] = [
     "case",
     "design",
     "seed",
@@ -363,6 +363,7 @@ const STUDY_KEYS: [&str; 31] = [
     "window",
     "window_noise",
     "noise_copies",
+    "noise_every_epoch",
     "topup",
     "sobol",
     "evaluation",

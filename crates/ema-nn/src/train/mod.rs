@@ -29,6 +29,7 @@ pub use config::{
 pub use lbfgs::{Lbfgs, LbfgsState};
 pub use lm::{F32_SAFETY, Lm, LmState, curvature_rows, epoch_form};
 
+use crate::augment::{Augment, join};
 use crate::data::{Dataset, hex, split};
 use crate::error::{NnError, Result, io_err, json_err};
 use crate::kernels::{mse, par};
@@ -261,13 +262,22 @@ fn run_fingerprint(config: &TrainConfig, data_fp: &str) -> String {
     hex(&h.finalize())
 }
 
+/// Training rows that change from epoch to epoch (noise drawn afresh, say).
+pub trait EpochTrainingSet: Sync + std::fmt::Debug {
+    /// The scaled training set of the 0-based epoch `epoch` (epoch 0's is
+    /// [`LoopSetup::train`]), with as many rows as that one.
+    fn for_epoch(&self, epoch: usize) -> Result<Dataset>;
+}
+
 /// Inputs of [`run_loop`] besides the trainer.
 #[derive(Clone, Copy, Debug)]
 pub struct LoopSetup<'a> {
     /// Network sizes.
     pub shape: Shape,
-    /// Scaled training data.
+    /// Scaled training data (of every epoch, or of the first where `redraw` is set).
     pub train: &'a Dataset,
+    /// The training sets of the later epochs, when they change; `None`: `train` every epoch.
+    pub redraw: Option<&'a dyn EpochTrainingSet>,
     /// Scaled validation data (`None` or empty: no early stopping, last weights are best).
     pub validation: Option<&'a Dataset>,
     /// Initial parameters (ignored on resume).
@@ -342,11 +352,20 @@ impl<'a> LoopEnv<'a> {
         }
     }
 
-    /// The context of the 0-based epoch `epoch`.
-    fn ctx(&self, epoch: usize) -> EpochContext<'a> {
+    /// The training set of the 0-based epoch `epoch`: borrowed when it does not change.
+    fn train_of(&self, epoch: usize) -> Result<std::borrow::Cow<'a, Dataset>> {
+        use std::borrow::Cow;
+        match self.setup.redraw {
+            Some(redraw) if epoch > 0 => Ok(Cow::Owned(redraw.for_epoch(epoch)?)),
+            _ => Ok(Cow::Borrowed(self.setup.train)),
+        }
+    }
+
+    /// The context of the 0-based epoch `epoch`, training on `train`.
+    fn ctx<'b>(&self, epoch: usize, train: &'b Dataset) -> EpochContext<'b> {
         EpochContext {
             shape: self.setup.shape,
-            train: self.setup.train,
+            train,
             epoch,
             max_epochs: self.setup.config.max_epochs,
             seed: self.setup.config.seed,
@@ -512,7 +531,7 @@ impl<S: Clone> RunState<S> {
                 got: params.len(),
             });
         }
-        let trainer = trainer.init(&env.ctx(0), &params)?;
+        let trainer = trainer.init(&env.ctx(0, env.setup.train), &params)?;
         Ok(Self {
             best_val: env.val_mse(&params),
             best_params: params.clone(),
@@ -658,7 +677,8 @@ fn run_epochs<T: Trainer>(
             }
         }
         let t0 = Instant::now();
-        let out = trainer.next_epoch(&env.ctx(epoch), &mut run.params, &mut run.trainer)?;
+        let train = env.train_of(epoch)?;
+        let out = trainer.next_epoch(&env.ctx(epoch, &train), &mut run.params, &mut run.trainer)?;
         if !out.stepped {
             return Ok(out.stop.unwrap_or(StopReason::MaxEpochs));
         }
@@ -715,9 +735,34 @@ pub fn train(
     options: &RunOptions,
     observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
 ) -> Result<TrainOutput> {
+    train_augmented(config, data, None, meta, options, observer)
+}
+
+/// [`train`] on the clean rows and the extra rows `augment` makes of them (see
+/// [`crate::augment`]): the split is of the clean rows, each side gets the extra rows of its
+/// own, and the scalers are fitted on the training side's clean and extra rows of draw 0.
+pub fn train_augmented(
+    config: &TrainConfig,
+    data: &Dataset,
+    augment: Option<&dyn Augment>,
+    meta: ModelMeta,
+    options: &RunOptions,
+    observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
+) -> Result<TrainOutput> {
     config.validate()?;
+    if augment.is_some_and(|a| a.redraws_every_epoch()) && matches!(config.method, Method::Lbfgs(_))
+    {
+        return Err(NnError::InvalidParam {
+            name: "method",
+            value: "lbfgs with extra rows drawn afresh every epoch".into(),
+            expected: "lm or adam (L-BFGS's curvature pairs assume the same rows every epoch)",
+        });
+    }
+    let train_in_pool = |observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send)| {
+        train_in_pool(config, data, augment, meta, options, observer)
+    };
     if config.threads == 0 {
-        return train_in_pool(config, data, meta, options, observer);
+        return train_in_pool(observer);
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(config.threads)
@@ -727,13 +772,14 @@ pub fn train(
             value: format!("{} ({e})", config.threads),
             expected: "a thread count the system can start",
         })?;
-    pool.install(|| train_in_pool(config, data, meta, options, observer))
+    pool.install(|| train_in_pool(observer))
 }
 
 /// [`train`] on the current rayon pool.
 fn train_in_pool(
     config: &TrainConfig,
     data: &Dataset,
+    augment: Option<&dyn Augment>,
     meta: ModelMeta,
     options: &RunOptions,
     observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
@@ -745,7 +791,7 @@ fn train_in_pool(
             got: meta.output_names.len(),
         });
     }
-    let mut sets = ScaledSplit::new(config, data)?;
+    let mut sets = ScaledSplit::new(config, data, augment)?;
     let pca = match config.input_pca {
         Some(fraction) => Some(sets.project_onto_principal_axes(fraction)?),
         None => None,
@@ -759,10 +805,22 @@ fn train_in_pool(
         }
         None => (raw_shape, init),
     };
-    let fp = data.fingerprint();
+    let fp = match augment {
+        Some(a) => format!("{} with {}", data.fingerprint(), a.identity()),
+        None => data.fingerprint(),
+    };
+    let redrawn = augment
+        .filter(|a| a.redraws_every_epoch())
+        .map(|augment| Redrawn {
+            data,
+            augment,
+            sets: &sets,
+            pca: pca.as_ref(),
+        });
     let setup = LoopSetup {
         shape,
         train: &sets.train,
+        redraw: redrawn.as_ref().map(|r| r as &dyn EpochTrainingSet),
         validation: sets.validation.as_ref(),
         init_params: init.params(),
         config,
@@ -803,37 +861,39 @@ fn train_in_pool(
     })
 }
 
-/// The seeded training/validation split of a dataset, scaled by `mapminmax` scalers fitted on
-/// the training rows alone.
+/// The seeded training/validation split of a dataset, with the extra rows of an augmentation
+/// (draw 0) on each side, scaled by `mapminmax` scalers fitted on the training rows alone.
+#[derive(Debug)]
 struct ScaledSplit {
+    /// The clean training rows, then their extra rows.
     train: Dataset,
     /// `None` without validation rows.
     validation: Option<Dataset>,
     in_scaler: MinMaxScaler,
     out_scaler: MinMaxScaler,
+    /// The rows of the dataset the training set was made from, in its order.
+    train_rows: Vec<usize>,
 }
 
 impl ScaledSplit {
-    fn new(config: &TrainConfig, data: &Dataset) -> Result<Self> {
+    fn new(config: &TrainConfig, data: &Dataset, augment: Option<&dyn Augment>) -> Result<Self> {
         let sp = split(data.n_samples(), config.val_fraction, config.seed)?;
-        let train_raw = data.select(&sp.train);
-        let val_raw = data.select(&sp.validation);
+        let with_extra_rows = |rows: &[usize]| -> Result<Dataset> {
+            let clean = data.select(rows);
+            match augment {
+                Some(a) if !rows.is_empty() => {
+                    join(&clean, clean.n_samples(), &a.extra_rows(data, rows, 0)?)
+                }
+                _ => Ok(clean),
+            }
+        };
+        let train_raw = with_extra_rows(&sp.train)?;
+        let val_raw = with_extra_rows(&sp.validation)?;
         let in_scaler = MinMaxScaler::fit(train_raw.inputs(), data.n_inputs())?;
         let out_scaler = MinMaxScaler::fit(train_raw.targets(), data.n_outputs())?;
-        let scale = |d: &Dataset| -> Result<Dataset> {
-            if d.n_samples() == 0 {
-                return Ok(d.clone());
-            }
-            Dataset::new(
-                in_scaler.transform(d.inputs()),
-                out_scaler.transform(d.targets()),
-                d.n_inputs(),
-                d.n_outputs(),
-            )
-        };
-        let train = scale(&train_raw)?;
+        let train = scaled(&in_scaler, &out_scaler, &train_raw)?;
         let validation = if val_raw.n_samples() > 0 {
-            Some(scale(&val_raw)?)
+            Some(scaled(&in_scaler, &out_scaler, &val_raw)?)
         } else {
             None
         };
@@ -842,7 +902,13 @@ impl ScaledSplit {
             validation,
             in_scaler,
             out_scaler,
+            train_rows: sp.train,
         })
+    }
+
+    /// `raw` in the scaled units the network trains on.
+    fn scale(&self, raw: &Dataset) -> Result<Dataset> {
+        scaled(&self.in_scaler, &self.out_scaler, raw)
     }
 
     /// Replaces the scaled inputs of both sets by their coordinates on the principal axes of
@@ -854,6 +920,43 @@ impl ScaledSplit {
             self.validation = Some(pca.project(v)?);
         }
         Ok(pca)
+    }
+}
+
+/// `raw` scaled by `inputs` and `targets`.
+fn scaled(inputs: &MinMaxScaler, targets: &MinMaxScaler, raw: &Dataset) -> Result<Dataset> {
+    if raw.n_samples() == 0 {
+        return Ok(raw.clone());
+    }
+    Dataset::new(
+        inputs.transform(raw.inputs()),
+        targets.transform(raw.targets()),
+        raw.n_inputs(),
+        raw.n_outputs(),
+    )
+}
+
+/// The training sets of an augmentation that draws afresh every epoch: the clean training rows
+/// of draw 0's set, then the epoch's own extra rows, scaled and projected as draw 0's were.
+#[derive(Debug)]
+struct Redrawn<'a> {
+    data: &'a Dataset,
+    augment: &'a dyn Augment,
+    sets: &'a ScaledSplit,
+    pca: Option<&'a InputPca>,
+}
+
+impl EpochTrainingSet for Redrawn<'_> {
+    fn for_epoch(&self, epoch: usize) -> Result<Dataset> {
+        let rows = &self.sets.train_rows;
+        let extra = self
+            .sets
+            .scale(&self.augment.extra_rows(self.data, rows, epoch as u64)?)?;
+        let extra = match self.pca {
+            Some(pca) => pca.project(&extra)?,
+            None => extra,
+        };
+        join(&self.sets.train, rows.len(), &extra)
     }
 }
 

@@ -71,6 +71,10 @@ pub struct Args {
     /// With --noise-percent: noisy copies per level.
     #[arg(long, default_value_t = 1, requires = "noise_percent")]
     noise_copies: usize,
+    /// With --noise-percent: draw the training signals' copies afresh every epoch instead of
+    /// once (the validation signals' copies are drawn once either way).
+    #[arg(long, requires = "noise_percent")]
+    noise_every_epoch: bool,
     /// Continue an interrupted run from its checkpoint.
     #[arg(long)]
     resume: bool,
@@ -113,6 +117,7 @@ fn noise_augmentation(args: &Args) -> Result<Option<NoiseAugmentation>> {
         percents,
         copies: args.noise_copies,
         seed: args.seed,
+        every_epoch: args.noise_every_epoch,
     };
     noise.validate().context("--noise-percent/--noise-copies")?;
     Ok(Some(noise))

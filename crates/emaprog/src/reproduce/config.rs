@@ -111,6 +111,10 @@ pub struct ExtraSection {
     /// `[window_noise]` only: noisy copies of every signal per level [default: 1].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_copies: Option<usize>,
+    /// `[window_noise]` only: draw the training signals' copies afresh every epoch
+    /// [default: false, drawn once].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_every_epoch: Option<bool>,
     /// LM only: the L2 penalty of these networks [default: training.weight_decay].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weight_decay: Option<f64>,
@@ -366,9 +370,13 @@ impl ReproduceConfig {
     /// Noisy copies in `[window_noise]` only, where they are checked as the trainer checks them.
     fn check_noise(&self) -> Result<(), String> {
         for (name, section) in [("window", &self.window), ("topup", &self.topup)] {
-            if !section.noise_percent.is_empty() || section.noise_copies.is_some() {
+            if !section.noise_percent.is_empty()
+                || section.noise_copies.is_some()
+                || section.noise_every_epoch.is_some()
+            {
                 return Err(format!(
-                    "{name}.noise_percent/noise_copies: only [window_noise] trains on noisy copies"
+                    "{name}.noise_percent/noise_copies/noise_every_epoch: only [window_noise] \
+                     trains on noisy copies"
                 ));
             }
         }
@@ -394,6 +402,7 @@ impl ReproduceConfig {
             percents: section.noise_percent.clone(),
             copies: section.noise_copies.unwrap_or(1),
             seed: self.training.seed,
+            every_epoch: section.noise_every_epoch.unwrap_or(false),
         })
     }
 
@@ -705,6 +714,7 @@ mod tests {
             percents: vec![0.5, 1.0],
             copies: 4,
             seed: c.training.seed,
+            every_epoch: false,
         };
         let noises: Vec<Option<&NoiseAugmentation>> =
             plans.iter().map(|n| n.noise.as_ref()).collect();
@@ -726,12 +736,17 @@ mod tests {
             (
                 "[window]\n",
                 "[window]\nnoise_percent = [1.0]\n",
-                "window.noise_percent/noise_copies: only [window_noise]",
+                "window.noise_percent/noise_copies/noise_every_epoch: only [window_noise]",
+            ),
+            (
+                "[window]\n",
+                "[window]\nnoise_every_epoch = true\n",
+                "window.noise_percent/noise_copies/noise_every_epoch: only [window_noise]",
             ),
             (
                 "[topup]\n",
                 "[topup]\nnoise_copies = 2\n",
-                "topup.noise_percent/noise_copies: only [window_noise]",
+                "topup.noise_percent/noise_copies/noise_every_epoch: only [window_noise]",
             ),
             (
                 "noise_percent = [0.5, 1.0]",

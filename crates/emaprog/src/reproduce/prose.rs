@@ -32,13 +32,18 @@ pub fn trainer_words(config: &TrainConfig, noise: Option<&NoiseAugmentation>) ->
 fn noise_words(noise: &NoiseAugmentation) -> String {
     let levels: Vec<String> = noise.percents.iter().map(|p| format!("{p} %")).collect();
     format!(
-        "every signal also {} with noise at {} of its RMS (seed {})",
+        "every signal also {} with noise at {} of its RMS (seed {}{})",
         match noise.copies {
             1 => "once".to_string(),
             n => format!("{n} times"),
         },
         levels.join(" and "),
-        noise.seed
+        noise.seed,
+        if noise.every_epoch {
+            ", drawn afresh every epoch"
+        } else {
+            ""
+        }
     )
 }
 
