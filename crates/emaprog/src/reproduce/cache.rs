@@ -67,6 +67,10 @@ pub(super) fn generation_seconds(
     Ok(seconds)
 }
 
+/// How the noisy copies of a noise-trained network are split: with their clean signals
+/// ([`ema_nn::augment`]).
+const NOISY_COPIES_SPLIT: &str = "validation copies of their own";
+
 /// The folder of the network `label`, under `out/models`: named by a hash of its database, its
 /// training configuration, its noisy copies and the code version.
 pub(super) fn model_dir(
@@ -79,9 +83,13 @@ pub(super) fn model_dir(
     let config_json =
         serde_json::to_string(config).expect("a training configuration always serialises");
     let mut parts = vec![database_sha256, &config_json, CODE_VERSION];
-    // Only a noise-trained network hashes its noise, so the others keep their folders.
+    // Only a noise-trained network hashes its noise, so the others keep their folders. It also
+    // hashes how its validation copies were made: builds before that split trained on copies of
+    // their validation signals, and a results folder of theirs must retrain, not reuse, them.
     let noise_json = noise.map(|n| serde_json::to_string(n).expect("noise always serialises"));
-    parts.extend(noise_json.as_deref());
+    if let Some(json) = noise_json.as_deref() {
+        parts.extend([json, NOISY_COPIES_SPLIT]);
+    }
     let identity = short_hash(&parts);
     out.join("models").join(format!("N{label}-{identity}"))
 }
