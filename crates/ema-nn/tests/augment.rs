@@ -5,6 +5,7 @@ mod common;
 use std::ops::ControlFlow;
 use std::sync::Mutex;
 
+use common::weight_bits;
 use ema_nn::augment::Augment;
 use ema_nn::{
     AdamParams, Dataset, EpochRecord, LbfgsParams, LmParams, Method, ModelMeta, RunOptions,
@@ -82,15 +83,6 @@ fn run(
         options,
         observer,
     )
-}
-
-fn weight_bits(o: &TrainOutput) -> Vec<u64> {
-    o.model
-        .network
-        .params()
-        .iter()
-        .map(|v| v.to_bits())
-        .collect()
 }
 
 #[test]

@@ -4,6 +4,7 @@ mod common;
 
 use std::ops::ControlFlow;
 
+use common::weight_bits;
 use ema_nn::{
     AdamParams, EpochRecord, LbfgsParams, LmParams, LmSolve, Method, ModelMeta, RunOptions,
     StopReason, TrainConfig, train,
@@ -83,15 +84,12 @@ fn resumed_run_matches_uninterrupted_run() {
         .unwrap();
         assert!(second.resumed);
         assert_eq!(second.summary.epochs, straight.summary.epochs);
-        let bits = |o: &ema_nn::TrainOutput| {
-            o.model
-                .network
-                .params()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect::<Vec<_>>()
-        };
-        assert_eq!(bits(&second), bits(&straight), "{}", config.method.name());
+        assert_eq!(
+            weight_bits(&second),
+            weight_bits(&straight),
+            "{}",
+            config.method.name()
+        );
         assert_eq!(second.summary.train_mse, straight.summary.train_mse);
         // The log holds every epoch exactly once.
         let log = std::fs::read_to_string(dir.path().join("log.jsonl")).unwrap();

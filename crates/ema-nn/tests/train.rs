@@ -4,6 +4,7 @@ mod common;
 
 use std::ops::ControlFlow;
 
+use common::weight_bits;
 use ema_nn::kernels::par;
 use ema_nn::train::{Lm, LoopSetup, run_loop};
 use ema_nn::{
@@ -48,16 +49,6 @@ fn lm_decreases_training_error_on_every_accepted_step() {
     for r in &out.history {
         assert!(r.mu.is_some() && r.jtj_gflops.is_some() && r.grad_norm.is_finite());
     }
-}
-
-/// Training bits of a run.
-fn weight_bits(o: &ema_nn::TrainOutput) -> Vec<u64> {
-    o.model
-        .network
-        .params()
-        .iter()
-        .map(|v| v.to_bits())
-        .collect()
 }
 
 #[test]
@@ -281,18 +272,10 @@ fn same_seed_same_threads_same_weights() {
         c.method = method;
         let a = go(&c, &data);
         let b = go(&c, &data);
-        let bits = |o: &ema_nn::TrainOutput| {
-            o.model
-                .network
-                .params()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect::<Vec<_>>()
-        };
-        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(weight_bits(&a), weight_bits(&b));
         c.seed = 99;
         let d = go(&c, &data);
-        assert_ne!(bits(&a), bits(&d));
+        assert_ne!(weight_bits(&a), weight_bits(&d));
     }
 }
 

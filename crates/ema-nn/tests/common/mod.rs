@@ -1,7 +1,7 @@
 //! Shared helpers for the integration tests.
 #![allow(dead_code)]
 
-use ema_nn::Dataset;
+use ema_nn::{Dataset, TrainOutput};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -37,4 +37,14 @@ pub fn latent_dataset(n: usize, n_in: usize, seed: u64) -> Dataset {
 /// Uniform random dataset with smooth targets of random projections.
 pub fn random_dataset(n: usize, n_in: usize, n_out: usize, seed: u64) -> Dataset {
     ema_nn::bench::synthetic_dataset(n, n_in, n_out, seed).unwrap()
+}
+
+/// The bits of a trained network's weights, for bit-for-bit comparisons of runs.
+pub fn weight_bits(o: &TrainOutput) -> Vec<u64> {
+    o.model
+        .network
+        .params()
+        .iter()
+        .map(|v| v.to_bits())
+        .collect()
 }
