@@ -5,7 +5,8 @@
 //! - [`train()`]: `fitnet`-style training (seeded 95/5 split, scaling, initialisation) driven by
 //!   one shared loop ([`train::run_loop`]) for Levenberg–Marquardt ([`train::Lm`], faithful to
 //!   MATLAB `trainlm`, with the structured JᵀJ), Adam and L-BFGS; per-epoch JSON-lines logs,
-//!   atomic checkpoints and resume.
+//!   atomic checkpoints and resume. [`train_augmented`]: the same on the clean rows and extra
+//!   rows made of them (noisy copies), drawn once or afresh every epoch ([`augment`]).
 //! - [`Model`]: weights in safetensors + `model.json` sidecar, verified on load; [`predict`].
 //! - [`bench::lm_epoch_bench`]: one LM epoch timed with the structured and the textbook JᵀJ;
 //!   [`bench::predict_latency_bench`]: single-signal prediction, vectorised ([`forward`]) and not.
