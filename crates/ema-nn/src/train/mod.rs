@@ -7,6 +7,7 @@
 
 mod adam;
 mod config;
+mod kfac;
 mod lbfgs;
 mod lm;
 mod pcg;
