@@ -35,10 +35,6 @@ fn resumed_run_matches_uninterrupted_run() {
         subsampled(15),
         conjugate_gradients(None),
         conjugate_gradients(Some(40)),
-        Method::Lm(LmParams {
-            solve: LmSolve::KFAC,
-            ..LmParams::default()
-        }),
         Method::Adam(AdamParams::default()),
         Method::Lbfgs(LbfgsParams::default()),
     ] {

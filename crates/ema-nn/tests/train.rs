@@ -162,62 +162,6 @@ fn a_loose_tolerance_still_learns_with_one_factorisation_per_epoch() {
 }
 
 #[test]
-fn the_matrix_free_solve_converged_tightly_is_trainlms_step() {
-    // Whatever the preconditioner, CG run to 1e-11 gives the damped system's solution: the
-    // matrix-free epochs follow trainlm's trajectory up to rounding.
-    let data = common::latent_dataset(300, 20, 1);
-    let plain = go(&lm_config(6, 10), &data);
-    let mut c = lm_config(6, 10);
-    c.method = Method::Lm(LmParams {
-        solve: LmSolve::Kfac {
-            tolerance: 1e-11,
-            max_iterations: 2000,
-        },
-        ..LmParams::default()
-    });
-    let mf = go(&c, &data);
-    assert_eq!(mf.history.len(), plain.history.len());
-    for (a, b) in mf.history.iter().zip(&plain.history) {
-        assert_eq!(a.mu, b.mu, "epoch {}", a.epoch);
-        let gap = (a.train_mse - b.train_mse).abs() / b.train_mse;
-        assert!(
-            gap < 1e-7,
-            "epoch {}: {} vs {}",
-            a.epoch,
-            a.train_mse,
-            b.train_mse
-        );
-        assert!(a.cg_iterations.is_some_and(|n| n >= 1));
-        assert_eq!(a.jtj_gflops, None, "no JᵀJ is built");
-    }
-}
-
-#[test]
-fn a_truncated_matrix_free_solve_still_learns() {
-    let data = common::latent_dataset(600, 20, 1);
-    let mut c = lm_config(8, 12);
-    c.method = Method::Lm(LmParams {
-        solve: LmSolve::Kfac {
-            tolerance: 1e-2,
-            max_iterations: 15,
-        },
-        ..LmParams::default()
-    });
-    let out = go(&c, &data);
-    for w in out.history.windows(2) {
-        assert!(w[1].train_mse < w[0].train_mse);
-    }
-    let first = out.history[0].train_mse;
-    let last = out.history.last().unwrap().train_mse;
-    assert!(last < 0.1 * first, "{first} -> {last}");
-    assert!(
-        out.history
-            .iter()
-            .all(|r| r.cg_iterations.is_some_and(|n| (1..=15 * 10).contains(&n)))
-    );
-}
-
-#[test]
 fn stops_at_max_epochs() {
     let data = common::latent_dataset(200, 10, 2);
     let mut c = lm_config(4, 3);
@@ -477,13 +421,6 @@ fn invalid_hyperparameters_are_rejected_with_names() {
             },
             "solve.max_iterations",
         ),
-        (
-            LmSolve::Kfac {
-                tolerance: 1.0,
-                max_iterations: 10,
-            },
-            "solve.tolerance",
-        ),
     ] {
         let mut c = lm_config(3, 5);
         c.method = Method::Lm(LmParams {
@@ -492,13 +429,6 @@ fn invalid_hyperparameters_are_rejected_with_names() {
         });
         assert!(go_err(&c, &data).contains(name), "{name}");
     }
-    let mut c = lm_config(3, 5);
-    c.method = Method::Lm(LmParams {
-        solve: LmSolve::KFAC,
-        curvature_samples: Some(50),
-        ..LmParams::default()
-    });
-    assert!(go_err(&c, &data).contains("curvature_samples"));
     let mut c = lm_config(0, 5);
     c.val_fraction = 0.05;
     assert!(go_err(&c, &data).contains("hidden"));

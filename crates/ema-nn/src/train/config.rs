@@ -157,9 +157,6 @@ pub enum SolveKind {
     /// One Cholesky per epoch; the further damping trials by conjugate gradients on the exact
     /// Gauss–Newton system, preconditioned by it.
     Pcg,
-    /// No JᵀJ and no Cholesky: every damping trial by conjugate gradients on the exact
-    /// Gauss–Newton system, preconditioned by a Kronecker-factored approximation of it.
-    Kfac,
 }
 
 impl SolveKind {
@@ -168,7 +165,6 @@ impl SolveKind {
         match self {
             SolveKind::Cholesky => LmSolve::Cholesky,
             SolveKind::Pcg => LmSolve::PCG,
-            SolveKind::Kfac => LmSolve::KFAC,
         }
     }
 }
@@ -192,19 +188,6 @@ pub enum LmSolve {
         /// Products per solve at most (≥ 1).
         max_iterations: usize,
     },
-    /// Matrix-free: every damping trial by conjugate gradients on the exact Gauss–Newton
-    /// system over every training signal, preconditioned by a Kronecker-factored approximation
-    /// of JᵀJ (EK-FAC: the eigenbasis of two small factors, with the hidden block's exact
-    /// diagonal in it), built in one pass over the activations each epoch. Costs no P × P
-    /// matrix; a solve that misses the tolerance keeps its last iterate (a descent step all the
-    /// same), so the steps are not trainlm's.
-    Kfac {
-        /// Relative residual (in the preconditioner's inverse norm) at which a solve stops,
-        /// in (0, 1).
-        tolerance: f64,
-        /// Products per solve at most (≥ 1).
-        max_iterations: usize,
-    },
 }
 
 impl LmSolve {
@@ -216,27 +199,6 @@ impl LmSolve {
         tolerance: 1e-8,
         max_iterations: 80,
     };
-
-    /// The matrix-free solve with its default settings.
-    pub const KFAC: LmSolve = LmSolve::Kfac {
-        tolerance: 1e-3,
-        max_iterations: 300,
-    };
-
-    /// The conjugate-gradient settings, `None` for trainlm's Cholesky.
-    pub fn cg_settings(&self) -> Option<(f64, usize)> {
-        match *self {
-            LmSolve::Cholesky => None,
-            LmSolve::Pcg {
-                tolerance,
-                max_iterations,
-            }
-            | LmSolve::Kfac {
-                tolerance,
-                max_iterations,
-            } => Some((tolerance, max_iterations)),
-        }
-    }
 
     /// Whether this is trainlm's per-trial Cholesky.
     pub fn is_cholesky(&self) -> bool {
@@ -429,14 +391,12 @@ impl TrainConfig {
                 if p.curvature_samples == Some(0) {
                     return Err(invalid("curvature_samples", 0, "at least 1 signal"));
                 }
-                if let (Some(m), LmSolve::Kfac { .. }) = (p.curvature_samples, p.solve) {
-                    return Err(invalid(
-                        "curvature_samples",
-                        m,
-                        "none with solve = kfac, which builds no JᵀJ to sub-sample",
-                    ));
-                }
-                if let Some((tolerance, max_iterations)) = p.solve.cg_settings() {
+                if let LmSolve::Pcg {
+                    tolerance,
+                    max_iterations,
+                    ..
+                } = p.solve
+                {
                     if !(tolerance > 0.0 && tolerance < 1.0) {
                         return Err(invalid("solve.tolerance", tolerance, "a value in (0, 1)"));
                     }

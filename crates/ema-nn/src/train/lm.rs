@@ -17,7 +17,6 @@ use crate::error::Result;
 use crate::gram::GramWorkspace;
 use crate::kernels::{JtjForm, JtjStats, JtjWorkspace, Rows, mse, sse_grad};
 use crate::train::config::{LmParams, LmSolve};
-use crate::train::kfac::Kronecker;
 use crate::train::pcg::{CgVectors, GaussNewton, conjugate_gradients};
 
 /// LM's checkpointed state: the damping, and the rounding estimate the adaptive precision rule
@@ -116,9 +115,6 @@ pub struct Lm {
     /// Conjugate-gradient solve: the exact Gauss–Newton products and the CG vectors.
     gauss_newton: Option<GaussNewton>,
     cg: CgVectors,
-    /// The matrix-free solve's preconditioner at this epoch's weights (`None` when it could not
-    /// be built: CG then runs unpreconditioned).
-    kronecker: Option<Kronecker>,
     /// Timing of the last JᵀJ build.
     pub last_jtj: Option<JtjStats>,
     /// Number of mu trials (Cholesky solves) in the last epoch.
@@ -157,7 +153,6 @@ impl Lm {
             stack: None,
             gauss_newton: None,
             cg: CgVectors::default(),
-            kronecker: None,
             last_jtj: None,
             last_trials: 0,
             last_form: None,
@@ -414,66 +409,6 @@ impl Lm {
         out
     }
 
-    /// One matrix-free epoch: the gradient and activations over every training signal, the
-    /// Kronecker-factored preconditioner from them, then trainlm's damping trials and
-    /// acceptance, each trial's step by preconditioned CG on the exact Gauss–Newton system.
-    fn next_epoch_kfac(
-        &mut self,
-        ctx: &EpochContext<'_>,
-        params: &mut [f64],
-        state: &mut LmState,
-        cg: CgSettings,
-    ) -> EpochOutcome {
-        let s = ctx.shape;
-        let n = ctx.train.n_samples();
-        self.last_jtj = None;
-        self.last_form = None;
-        self.last_dual = false;
-        self.last_trials = 0;
-        self.grad.resize(s.n_params(), 0.0);
-        let gn = self
-            .gauss_newton
-            .get_or_insert_with(|| GaussNewton::new(s, n, ctx.chunk));
-        let sse = gn.linearize(params, ctx.train, ctx.par, &mut self.grad);
-        self.kronecker = Kronecker::build(s, params, gn, ctx.par);
-        let start = Start::new(
-            sse,
-            n * s.n_out,
-            self.params.weight_decay,
-            params,
-            &self.grad,
-        );
-        let mut out = EpochOutcome {
-            stepped: false,
-            train_mse: start.train_mse,
-            grad_norm: start.grad_norm,
-            mu: Some(state.mu),
-            jtj_gflops: None,
-            jtj_f32: None,
-            curvature_samples: None,
-            cg_iterations: Some(0),
-            step: None,
-            stop: None,
-        };
-        if start.grad_norm < self.params.min_grad {
-            out.stop = Some(StopReason::MinGrad);
-            return out;
-        }
-        self.set_rhs(ctx, params, false);
-        let mut products = 0;
-        while state.mu <= self.params.mu_max {
-            self.last_trials += 1;
-            products += self.solve_cg(ctx, params, state.mu, cg).iterations;
-            out.cg_iterations = Some(products);
-            if self.take_step_if_better(ctx, params, state, &start, &mut out) {
-                return out;
-            }
-        }
-        out.mu = Some(state.mu);
-        out.stop = Some(StopReason::MuMax);
-        out
-    }
-
     /// trainlm's acceptance of the step in `self.trial`: kept (and mu ·= mu_dec) if it lowers the
     /// penalised objective of `start`, otherwise mu ·= mu_inc for the next trial.
     fn take_step_if_better(
@@ -500,9 +435,7 @@ impl Lm {
         false
     }
 
-    /// The step for damping `mu` into `self.trial`, by CG from the right-hand side `self.rhs`,
-    /// preconditioned by the Kronecker approximation (matrix-free solve) or by the Cholesky
-    /// factor in `self.work`.
+    /// The step for damping `mu` into `self.trial`, by CG from the right-hand side `self.rhs`.
     fn solve_cg(
         &mut self,
         ctx: &EpochContext<'_>,
@@ -519,11 +452,8 @@ impl Lm {
             cg: vectors,
             rhs,
             trial,
-            kronecker,
-            params: lm_params,
             ..
         } = self;
-        let matrix_free = matches!(lm_params.solve, LmSolve::Kfac { .. });
         let gn = gauss_newton.as_mut().expect("linearised this epoch");
         let apply = |v: &[f64], out: &mut [f64]| {
             gn.apply(params, v, out, ctx.par);
@@ -532,12 +462,6 @@ impl Lm {
             }
         };
         let precondition = |z: &mut [f64]| {
-            if matrix_free {
-                if let Some(k) = kronecker {
-                    k.apply(z, nu);
-                }
-                return;
-            }
             llt::solve::solve_in_place(
                 MatRef::from_column_major_slice(work, p, p),
                 MatMut::from_column_major_slice_mut(z, p, 1),
@@ -641,15 +565,16 @@ impl Trainer for Lm {
         params: &mut [f64],
         state: &mut LmState,
     ) -> Result<EpochOutcome> {
-        if let Some((tolerance, max_iterations)) = self.params.solve.cg_settings() {
+        if let LmSolve::Pcg {
+            tolerance,
+            max_iterations,
+        } = self.params.solve
+        {
             let cg = CgSettings {
                 tolerance,
                 max_iterations,
             };
-            return Ok(match self.params.solve {
-                LmSolve::Kfac { .. } => self.next_epoch_kfac(ctx, params, state, cg),
-                _ => self.next_epoch_pcg(ctx, params, state, cg),
-            });
+            return Ok(self.next_epoch_pcg(ctx, params, state, cg));
         }
         let s = ctx.shape;
         let n = ctx.train.n_samples();

@@ -7,7 +7,6 @@
 
 mod adam;
 mod config;
-mod kfac;
 mod lbfgs;
 mod lm;
 mod pcg;

@@ -48,11 +48,6 @@ impl GaussNewton {
         }
     }
 
-    /// The chunks' sizes and activations at the last [`GaussNewton::linearize`].
-    pub(crate) fn chunks(&self) -> impl Iterator<Item = (usize, &ChunkBuf)> {
-        self.chunks.iter().map(|(c, buf)| (*c, buf))
-    }
-
     /// Runs every row of `data` forward at `params` and keeps the activations for
     /// [`GaussNewton::apply`]. Returns the SSE, and the gradient `Jᵀe` in `grad`.
     pub(crate) fn linearize(

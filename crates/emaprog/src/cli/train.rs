@@ -53,10 +53,10 @@ pub struct Args {
     /// LM only: how each damped step is solved [default: cholesky, plain trainlm].
     #[arg(long, value_enum)]
     solve: Option<SolveKind>,
-    /// With --solve pcg or kfac: relative residual that ends a solve.
+    /// With --solve pcg: relative residual that ends a solve.
     #[arg(long, requires = "solve")]
     cg_tolerance: Option<f64>,
-    /// With --solve pcg or kfac: products per solve at most.
+    /// With --solve pcg: products per solve at most.
     #[arg(long, requires = "solve")]
     cg_max_iterations: Option<usize>,
     /// Train on the principal components of the scaled inputs that carry at least this
@@ -82,26 +82,25 @@ pub struct Args {
 
 /// The LM solve `--solve` and its `--cg-*` settings ask for.
 fn solve(args: &Args) -> Result<LmSolve> {
-    let kind = args.solve.unwrap_or_default();
-    let with_defaults = kind.with_defaults();
-    let Some((tolerance, max_iterations)) = with_defaults.cg_settings() else {
-        if args.cg_tolerance.is_some() || args.cg_max_iterations.is_some() {
-            bail!("--cg-tolerance and --cg-max-iterations need --solve pcg or kfac");
-        }
-        return Ok(with_defaults);
+    let LmSolve::Pcg {
+        tolerance,
+        max_iterations,
+    } = LmSolve::PCG
+    else {
+        unreachable!("LmSolve::PCG is the CG solve")
     };
-    let tolerance = args.cg_tolerance.unwrap_or(tolerance);
-    let max_iterations = args.cg_max_iterations.unwrap_or(max_iterations);
-    Ok(match kind {
-        SolveKind::Kfac => LmSolve::Kfac {
-            tolerance,
-            max_iterations,
-        },
-        _ => LmSolve::Pcg {
-            tolerance,
-            max_iterations,
-        },
-    })
+    match args.solve {
+        None | Some(SolveKind::Cholesky) => {
+            if args.cg_tolerance.is_some() || args.cg_max_iterations.is_some() {
+                bail!("--cg-tolerance and --cg-max-iterations need --solve pcg");
+            }
+            Ok(LmSolve::Cholesky)
+        }
+        Some(SolveKind::Pcg) => Ok(LmSolve::Pcg {
+            tolerance: args.cg_tolerance.unwrap_or(tolerance),
+            max_iterations: args.cg_max_iterations.unwrap_or(max_iterations),
+        }),
+    }
 }
 
 /// The noisy copies `--noise-percent` and `--noise-copies` ask for (seeded by `--seed`).
