@@ -36,7 +36,7 @@ pub fn par(threads: usize) -> Par {
 #[serde(rename_all = "snake_case")]
 pub enum JtjForm {
     /// All f64: `(W2ᵀW2 ⊗ 1) ∘ ZᵀZ` plus block-diagonal output blocks, `ZᵀZ` by one GEMM of
-    /// pair products over samples ([`crate::pairs`]).
+    /// pair products over samples (the `pairs` module).
     #[default]
     Structured,
     /// One Jacobian row per (sample, output), accumulated by SYRK over chunks (the reference).
