@@ -19,6 +19,7 @@
 use crate::evaluate::uniform_faults;
 use crate::fault_box::FaultBox;
 use crate::model_based::solve_spd;
+use crate::network::current_only;
 use crate::stats::quantile;
 use ema_sim::{Channel, FaultVector, K_NAMES, Sampling, Simulator, rms};
 use serde::{Deserialize, Serialize};
@@ -147,10 +148,6 @@ impl Settings {
             .map(|&i| K_NAMES.get(i).map_or(format!("#{i}"), |n| n.to_string()))
             .collect()
     }
-}
-
-fn current_only() -> Vec<Channel> {
-    vec![Channel::I]
 }
 
 fn default_fold_spacing() -> f64 {

@@ -63,7 +63,8 @@ pub struct NoiseAugmentation {
     pub every_epoch: bool,
 }
 
-fn current_only() -> Vec<Channel> {
+/// The paper's signal: the current `i` alone (the serde default of a channel list).
+pub(crate) fn current_only() -> Vec<Channel> {
     vec![Channel::I]
 }
 

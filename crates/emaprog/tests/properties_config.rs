@@ -10,7 +10,9 @@
 mod prop_support;
 
 use emaprog::doe::{DesignError, DesignFile};
-use emaprog::reproduce::{COMPLETE_CONFIG, DEFAULT_CONFIG, ReproduceConfig, ReproduceError};
+use emaprog::reproduce::{
+    COMPLETE_CONFIG, DEFAULT_CONFIG, ReproduceConfig, ReproduceError, SIGNALS_CONFIG,
+};
 use prop_support::{
     awkward_number, config, damaged, edit, quotes_a_name, replace_value, toml_value,
 };
@@ -345,7 +347,7 @@ proptest! {
 }
 
 /// Every key of the study-configuration schema (the design's included).
-const STUDY_KEYS: [&str; 32] = [
+const STUDY_KEYS: [&str; 37] = [
     "case",
     "design",
     "seed",
@@ -366,6 +368,11 @@ const STUDY_KEYS: [&str; 32] = [
     "noise_every_epoch",
     "topup",
     "sobol",
+    "signals",
+    "name",
+    "channels",
+    "dt_sample",
+    "input_pca",
     "evaluation",
     "tests",
     "heldout",
@@ -443,13 +450,13 @@ fn custom_study(design: &str) -> String {
 proptest! {
     #![proptest_config(config(3_000))]
 
-    /// The embedded simple and complete studies with up to three edits.
+    /// The embedded simple and complete studies and the shipped signal study with up to three
+    /// edits.
     #[test]
     fn damaged_studies_plan_their_networks_or_name_the_key(
-        complete in any::<bool>(),
+        base in prop::sample::select(vec![DEFAULT_CONFIG, COMPLETE_CONFIG, SIGNALS_CONFIG]),
         edits in prop::collection::vec(toml_edit(), 1..=3),
     ) {
-        let base = if complete { COMPLETE_CONFIG } else { DEFAULT_CONFIG };
         check_study_text(&edited(base, &edits))?;
     }
 

@@ -259,3 +259,124 @@ fn check_prognosis(out: &std::path::Path, md: &str) {
         assert!(md.contains(needle), "report.md lacks {needle:?}");
     }
 }
+
+/// A study of other signals than the paper's: every `[[signals]]` entry trains on its own
+/// database, is tested on signals of its own, and sits in the report's signal table next to the
+/// Cramér–Rao bound of its signal.
+const SIGNALS: &str = r#"
+case = "custom"
+seed = 3
+sampling = "point"
+
+[design]
+name = "small"
+faults = ["k1", "k2"]
+[[design.parts]]
+kind = "grid"
+levels = 3
+[[design.parts]]
+kind = "lhs"
+count = 40
+
+[training]
+method = "lm"
+hidden = []
+seed = 0
+val_fraction = 0.1
+max_fail = 6
+max_epochs = 2
+
+[[signals]]
+name = "ab"
+sampling = "window"
+channels = ["i_a", "i_b"]
+dt_sample = 0.01
+hidden = [3]
+input_pca = 1e-3
+
+[[signals]]
+name = "hall"
+sampling = "hall"
+channels = ["i", "omega_m"]
+sobol = 8
+hidden = [2]
+noise_percent = [1.0]
+
+[evaluation]
+tests = 5
+heldout = 10
+seed = 1
+noise_percent = [0.0, 1.0]
+latency_repeats = 2
+bound_points = 6
+calibration_signals = 0
+"#;
+
+#[test]
+fn a_signal_study_trains_and_tests_each_network_on_its_own_signal() {
+    let config = ReproduceConfig::from_toml(SIGNALS, "test").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path();
+    let results = reproduce(&config, out, &mut Silent).unwrap();
+    assert_eq!(
+        results.networks.keys().collect::<Vec<_>>(),
+        ["2-hall", "3-ab"]
+    );
+    let keys: Vec<&String> = results.databases.keys().collect();
+    assert_eq!(keys, ["hall-i+omega_m-topup", "window-i_a+i_b-10ms"]);
+    assert_eq!(results.databases["hall-i+omega_m-topup"].rows, 49 + 8);
+    let (ab, hall) = (&results.networks["3-ab"], &results.networks["2-hall"]);
+    // 2 channels × 50 windows of 10 ms; 2 channels × 28 commutation intervals.
+    assert_eq!((ab.inputs, hall.inputs), (100, 56));
+    assert_eq!(ab.dt_sample, 0.01);
+    assert_eq!(ab.signal, "window-i_a+i_b-10ms");
+    assert_eq!(hall.channels.len(), 2);
+    // Each signal has its own bounds, computed on its own channels.
+    let bounds: Vec<&String> = results.identifiability.keys().collect();
+    assert_eq!(bounds, ["hall-i+omega_m", "window-i_a+i_b-10ms"]);
+    let ab_bound = &results.identifiability["window-i_a+i_b-10ms"];
+    assert_eq!(ab_bound.settings.channels.len(), 2);
+    assert!(
+        ab_bound
+            .crb_median
+            .values()
+            .all(|b| b.is_finite() && *b > 0.0)
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for needle in [
+        "What each signal teaches",
+        "`-ab`: window samples of i_a,i_b, every 10 ms",
+        "`-hall`: hall samples of i,omega_m, the design topped up with 8 Sobol points",
+        "| N = 3-ab | window i_a,i_b | 100 |",
+        "| Cramér–Rao bound |",
+    ] {
+        assert!(md.contains(needle), "report.md lacks {needle:?}");
+    }
+    // The models record their channels and period; the noise network its copies.
+    let models: Vec<serde_json::Value> = out
+        .join("models")
+        .read_dir()
+        .unwrap()
+        .map(|d| d.unwrap().path().join("model.json"))
+        .filter(|p| p.is_file())
+        .map(|p| serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap())
+        .collect();
+    assert_eq!(models.len(), 2);
+    let identities: Vec<&serde_json::Value> = models.iter().map(|m| &m["data_identity"]).collect();
+    assert!(
+        identities
+            .iter()
+            .any(|id| id["channels"] == serde_json::json!(["i_a", "i_b"]))
+    );
+    assert!(
+        identities
+            .iter()
+            .any(|id| id["noise_augmentation"].is_object())
+    );
+    let config_back = ReproduceConfig::from_toml(
+        &std::fs::read_to_string(out.join("config.toml")).unwrap(),
+        "written",
+    )
+    .unwrap();
+    assert_eq!(config_back, config);
+}

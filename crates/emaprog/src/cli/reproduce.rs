@@ -5,7 +5,9 @@ use crate::cli::train::EpochDisplay;
 use anyhow::{Context, Result};
 use ema_nn::EpochRecord;
 use emaprog::dataset::Progress;
-use emaprog::reproduce::{COMPLETE_CONFIG, DEFAULT_CONFIG, Reporter, ReproduceConfig, reproduce};
+use emaprog::reproduce::{
+    COMPLETE_CONFIG, DEFAULT_CONFIG, Reporter, ReproduceConfig, SIGNALS_CONFIG, reproduce,
+};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -13,7 +15,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 /// Arguments of `emaprog reproduce`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Which embedded study: the paper's simple case (the default) or its complete case.
+    /// Which embedded study: the paper's simple case (the default), its complete case, or the
+    /// signal study of the simple case (`configs/signals-simple.toml`).
     #[arg(long, value_enum, default_value = "simple", conflicts_with = "config")]
     case: CaseArg,
     /// A configuration file instead of an embedded study (print one with --print-config).
@@ -34,6 +37,9 @@ pub enum CaseArg {
     Simple,
     /// k1..k8, 790,625 simulations, N = 50, 70, 90 (point) and 90 (window means).
     Complete,
+    /// k1..k5, N = 80 on each of nine signals (phase currents, motor speed, 1 ms windows,
+    /// commutation intervals), side by side with their Cramér–Rao bounds.
+    Signals,
 }
 
 impl CaseArg {
@@ -41,6 +47,7 @@ impl CaseArg {
         match self {
             CaseArg::Simple => (DEFAULT_CONFIG, ReproduceConfig::embedded()),
             CaseArg::Complete => (COMPLETE_CONFIG, ReproduceConfig::embedded_complete()),
+            CaseArg::Signals => (SIGNALS_CONFIG, ReproduceConfig::embedded_signals()),
         }
     }
 }

@@ -6,7 +6,7 @@ use crate::network::{Network, NoiseAugmentation};
 use crate::provenance::CODE_VERSION;
 use crate::report::{ReportError, write_atomic};
 use ema_nn::{HistorySummary, TrainConfig};
-use ema_sim::MODEL_VERSION;
+use ema_sim::{Channel, MODEL_VERSION};
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
@@ -26,17 +26,27 @@ fn short_hash(parts: &[&str]) -> String {
 
 /// The file of the database `spec` describes, under `out/data`: named by the design and the
 /// sampling for the reader, and by a hash of the model version, parameters, command, sampling,
-/// design and seed for the reuse.
+/// design, seed and (unless `i` alone) channels for the reuse.
 pub(super) fn database_path(out: &Path, spec: &DatasetSpec) -> PathBuf {
     let (design, sampling) = (&spec.design, spec.sampling);
-    let identity = short_hash(&[
-        MODEL_VERSION,
-        &spec.params.hash(),
-        &spec.command.label(),
-        sampling.as_str(),
-        &design.to_json(),
-        &spec.seed.to_string(),
-    ]);
+    let channels = match spec.channels.as_slice() {
+        [Channel::I] => String::new(),
+        channels => Channel::join(channels),
+    };
+    let mut parts = vec![
+        MODEL_VERSION.to_string(),
+        spec.params.hash(),
+        spec.command.label(),
+        sampling.as_str().to_string(),
+        design.to_json(),
+        spec.seed.to_string(),
+    ];
+    // Databases of the current alone keep the names of the builds before channels.
+    if !channels.is_empty() {
+        parts.push(channels);
+    }
+    let parts: Vec<&str> = parts.iter().map(String::as_str).collect();
+    let identity = short_hash(&parts);
     out.join("data")
         .join(format!("{}-{sampling}-{identity}.parquet", design.name()))
 }

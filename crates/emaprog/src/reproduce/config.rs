@@ -7,13 +7,15 @@ use crate::doe::{Design, DesignFile};
 use crate::network::NoiseAugmentation;
 use crate::scenario::GrowthLaw;
 use ema_nn::{JtjForm, LmParams, Method, MethodKind, SolveKind, TrainConfig};
-use ema_sim::Sampling;
+use ema_sim::{Channel, Params, Sampling};
 use serde::{Deserialize, Serialize};
 
 /// The embedded default configuration (the paper's simple case).
 pub const DEFAULT_CONFIG: &str = include_str!("../../configs/reproduce-simple.toml");
 /// The embedded configuration of `--case complete` (the paper's Table 2).
 pub const COMPLETE_CONFIG: &str = include_str!("../../configs/reproduce-complete.toml");
+/// The signal study of the simple case (`--case signals`; `configs/signals-simple.toml`).
+pub const SIGNALS_CONFIG: &str = include_str!("../../configs/signals-simple.toml");
 
 /// Which study.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -93,26 +95,44 @@ impl CurvatureSamples {
     }
 }
 
-/// `[window]`, `[window_noise]` or `[topup]`: networks beside the paper's, each section with its
-/// own training settings. `[window]` trains on 5 ms window means; `[window_noise]` on the same
-/// window means and noisy copies of them, for measured signals; `[topup]` on the main sampling
-/// of the design topped up with `sobol` Sobol points, to show what more data buys.
+/// `[window]`, `[window_noise]`, `[topup]` or one `[[signals]]` entry: networks beside the
+/// paper's, each section with its own training settings. `[window]` trains on 5 ms window
+/// means; `[window_noise]` on the same window means and noisy copies of them, for measured
+/// signals; `[topup]` on the main sampling of the design topped up with `sobol` Sobol points, to
+/// show what more data buys; each `[[signals]]` entry on the signal it names (sampling, channels,
+/// sample period), so that one study compares what each signal a controller has can teach.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct ExtraSection {
+    /// `[[signals]]` only: the entry's name, the suffix of its networks' labels (`80-hall`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// `[[signals]]` only: the sampling of its signals.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sampling: Option<Sampling>,
+    /// `[[signals]]` only: the channels, concatenated in this order [default: `["i"]`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub channels: Vec<Channel>,
+    /// `[[signals]]` only: the sample (or window) period, s, a multiple of the simulation step
+    /// [default: the model's 5 ms].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dt_sample: Option<f64>,
     /// Hidden sizes (empty: none).
     pub hidden: Vec<usize>,
-    /// `[topup]` only: Owen-scrambled Sobol points appended to the design (at least 1).
+    /// `[topup]` and `[[signals]]` only: Owen-scrambled Sobol points appended to the design (at
+    /// least 1 in `[topup]`).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub sobol: u64,
-    /// `[window_noise]` only: noise levels of the noisy copies, % of the signal's RMS.
+    /// `[window_noise]` and `[[signals]]` only: noise levels of the noisy copies, % of the
+    /// signal's RMS.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub noise_percent: Vec<f64>,
-    /// `[window_noise]` only: noisy copies of every signal per level [default: 1].
+    /// `[window_noise]` and `[[signals]]` only: noisy copies of every signal per level
+    /// [default: 1].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_copies: Option<usize>,
-    /// `[window_noise]` only: draw the training signals' copies afresh every epoch
-    /// [default: false, drawn once].
+    /// `[window_noise]` and `[[signals]]` only: draw the training signals' copies afresh every
+    /// epoch [default: false, drawn once].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_every_epoch: Option<bool>,
     /// LM only: the L2 penalty of these networks [default: training.weight_decay].
@@ -200,6 +220,9 @@ pub struct ReproduceConfig {
     /// Extra networks on the topped-up design.
     #[serde(default)]
     pub topup: ExtraSection,
+    /// The signal study: networks on other signals, one entry per signal set.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub signals: Vec<ExtraSection>,
     /// Evaluation.
     pub evaluation: EvaluationSection,
     /// The prognosis of seeded degradation scenarios (none without the section).
@@ -254,6 +277,12 @@ impl ReproduceConfig {
             .expect("the embedded configuration is valid")
     }
 
+    /// The signal study of the simple case.
+    pub fn embedded_signals() -> Self {
+        Self::from_toml(SIGNALS_CONFIG, "embedded signal study")
+            .expect("the embedded configuration is valid")
+    }
+
     fn validate(&self, origin: &str) -> Result<(), ReproduceError> {
         self.check().map_err(|message| ReproduceError::Config {
             origin: origin.into(),
@@ -264,6 +293,7 @@ impl ReproduceConfig {
     /// The first problem of the configuration, in the order a reader meets the sections.
     fn check(&self) -> Result<(), String> {
         self.check_design()?;
+        self.check_signals()?;
         self.check_hidden()?;
         self.check_sobol()?;
         self.check_noise()?;
@@ -311,13 +341,87 @@ impl ReproduceConfig {
         Ok(())
     }
 
-    /// The sections beside `[training]`, by name.
-    fn extras(&self) -> [(&'static str, &ExtraSection); 3] {
-        [
+    /// The sections beside `[training]`, by name (`signals "hall"` for a `[[signals]]` entry).
+    fn extras(&self) -> Vec<(String, &ExtraSection)> {
+        let fixed = [
             ("window", &self.window),
             ("window_noise", &self.window_noise),
             ("topup", &self.topup),
         ]
+        .map(|(name, section)| (name.to_string(), section));
+        let signals = self.signals.iter().enumerate().map(|(i, entry)| {
+            let name = match &entry.name {
+                Some(name) => format!("signals {name:?}"),
+                None => format!("signals[{i}]"),
+            };
+            (name, entry)
+        });
+        fixed.into_iter().chain(signals).collect()
+    }
+
+    /// Only `[[signals]]` entries choose their signal, and each names it completely.
+    fn check_signals(&self) -> Result<(), String> {
+        for (name, section) in self.extras().into_iter().take(3) {
+            if section.name.is_some()
+                || section.sampling.is_some()
+                || !section.channels.is_empty()
+                || section.dt_sample.is_some()
+            {
+                return Err(format!(
+                    "{name}.name/sampling/channels/dt_sample: only [[signals]] entries choose \
+                     their signal"
+                ));
+            }
+        }
+        let mut names = Vec::new();
+        for (i, entry) in self.signals.iter().enumerate() {
+            let Some(name) = &entry.name else {
+                return Err(format!(
+                    "signals[{i}] has no name: name it (letters, digits, '_', '.'; it ends its \
+                     networks' labels, as in 80-hall)"
+                ));
+            };
+            let allowed = |c: char| c.is_ascii_alphanumeric() || c == '_' || c == '.';
+            if name.is_empty() || !name.chars().all(allowed) {
+                return Err(format!(
+                    "signals name {name:?}: use letters, digits, '_' and '.' only"
+                ));
+            }
+            if names.contains(&name) {
+                return Err(format!("signals name {name:?} is used twice"));
+            }
+            names.push(name);
+            let what = format!("signals {name:?}");
+            if entry.sampling.is_none() {
+                return Err(format!(
+                    "{what} has no sampling: one of {}",
+                    Sampling::ALL.map(Sampling::as_str).join(", ")
+                ));
+            }
+            if entry.hidden.is_empty() {
+                return Err(format!(
+                    "{what}.hidden is empty: name at least one hidden size"
+                ));
+            }
+            if let Some(c) = entry
+                .channels
+                .iter()
+                .enumerate()
+                .find_map(|(j, c)| entry.channels[..j].contains(c).then_some(c))
+            {
+                return Err(format!("{what}.channels lists {} twice", c.name()));
+            }
+            if let Some(dt_sample) = entry.dt_sample {
+                let params = Params {
+                    dt_sample,
+                    ..Params::default()
+                };
+                params
+                    .validate()
+                    .map_err(|e| format!("{what}.dt_sample = {dt_sample}: {e}"))?;
+            }
+        }
+        Ok(())
     }
 
     fn check_design(&self) -> Result<(), String> {
@@ -338,7 +442,10 @@ impl ReproduceConfig {
             .training
             .hidden
             .iter()
-            .chain(self.extras().into_iter().flat_map(|(_, x)| &x.hidden));
+            .chain(self.extras().into_iter().flat_map(|(_, x)| &x.hidden))
+            .copied()
+            .collect::<Vec<usize>>()
+            .into_iter();
         if hidden.clone().next().is_none() {
             return Err(
                 "training.hidden (or window.hidden, window_noise.hidden, topup.hidden) must name at \
@@ -346,7 +453,7 @@ impl ReproduceConfig {
                     .into(),
             );
         }
-        if let Some(h) = hidden.find(|&&h| h == 0) {
+        if let Some(h) = hidden.find(|&h| h == 0) {
             return Err(format!("hidden size {h} is not allowed: at least 1"));
         }
         Ok(())
@@ -367,7 +474,8 @@ impl ReproduceConfig {
         Ok(())
     }
 
-    /// Noisy copies in `[window_noise]` only, where they are checked as the trainer checks them.
+    /// Noisy copies in `[window_noise]` and `[[signals]]` only, where they are checked as the
+    /// trainer checks them.
     fn check_noise(&self) -> Result<(), String> {
         for (name, section) in [("window", &self.window), ("topup", &self.topup)] {
             if !section.noise_percent.is_empty()
@@ -376,24 +484,33 @@ impl ReproduceConfig {
             {
                 return Err(format!(
                     "{name}.noise_percent/noise_copies/noise_every_epoch: only [window_noise] \
-                     trains on noisy copies"
+                     and [[signals]] entries train on noisy copies"
                 ));
             }
         }
-        let section = &self.window_noise;
-        if section.hidden.is_empty() {
-            return Ok(());
-        }
-        match self.noise_of(section) {
-            None => Err(
+        if !self.window_noise.hidden.is_empty() && self.window_noise.noise_percent.is_empty() {
+            return Err(
                 "window_noise.noise_percent is empty: name the noise levels (% of the signal's \
                  RMS) of its noisy copies"
                     .into(),
-            ),
-            Some(noise) => noise
-                .validate()
-                .map_err(|e| format!("window_noise.noise_percent/noise_copies: {e}")),
+            );
         }
+        for (name, section) in self.extras().into_iter().skip(1) {
+            if section.hidden.is_empty() {
+                continue;
+            }
+            if let Some(noise) = self.noise_of(section) {
+                noise
+                    .validate()
+                    .map_err(|e| format!("{name}.noise_percent/noise_copies: {e}"))?;
+            } else if section.noise_copies.is_some() || section.noise_every_epoch.is_some() {
+                return Err(format!(
+                    "{name}.noise_copies/noise_every_epoch without noise_percent: name the \
+                     noise levels of the copies"
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The noisy copies a section's networks train on, seeded by `[training]`'s seed.
@@ -408,8 +525,11 @@ impl ReproduceConfig {
 
     fn check_weight_decays(&self) -> Result<(), String> {
         let t = &self.training;
-        let decays = self.extras().map(|(name, x)| (name, x.weight_decay));
-        for (name, decay) in [("training", Some(t.weight_decay))]
+        let decays = self
+            .extras()
+            .into_iter()
+            .map(|(name, x)| (name, x.weight_decay));
+        for (name, decay) in [("training".to_string(), Some(t.weight_decay))]
             .into_iter()
             .chain(decays)
         {
@@ -450,9 +570,13 @@ impl ReproduceConfig {
 
     fn check_curvature(&self) -> Result<(), String> {
         let t = &self.training;
-        let curvatures = [("training", t.curvature_samples)]
+        let curvatures = [("training".to_string(), t.curvature_samples)]
             .into_iter()
-            .chain(self.extras().map(|(name, x)| (name, x.curvature_samples)));
+            .chain(
+                self.extras()
+                    .into_iter()
+                    .map(|(name, x)| (name, x.curvature_samples)),
+            );
         for (name, curvature) in curvatures {
             match curvature.map(CurvatureSamples::count) {
                 Some(Some(0)) => {
@@ -473,12 +597,11 @@ impl ReproduceConfig {
 
     fn check_epochs(&self) -> Result<(), String> {
         let extras = self.extras();
-        if self.training.max_epochs == 0 || extras.iter().any(|(_, x)| x.max_epochs == Some(0)) {
-            return Err(
-                "training.max_epochs, window.max_epochs, window_noise.max_epochs and \
-                 topup.max_epochs must be at least 1"
-                    .into(),
-            );
+        if self.training.max_epochs == 0 {
+            return Err("training.max_epochs must be at least 1".into());
+        }
+        if let Some((name, _)) = extras.iter().find(|(_, x)| x.max_epochs == Some(0)) {
+            return Err(format!("{name}.max_epochs must be at least 1"));
         }
         Ok(())
     }
@@ -503,9 +626,27 @@ impl ReproduceConfig {
     /// Every run the study plans, checked as the trainer will check it, so that a bad
     /// `val_fraction` or `max_fail` is refused now, not after the databases are built.
     fn check_plans(&self) -> Result<(), String> {
-        for plan in self.networks() {
-            if let Err(e) = self.train_config(&plan).validate() {
+        let plans = self.networks();
+        for (i, plan) in plans.iter().enumerate() {
+            if let Err(e) = self.train_config(plan).validate() {
                 return Err(format!("the network {} of [training]: {e}", plan.label));
+            }
+            let earlier = &plans[..i];
+            if earlier.iter().any(|p| p.label == plan.label) {
+                return Err(format!(
+                    "two networks are labelled {}: rename the [[signals]] entry",
+                    plan.label
+                ));
+            }
+            let key = plan.database.key();
+            if earlier
+                .iter()
+                .any(|p| p.database.key() == key && p.database != plan.database)
+            {
+                return Err(format!(
+                    "two different databases would be {key}: give the sections topping up \
+                     that signal the same sobol"
+                ));
             }
         }
         Ok(())
@@ -557,9 +698,24 @@ impl ReproduceConfig {
         };
         let mut plans = self.plans(&main, "", DatabasePlan::of(self.sampling));
         let window = DatabasePlan::of(Sampling::Window);
-        plans.extend(self.plans(&self.window, "-window", window));
+        plans.extend(self.plans(&self.window, "-window", window.clone()));
         plans.extend(self.plans(&self.window_noise, "-window-noise", window));
         plans.extend(self.plans(&self.topup, "-topup", topped_up));
+        for entry in &self.signals {
+            let (Some(name), Some(sampling)) = (&entry.name, entry.sampling) else {
+                continue; // refused by the validation
+            };
+            let database = DatabasePlan {
+                sampling,
+                channels: match entry.channels.is_empty() {
+                    true => vec![Channel::I],
+                    false => entry.channels.clone(),
+                },
+                dt_sample: entry.dt_sample,
+                topup_sobol: entry.sobol,
+            };
+            plans.extend(self.plans(entry, &format!("-{name}"), database));
+        }
         plans
     }
 
@@ -577,7 +733,7 @@ impl ReproduceConfig {
             .map(|&hidden| NetworkPlan {
                 label: format!("{hidden}{suffix}"),
                 hidden,
-                database,
+                database: database.clone(),
                 weight_decay: section.weight_decay.unwrap_or(t.weight_decay),
                 max_epochs: section.max_epochs.unwrap_or(t.max_epochs),
                 jtj: section.jtj.unwrap_or(t.jtj),
@@ -596,29 +752,61 @@ impl ReproduceConfig {
     }
 }
 
-/// The database a network trains on: the study's design, or the design topped up.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The database a network trains on: the study's design, or the design topped up, simulated
+/// into the signal it names.
+#[derive(Debug, Clone, PartialEq)]
 pub struct DatabasePlan {
     /// Sampling of its signals.
     pub sampling: Sampling,
+    /// Its channels, concatenated in this order.
+    pub channels: Vec<Channel>,
+    /// Its sample period, s (`None`: the model's default).
+    pub dt_sample: Option<f64>,
     /// Sobol points appended to the design (0: the design as it is).
     pub topup_sobol: u64,
 }
 
 impl DatabasePlan {
-    /// The study's design at `sampling`.
+    /// The study's design at `sampling`, the current `i` alone at the default period.
     pub fn of(sampling: Sampling) -> Self {
         Self {
             sampling,
+            channels: vec![Channel::I],
+            dt_sample: None,
             topup_sobol: 0,
         }
     }
 
-    /// Its key in `run.json`'s `databases`: the sampling, with `-topup` for a topped-up design.
+    /// Its signal's key: the sampling, then the channels unless `i` alone (`hall-i+omega_m`),
+    /// then the period unless the default (`window-i-1ms`). Networks of one signal are tested
+    /// on the same signals.
+    pub fn signal_key(&self) -> String {
+        let mut key = self.sampling.as_str().to_string();
+        if self.channels != [Channel::I] {
+            let names: Vec<&str> = self.channels.iter().map(|c| c.name()).collect();
+            key.push_str(&format!("-{}", names.join("+")));
+        }
+        if let Some(dt) = self.dt_sample {
+            key.push_str(&format!("-{}ms", dt * 1e3));
+        }
+        key
+    }
+
+    /// Its key in `run.json`'s `databases`: the signal's key, with `-topup` for a topped-up
+    /// design.
     pub fn key(&self) -> String {
         match self.topup_sobol {
-            0 => self.sampling.as_str().to_string(),
-            _ => format!("{}-topup", self.sampling),
+            0 => self.signal_key(),
+            _ => format!("{}-topup", self.signal_key()),
+        }
+    }
+
+    /// The simulator parameters of its signals.
+    pub fn params(&self) -> Params {
+        let defaults = Params::default();
+        Params {
+            dt_sample: self.dt_sample.unwrap_or(defaults.dt_sample),
+            ..defaults
         }
     }
 
@@ -668,6 +856,7 @@ mod tests {
     use super::*;
     use crate::reproduce::trainer_words;
     use ema_nn::LmSolve;
+    use ema_sim::Channel;
 
     #[test]
     fn the_embedded_configuration_is_the_papers_simple_case() {
@@ -801,6 +990,142 @@ mod tests {
             && n.jtj == JtjForm::Adaptive
             && n.weight_decay == 0.0));
         assert_eq!(c.evaluation.tests, 100);
+    }
+
+    #[test]
+    fn the_signal_study_trains_one_network_per_signal_alike() {
+        let c = ReproduceConfig::embedded_signals();
+        let plans = c.networks();
+        let labels: Vec<&str> = plans.iter().map(|n| n.label.as_str()).collect();
+        assert_eq!(
+            labels,
+            [
+                "80",
+                "80-window",
+                "80-abc",
+                "80-abc_rms",
+                "80-omega",
+                "80-1ms",
+                "80-hall",
+                "80-hall_topup",
+                "80-hall_noise"
+            ]
+        );
+        let signals: Vec<String> = plans.iter().map(|n| n.database.signal_key()).collect();
+        assert_eq!(
+            signals,
+            [
+                "point",
+                "window",
+                "window-i_a+i_b+i_c",
+                "window_rms-i_a+i_b+i_c",
+                "window-i+omega_m",
+                "window-1ms",
+                "hall-i+omega_m",
+                "hall-i+omega_m",
+                "hall-i+omega_m"
+            ]
+        );
+        // The noise network shares the hall database; the topped-up one has its own.
+        let keys: Vec<String> = plans.iter().map(|n| n.database.key()).collect();
+        assert_eq!(keys[6], keys[8]);
+        assert_eq!(keys[7], "hall-i+omega_m-topup");
+        assert_eq!(plans[5].database.params().dt_sample, 0.001);
+        assert_eq!(plans[6].database.params(), Params::default());
+        let topped = plans[7].database.design(&c.design().unwrap()).unwrap();
+        assert_eq!(topped.len(), 6_125 + 16_384);
+        // Every network is trained alike but for its inputs' processing and the noise one.
+        assert!(
+            plans
+                .iter()
+                .all(|n| n.weight_decay == 3e-3 && n.max_epochs == 60)
+        );
+        assert!(
+            plans[..8]
+                .iter()
+                .all(|n| n.jtj == JtjForm::Structured && n.noise.is_none())
+        );
+        assert_eq!(plans[2].input_pca, Some(1e-4));
+        assert_eq!(plans[6].input_pca, None);
+        let noise = plans[8].noise.as_ref().unwrap();
+        assert_eq!(
+            (noise.percents.as_slice(), noise.copies),
+            (&[0.5, 1.0][..], 4)
+        );
+        // What it was understood as, written to config.toml, reads back the same.
+        let text = toml::to_string_pretty(&c).unwrap();
+        assert_eq!(ReproduceConfig::from_toml(&text, "written").unwrap(), c);
+    }
+
+    #[test]
+    fn a_signal_entry_names_its_signal_and_only_entries_do() {
+        let entry = "[[signals]]\nname = \"hall\"\nsampling = \"hall\"\nchannels = [\"i\", \"omega_m\"]\nhidden = [80]\n";
+        // The entry goes before [evaluation], whose keys would otherwise fall into it.
+        let study =
+            |entry: &str| DEFAULT_CONFIG.replace("[evaluation]", &format!("{entry}\n[evaluation]"));
+        let c = ReproduceConfig::from_toml(&study(entry), "t").unwrap();
+        let hall = c.networks().pop().unwrap();
+        assert_eq!(hall.label, "80-hall");
+        assert_eq!(hall.database.channels, [Channel::I, Channel::OmegaM]);
+        for (from, to, complaint) in [
+            ("name = \"hall\"\n", "", "signals[0] has no name"),
+            (
+                "name = \"hall\"",
+                "name = \"h all\"",
+                "signals name \"h all\": use letters",
+            ),
+            (
+                "sampling = \"hall\"\n",
+                "",
+                "signals \"hall\" has no sampling: one of point",
+            ),
+            (
+                "hidden = [80]",
+                "hidden = []",
+                "signals \"hall\".hidden is empty",
+            ),
+            (
+                "\"omega_m\"]",
+                "\"omega_m\", \"i\"]",
+                "signals \"hall\".channels lists i twice",
+            ),
+            (
+                "hidden = [80]",
+                "hidden = [80]\ndt_sample = 0.0013",
+                "signals \"hall\".dt_sample = 0.0013",
+            ),
+            (
+                "hidden = [80]",
+                "hidden = [80]\nnoise_copies = 2",
+                "signals \"hall\".noise_copies/noise_every_epoch without noise_percent",
+            ),
+            (
+                "name = \"hall\"",
+                "name = \"window\"",
+                "two networks are labelled 80-window",
+            ),
+        ] {
+            assert!(entry.contains(from), "{from}");
+            let bad = study(&entry.replacen(from, to, 1));
+            assert!(refusal(&bad).contains(complaint), "{to}: {}", refusal(&bad));
+        }
+        let twice = study(&format!("{entry}\n{entry}"));
+        assert!(refusal(&twice).contains("signals name \"hall\" is used twice"));
+        let bad = DEFAULT_CONFIG.replace("[window]\n", "[window]\nchannels = [\"i_a\"]\n");
+        assert!(
+            refusal(&bad).contains("window.name/sampling/channels/dt_sample: only [[signals]]")
+        );
+        // Two topped-up databases of one signal would share a file name.
+        let topped = entry.replace("hidden = [80]", "hidden = [80]\nsobol = 64");
+        let other = topped
+            .replace("\"hall\"\ns", "\"hall2\"\ns")
+            .replace("sobol = 64", "sobol = 32");
+        let bad = study(&format!("{topped}\n{other}"));
+        assert!(
+            refusal(&bad).contains("two different databases would be hall-i+omega_m-topup"),
+            "{}",
+            refusal(&bad)
+        );
     }
 
     #[test]

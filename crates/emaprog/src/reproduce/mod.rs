@@ -14,7 +14,7 @@ mod run;
 pub use config::{
     AllSignals, BOUND_NOISE_PERCENT, BOUND_POINTS, COMPLETE_CONFIG, Case, CurvatureSamples,
     DEFAULT_CONFIG, DatabasePlan, EvaluationSection, ExtraSection, MIN_PROGNOSIS_CYCLES,
-    NetworkPlan, PrognosisSection, ReproduceConfig, TrainingSection,
+    NetworkPlan, PrognosisSection, ReproduceConfig, SIGNALS_CONFIG, TrainingSection,
 };
 pub use prose::trainer_words;
 
@@ -23,13 +23,13 @@ use crate::dataset::{DatasetError, Progress};
 use crate::doe::DesignError;
 use crate::evaluate::{EstimateError, Evaluation};
 use crate::identifiability::{Identifiability, IdentifiabilityError};
-use crate::network::NetError;
+use crate::network::{NetError, current_only};
 use crate::prognosis::{LambdaMetrics, PrognosisError};
 use crate::report::ReportError;
 use crate::scenario::ScenarioError;
 use crate::training::TrainError;
 use ema_nn::{EpochRecord, HistorySummary};
-use ema_sim::Sampling;
+use ema_sim::{Channel, Params, Sampling};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -158,6 +158,19 @@ pub struct NetworkRecord {
     pub hidden: usize,
     /// Sampling of its signals.
     pub sampling: Sampling,
+    /// The channels of its signals, concatenated in this order.
+    #[serde(default = "current_only")]
+    pub channels: Vec<Channel>,
+    /// The sample (or window) period of its signals, s.
+    #[serde(default = "default_dt_sample")]
+    pub dt_sample: f64,
+    /// Inputs of the network (channels × samples).
+    #[serde(default)]
+    pub inputs: usize,
+    /// Its signal: a key of [`StudyResults::identifiability`], shared by the networks tested on
+    /// the same signals.
+    #[serde(default)]
+    pub signal: String,
     /// Its training database: a key of [`StudyResults::databases`].
     pub database: String,
     /// The model folder.
@@ -222,6 +235,11 @@ fn unit_scale() -> f64 {
     1.0
 }
 
+/// The period of a record written before networks recorded theirs: the model's default.
+fn default_dt_sample() -> f64 {
+    Params::default().dt_sample
+}
+
 /// What a study produced.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StudyResults {
@@ -229,11 +247,11 @@ pub struct StudyResults {
     pub config: ReproduceConfig,
     /// Program and model versions, machine.
     pub provenance: BTreeMap<String, String>,
-    /// Databases by sampling.
+    /// Databases by [`DatabasePlan::key`].
     pub databases: BTreeMap<String, DatabaseRecord>,
     /// Networks by label (`"40"`, `"80-window"`, ...).
     pub networks: BTreeMap<String, NetworkRecord>,
-    /// The Cramér–Rao bound of each k by sampling, at [`BOUND_NOISE_PERCENT`] (it scales with
+    /// The Cramér–Rao bound of each k by signal ([`DatabasePlan::signal_key`]), at [`BOUND_NOISE_PERCENT`] (it scales with
     /// the noise), over `[evaluation] bound_points` points of the test box.
     #[serde(default)]
     pub identifiability: BTreeMap<String, Identifiability>,

@@ -1,13 +1,13 @@
 //! The report's words: the trainer in prose, the paper's tables, and the sections of
 //! `report.md` that frame each network's evaluation.
 
-use super::{Case, DatabasePlan, NetworkRecord, StudyResults};
+use super::{BOUND_NOISE_PERCENT, Case, DatabasePlan, NetworkRecord, StudyResults};
 use crate::document::Document;
 use crate::identifiability::Identifiability;
 use crate::network::NoiseAugmentation;
 use crate::report::num;
 use ema_nn::{JtjForm, LmSolve, Method, TrainConfig};
-use ema_sim::{MODEL_VERSION, Params};
+use ema_sim::{Channel, MODEL_VERSION, Params};
 
 /// The whole report: the summary, then `sections` (each network's evaluation), then the
 /// provenance with the exact configuration.
@@ -132,6 +132,7 @@ fn summary_section(doc: &mut Document, results: &StudyResults) {
         "Max |error| per k over the test signals, next to the paper",
     );
     error_table(doc, results);
+    signal_section(doc, results);
     bound_section(doc, results);
     doc.heading(2, "Computational cost");
     cost_table(doc, results);
@@ -178,6 +179,25 @@ fn introduction(doc: &mut Document, results: &StudyResults) {
             c.sampling, c.topup.sobol
         ));
     }
+    for entry in &c.signals {
+        let (Some(name), Some(sampling)) = (&entry.name, entry.sampling) else {
+            continue;
+        };
+        let channels = match entry.channels.is_empty() {
+            true => "i".to_string(),
+            false => Channel::join(&entry.channels),
+        };
+        let period = entry
+            .dt_sample
+            .map_or(String::new(), |dt| format!(", every {} ms", dt * 1e3));
+        let topup = match entry.sobol {
+            0 => String::new(),
+            n => format!(", the design topped up with {n} Sobol points"),
+        };
+        suffixes.push(format!(
+            "`-{name}`: {sampling} samples of {channels}{period}{topup}"
+        ));
+    }
     if !suffixes.is_empty() {
         doc.paragraph(format!("{}.", suffixes.join("; ")));
     }
@@ -187,12 +207,7 @@ fn introduction(doc: &mut Document, results: &StudyResults) {
 /// database that the paper also trained.
 fn error_table(doc: &mut Document, results: &StudyResults) {
     let c = &results.config;
-    let names: Vec<String> = results
-        .networks
-        .values()
-        .next()
-        .map(|n| n.evaluation.k_names.clone())
-        .unwrap_or_default();
+    let names = k_names(results);
     let mut header = vec!["network".to_string()];
     header.extend(names.iter().cloned());
     let mut rows = Vec::new();
@@ -313,10 +328,95 @@ fn bound_section(doc: &mut Document, results: &StudyResults) {
         ));
     }
     for (label, net) in &results.networks {
-        if let Some(bound) = results.identifiability.get(net.sampling.as_str()) {
+        if let Some(bound) = signal_bound(results, net) {
             bound_table(doc, label, net, bound);
         }
     }
+}
+
+/// The bounds of the signal a network reads (by sampling for a record that predates signals).
+fn signal_bound<'a>(results: &'a StudyResults, net: &NetworkRecord) -> Option<&'a Identifiability> {
+    let key = match net.signal.is_empty() {
+        true => net.sampling.as_str(),
+        false => net.signal.as_str(),
+    };
+    results.identifiability.get(key)
+}
+
+/// The signal study: for each network, the signal it reads, its input size and latency, its
+/// max |error| over the test signals, its held-out RMSE and the Cramér–Rao bound of its signal,
+/// per k, side by side. Only when the study has `[[signals]]` entries.
+fn signal_section(doc: &mut Document, results: &StudyResults) {
+    if results.config.signals.is_empty() {
+        return;
+    }
+    doc.heading(2, "What each signal teaches");
+    doc.paragraph(format!(
+        "Each network's signal (sampling, channels, period), its inputs and median latency; then \
+         per k its max |error| over the {} test signals, its RMSE over the {} held-out ones (both \
+         noiseless) and the median Cramér–Rao bound of its signal at {BOUND_NOISE_PERCENT} % \
+         noise (each channel's own RMS): how much of the signal's information the network uses.",
+        results.config.evaluation.tests, results.config.evaluation.heldout
+    ));
+    let names = k_names(results);
+    let mut header = vec![
+        "network".to_string(),
+        "signal".to_string(),
+        "inputs".to_string(),
+        "latency".to_string(),
+        "measure".to_string(),
+    ];
+    header.extend(names.iter().cloned());
+    let mut rows = Vec::new();
+    for (label, net) in &results.networks {
+        let bound = signal_bound(results, net);
+        let measures: [(&str, Vec<Option<f64>>); 3] = [
+            (
+                "max |error|, tests",
+                by_k(&names, |k| net.evaluation.per_k.get(k).map(|s| s.max_abs)),
+            ),
+            (
+                "RMSE, held out",
+                by_k(&names, |k| net.evaluation.heldout.get(k).map(|s| s.rmse)),
+            ),
+            (
+                "Cramér–Rao bound",
+                by_k(&names, |k| {
+                    bound.and_then(|b| b.crb_median_at(BOUND_NOISE_PERCENT, k))
+                }),
+            ),
+        ];
+        for (i, (measure, values)) in measures.into_iter().enumerate() {
+            let mut row = match i {
+                0 => vec![
+                    format!("N = {label}"),
+                    format!("{} {}", net.sampling, Channel::join(&net.channels)),
+                    net.inputs.to_string(),
+                    format!("{:.1} µs", net.evaluation.latency_us.median),
+                ],
+                _ => vec![String::new(); 4],
+            };
+            row.push(measure.to_string());
+            row.extend(values.into_iter().map(|v| v.map_or("–".into(), num)));
+            rows.push(row);
+        }
+    }
+    doc.table(header, rows);
+}
+
+/// `value` of each k in `names`.
+fn by_k(names: &[String], value: impl Fn(&str) -> Option<f64>) -> Vec<Option<f64>> {
+    names.iter().map(|k| value(k)).collect()
+}
+
+/// The names of the estimated faults (the first network's).
+fn k_names(results: &StudyResults) -> Vec<String> {
+    results
+        .networks
+        .values()
+        .next()
+        .map(|n| n.evaluation.k_names.clone())
+        .unwrap_or_default()
 }
 
 /// One sampling's fold ratio per k (`None` for an analysis recorded before it existed).

@@ -4,8 +4,8 @@
 use super::PrognosisRecord;
 use super::cache::{database_path, finished_model, generation_seconds, model_dir};
 use super::{
-    BOUND_NOISE_PERCENT, DatabaseRecord, NetworkPlan, NetworkRecord, Reporter, ReproduceConfig,
-    ReproduceError, StudyResults, prose, trainer_words,
+    BOUND_NOISE_PERCENT, DatabasePlan, DatabaseRecord, NetworkPlan, NetworkRecord, Reporter,
+    ReproduceConfig, ReproduceError, StudyResults, prose, trainer_words,
 };
 use crate::calibration::{Calibration, CalibrationConfig, IntervalCheck, calibrate, check_on};
 use crate::dataset::{self, DatasetSpec, GenerateOptions, GenerateOutcome, Progress};
@@ -13,7 +13,7 @@ use crate::document::Document;
 use crate::doe::Design;
 use crate::evaluate::{Estimator, EvalConfig, TestSet, TestSets, draw_sets, evaluate};
 use crate::fault_box::FaultBox;
-use crate::identifiability::{self, Identifiability};
+use crate::identifiability::{self, Channels, Identifiability};
 use crate::network::Network;
 use crate::prognosis::calibration::RulCalibration;
 use crate::prognosis::{self, EvaluationSettings, PrognosisError, Settings};
@@ -24,7 +24,7 @@ use crate::report::{
 use crate::scenario::{ScenarioError, ScenarioSpec, Scenarios};
 use crate::training::train_with_noise;
 use ema_nn::{EpochRecord, HistorySummary};
-use ema_sim::{MODEL_VERSION, Params, Sampling, Simulator};
+use ema_sim::{MODEL_VERSION, Params, Simulator};
 use std::collections::BTreeMap;
 use std::collections::btree_map::Entry;
 use std::ops::ControlFlow;
@@ -72,33 +72,36 @@ pub(super) fn databases(
     reporter: &mut dyn Reporter,
 ) -> Result<BTreeMap<String, DatabaseRecord>, ReproduceError> {
     let mut databases = BTreeMap::new();
-    for plan in networks.iter().map(|n| n.database) {
+    for plan in networks.iter().map(|n| &n.database) {
         if let Entry::Vacant(slot) = databases.entry(plan.key()) {
             let design = plan.design(design)?;
-            slot.insert(database(config, &design, plan.sampling, out, reporter)?);
+            slot.insert(database(config, &design, plan, out, reporter)?);
         }
     }
     Ok(databases)
 }
 
-/// The database for `sampling`, generated unless an identical one is already complete.
+/// The database of `plan`'s signal, generated unless an identical one is already complete.
 fn database(
     config: &ReproduceConfig,
     design: &Design,
-    sampling: Sampling,
+    plan: &DatabasePlan,
     out: &Path,
     reporter: &mut dyn Reporter,
 ) -> Result<DatabaseRecord, ReproduceError> {
     let spec = DatasetSpec {
         seed: config.seed,
-        sampling,
+        sampling: plan.sampling,
+        channels: plan.channels.clone(),
+        params: plan.params(),
         ..DatasetSpec::new(design.clone())
     };
     let path = database_path(out, &spec);
     reporter.stage(&format!(
-        "database {} ({} simulations, {sampling} sampling)",
+        "database {} ({} simulations, {} signals)",
         path.display(),
-        design.len()
+        design.len(),
+        plan.signal_key()
     ));
     let progress = Arc::new(Progress::new());
     let options = GenerateOptions {
@@ -197,14 +200,15 @@ fn network<'a>(
     })
 }
 
-/// The evaluation of every network on test signals drawn once per sampling, so that networks
-/// of one sampling are compared on the same signals.
+/// The evaluation of every network on test signals drawn once per signal (sampling, channels
+/// and period), so that networks of one signal are compared on the same signals.
 pub(super) struct Evaluator<'a> {
     config: &'a ReproduceConfig,
     eval_config: EvalConfig,
     test_box: FaultBox,
-    sets: BTreeMap<&'static str, TestSets>,
-    /// The Cramér–Rao bounds of each sampling (none with `bound_points = 0`).
+    sets: BTreeMap<String, TestSets>,
+    /// The Cramér–Rao bounds of each signal, by [`DatabasePlan::signal_key`] (none with
+    /// `bound_points = 0`).
     pub(super) bounds: BTreeMap<String, Identifiability>,
     /// Each network's section of the report, in training order.
     pub(super) sections: Document,
@@ -239,10 +243,10 @@ impl<'a> Evaluator<'a> {
         reporter: &mut dyn Reporter,
     ) -> Result<NetworkRecord, ReproduceError> {
         let Trained { plan, net, .. } = trained;
-        let (label, sampling) = (&plan.label, plan.database.sampling);
+        let (label, signal) = (&plan.label, plan.database.signal_key());
         let sim = net.simulator()?;
-        self.draw(net, &sim, sampling, reporter)?;
-        let drawn = &self.sets[sampling.as_str()];
+        self.draw(net, &sim, &signal, reporter)?;
+        let drawn = &self.sets[&signal];
         reporter.stage(&format!("evaluating N = {label}"));
         let (evaluation, traces) = evaluate(net, &sim, &self.eval_config, drawn)?;
         let title = format!("N={label}");
@@ -253,7 +257,11 @@ impl<'a> Evaluator<'a> {
         }
         Ok(NetworkRecord {
             hidden: plan.hidden,
-            sampling,
+            sampling: plan.database.sampling,
+            channels: net.channels().to_vec(),
+            dt_sample: net.identity.params.dt_sample,
+            inputs: net.model.network.shape().n_in,
+            signal,
             database: plan.database.key(),
             model_dir: trained.dir.display().to_string(),
             trainer: trainer_words(&self.config.train_config(plan), plan.noise.as_ref()),
@@ -291,29 +299,29 @@ impl<'a> Evaluator<'a> {
         Ok(Some(check))
     }
 
-    /// The test signals of `sampling`, and its bounds, unless an earlier network drew them.
+    /// The test signals of `signal`, and its bounds, unless an earlier network drew them.
     fn draw(
         &mut self,
         net: &Network,
         sim: &Simulator,
-        sampling: Sampling,
+        signal: &str,
         reporter: &mut dyn Reporter,
     ) -> Result<(), ReproduceError> {
-        if self.sets.contains_key(sampling.as_str()) {
+        if self.sets.contains_key(signal) {
             return Ok(());
         }
         let e = &self.config.evaluation;
         reporter.stage(&format!(
-            "simulating {} test and {} held-out signals ({sampling})",
+            "simulating {} test and {} held-out signals ({signal})",
             e.tests, e.heldout
         ));
         let sets = draw_sets(sim, net.channels(), &self.test_box, &self.eval_config);
-        self.sets.insert(sampling.as_str(), sets);
+        self.sets.insert(signal.to_string(), sets);
         if e.bound_points == 0 {
             return Ok(());
         }
         reporter.stage(&format!(
-            "identifiability: Cramér–Rao bounds at {} points ({sampling})",
+            "identifiability: Cramér–Rao bounds at {} points ({signal})",
             e.bound_points
         ));
         let settings = identifiability::Settings {
@@ -322,10 +330,15 @@ impl<'a> Evaluator<'a> {
             seed: e.seed,
             lo: self.test_box.lo().to_vec(),
             hi: self.test_box.hi().to_vec(),
-            ..identifiability::Settings::new(net.fault_indices().to_vec(), sampling)
+            channels: net.channels().to_vec(),
+            ..identifiability::Settings::new(net.fault_indices().to_vec(), sim.sampling())
         };
-        let bound = identifiability::analyse(sim, &settings)?;
-        self.bounds.insert(sampling.as_str().to_string(), bound);
+        let channels = Channels {
+            sim,
+            channels: net.channels(),
+        };
+        let bound = identifiability::analyse(&channels, &settings)?;
+        self.bounds.insert(signal.to_string(), bound);
         Ok(())
     }
 }
