@@ -341,14 +341,20 @@ impl ReproduceConfig {
         Ok(())
     }
 
-    /// The sections beside `[training]`, by name (`signals "hall"` for a `[[signals]]` entry).
-    fn extras(&self) -> Vec<(String, &ExtraSection)> {
-        let fixed = [
+    /// The sections beside `[training]` whose signal is fixed, by name.
+    fn fixed_signal_sections(&self) -> [(&'static str, &ExtraSection); 3] {
+        [
             ("window", &self.window),
             ("window_noise", &self.window_noise),
             ("topup", &self.topup),
         ]
-        .map(|(name, section)| (name.to_string(), section));
+    }
+
+    /// The sections beside `[training]`, by name (`signals "hall"` for a `[[signals]]` entry).
+    fn extras(&self) -> Vec<(String, &ExtraSection)> {
+        let fixed = self
+            .fixed_signal_sections()
+            .map(|(name, section)| (name.to_string(), section));
         let signals = self.signals.iter().enumerate().map(|(i, entry)| {
             let name = match &entry.name {
                 Some(name) => format!("signals {name:?}"),
@@ -361,7 +367,7 @@ impl ReproduceConfig {
 
     /// Only `[[signals]]` entries choose their signal, and each names it completely.
     fn check_signals(&self) -> Result<(), String> {
-        for (name, section) in self.extras().into_iter().take(3) {
+        for (name, section) in self.fixed_signal_sections() {
             if section.name.is_some()
                 || section.sampling.is_some()
                 || !section.channels.is_empty()
