@@ -3,7 +3,8 @@
 
 use emaprog::reproduce::{ReproduceConfig, Silent, reproduce};
 
-const SMALL: &str = r#"
+/// A custom design of 49 signals over k1, k2: the start of each study below.
+const SMALL_DESIGN: &str = r#"
 case = "custom"
 seed = 3
 sampling = "point"
@@ -17,7 +18,10 @@ levels = 3
 [[design.parts]]
 kind = "lhs"
 count = 40
+"#;
 
+/// The study of the paper's signal with every section beside it.
+const SMALL: &str = r#"
 [training]
 method = "lm"
 hidden = [3]
@@ -52,7 +56,7 @@ seed = 2
 
 #[test]
 fn a_small_study_writes_every_artefact_and_reuses_them() {
-    let config = ReproduceConfig::from_toml(SMALL, "test").unwrap();
+    let config = ReproduceConfig::from_toml(&format!("{SMALL_DESIGN}{SMALL}"), "test").unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path();
     let first = reproduce(&config, out, &mut Silent).unwrap();
@@ -264,20 +268,6 @@ fn check_prognosis(out: &std::path::Path, md: &str) {
 /// database, is tested on signals of its own, and sits in the report's signal table next to the
 /// Cramér–Rao bound of its signal.
 const SIGNALS: &str = r#"
-case = "custom"
-seed = 3
-sampling = "point"
-
-[design]
-name = "small"
-faults = ["k1", "k2"]
-[[design.parts]]
-kind = "grid"
-levels = 3
-[[design.parts]]
-kind = "lhs"
-count = 40
-
 [training]
 method = "lm"
 hidden = []
@@ -314,7 +304,7 @@ calibration_signals = 0
 
 #[test]
 fn a_signal_study_trains_and_tests_each_network_on_its_own_signal() {
-    let config = ReproduceConfig::from_toml(SIGNALS, "test").unwrap();
+    let config = ReproduceConfig::from_toml(&format!("{SMALL_DESIGN}{SIGNALS}"), "test").unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path();
     let results = reproduce(&config, out, &mut Silent).unwrap();
