@@ -337,7 +337,7 @@ fn a_signal_study_trains_and_tests_each_network_on_its_own_signal() {
         "What each signal teaches",
         "`-ab`: window samples of i_a,i_b, every 10 ms",
         "`-hall`: hall samples of i,omega_m, the design topped up with 8 Sobol points",
-        "| N = 3-ab | window i_a,i_b | 100 |",
+        "| N = 3-ab | window i_a,i_b, 10 ms | 100 |",
         "| Cramér–Rao bound |",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");

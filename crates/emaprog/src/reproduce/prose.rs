@@ -390,7 +390,7 @@ fn signal_section(doc: &mut Document, results: &StudyResults) {
             let mut row = match i {
                 0 => vec![
                     format!("N = {label}"),
-                    format!("{} {}", net.sampling, Channel::join(&net.channels)),
+                    signal_words(net),
                     net.inputs.to_string(),
                     format!("{:.1} µs", net.evaluation.latency_us.median),
                 ],
@@ -402,6 +402,15 @@ fn signal_section(doc: &mut Document, results: &StudyResults) {
         }
     }
     doc.table(header, rows);
+}
+
+/// A network's signal in a few words: `window i_a,i_b,i_c`, `window i, 1 ms`.
+fn signal_words(net: &NetworkRecord) -> String {
+    let words = format!("{} {}", net.sampling, Channel::join(&net.channels));
+    match net.dt_sample == Params::default().dt_sample {
+        true => words,
+        false => format!("{words}, {} ms", net.dt_sample * 1e3),
+    }
 }
 
 /// `value` of each k in `names`.
