@@ -29,23 +29,21 @@ fn short_hash(parts: &[&str]) -> String {
 /// design, seed and (unless `i` alone) channels for the reuse.
 pub(super) fn database_path(out: &Path, spec: &DatasetSpec) -> PathBuf {
     let (design, sampling) = (&spec.design, spec.sampling);
-    let channels = match spec.channels.as_slice() {
-        [Channel::I] => String::new(),
-        channels => Channel::join(channels),
-    };
+    let (params, command) = (spec.params.hash(), spec.command.label());
+    let (design_json, seed) = (design.to_json(), spec.seed.to_string());
+    let channels = Channel::join(&spec.channels);
     let mut parts = vec![
-        MODEL_VERSION.to_string(),
-        spec.params.hash(),
-        spec.command.label(),
-        sampling.as_str().to_string(),
-        design.to_json(),
-        spec.seed.to_string(),
+        MODEL_VERSION,
+        &params,
+        &command,
+        sampling.as_str(),
+        &design_json,
+        &seed,
     ];
     // Databases of the current alone keep the names of the builds before channels.
-    if !channels.is_empty() {
-        parts.push(channels);
+    if spec.channels != [Channel::I] {
+        parts.push(&channels);
     }
-    let parts: Vec<&str> = parts.iter().map(String::as_str).collect();
     let identity = short_hash(&parts);
     out.join("data")
         .join(format!("{}-{sampling}-{identity}.parquet", design.name()))
