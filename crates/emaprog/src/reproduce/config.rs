@@ -444,22 +444,22 @@ impl ReproduceConfig {
     }
 
     fn check_hidden(&self) -> Result<(), String> {
-        let mut hidden = self
+        let extras = self.extras();
+        let hidden: Vec<usize> = self
             .training
             .hidden
             .iter()
-            .chain(self.extras().into_iter().flat_map(|(_, x)| &x.hidden))
+            .chain(extras.iter().flat_map(|(_, x)| &x.hidden))
             .copied()
-            .collect::<Vec<usize>>()
-            .into_iter();
-        if hidden.clone().next().is_none() {
+            .collect();
+        if hidden.is_empty() {
             return Err(
                 "training.hidden (or window.hidden, window_noise.hidden, topup.hidden) must name at \
                  least one hidden size"
                     .into(),
             );
         }
-        if let Some(h) = hidden.find(|&h| h == 0) {
+        if let Some(h) = hidden.iter().find(|&&h| h == 0) {
             return Err(format!("hidden size {h} is not allowed: at least 1"));
         }
         Ok(())
@@ -501,7 +501,8 @@ impl ReproduceConfig {
                     .into(),
             );
         }
-        for (name, section) in self.extras().into_iter().skip(1) {
+        // [window] and [topup] have no copies (refused above), so only their absence is checked.
+        for (name, section) in self.extras() {
             if section.hidden.is_empty() {
                 continue;
             }
