@@ -11,7 +11,8 @@ mod prop_support;
 
 use emaprog::doe::{DesignError, DesignFile};
 use emaprog::reproduce::{
-    COMPLETE_CONFIG, DEFAULT_CONFIG, ReproduceConfig, ReproduceError, SIGNALS_CONFIG,
+    COMPLETE_CONFIG, DEFAULT_CONFIG, ReproduceConfig, ReproduceError, SIGNALS_COMPLETE_CONFIG,
+    SIGNALS_CONFIG,
 };
 use prop_support::{
     awkward_number, config, damaged, edit, quotes_a_name, replace_value, toml_value,
@@ -450,11 +451,16 @@ fn custom_study(design: &str) -> String {
 proptest! {
     #![proptest_config(config(3_000))]
 
-    /// The embedded simple and complete studies and the shipped signal study with up to three
+    /// The embedded simple and complete studies and the shipped signal studies with up to three
     /// edits.
     #[test]
     fn damaged_studies_plan_their_networks_or_name_the_key(
-        base in prop::sample::select(vec![DEFAULT_CONFIG, COMPLETE_CONFIG, SIGNALS_CONFIG]),
+        base in prop::sample::select(vec![
+            DEFAULT_CONFIG,
+            COMPLETE_CONFIG,
+            SIGNALS_CONFIG,
+            SIGNALS_COMPLETE_CONFIG,
+        ]),
         edits in prop::collection::vec(toml_edit(), 1..=3),
     ) {
         check_study_text(&edited(base, &edits))?;

@@ -6,7 +6,8 @@ use anyhow::{Context, Result};
 use ema_nn::EpochRecord;
 use emaprog::dataset::Progress;
 use emaprog::reproduce::{
-    COMPLETE_CONFIG, DEFAULT_CONFIG, Reporter, ReproduceConfig, SIGNALS_CONFIG, reproduce,
+    COMPLETE_CONFIG, DEFAULT_CONFIG, Reporter, ReproduceConfig, SIGNALS_COMPLETE_CONFIG,
+    SIGNALS_CONFIG, reproduce,
 };
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -16,7 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Which embedded study: the paper's simple case (the default), its complete case, or the
-    /// signal study of the simple case (`configs/signals-simple.toml`).
+    /// signal study of either (`configs/signals-simple.toml`, `configs/signals-complete.toml`).
     #[arg(long, value_enum, default_value = "simple", conflicts_with = "config")]
     case: CaseArg,
     /// A configuration file instead of an embedded study (print one with --print-config).
@@ -40,6 +41,8 @@ pub enum CaseArg {
     /// k1..k5, N = 80 on each of nine signals (phase currents, motor speed, 1 ms windows,
     /// commutation intervals), side by side with their Cramér–Rao bounds.
     Signals,
+    /// k1..k8, 790,625 simulations, N = 80 on each of the same nine signals (hours).
+    SignalsComplete,
 }
 
 impl CaseArg {
@@ -48,6 +51,10 @@ impl CaseArg {
             CaseArg::Simple => (DEFAULT_CONFIG, ReproduceConfig::embedded()),
             CaseArg::Complete => (COMPLETE_CONFIG, ReproduceConfig::embedded_complete()),
             CaseArg::Signals => (SIGNALS_CONFIG, ReproduceConfig::embedded_signals()),
+            CaseArg::SignalsComplete => (
+                SIGNALS_COMPLETE_CONFIG,
+                ReproduceConfig::embedded_signals_complete(),
+            ),
         }
     }
 }

@@ -16,6 +16,8 @@ pub const DEFAULT_CONFIG: &str = include_str!("../../configs/reproduce-simple.to
 pub const COMPLETE_CONFIG: &str = include_str!("../../configs/reproduce-complete.toml");
 /// The signal study of the simple case (`--case signals`; `configs/signals-simple.toml`).
 pub const SIGNALS_CONFIG: &str = include_str!("../../configs/signals-simple.toml");
+/// The signal study of the complete case (`--case signals-complete`).
+pub const SIGNALS_COMPLETE_CONFIG: &str = include_str!("../../configs/signals-complete.toml");
 
 /// Which study.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -280,6 +282,12 @@ impl ReproduceConfig {
     /// The signal study of the simple case.
     pub fn embedded_signals() -> Self {
         Self::from_toml(SIGNALS_CONFIG, "embedded signal study")
+            .expect("the embedded configuration is valid")
+    }
+
+    /// The signal study of the complete case.
+    pub fn embedded_signals_complete() -> Self {
+        Self::from_toml(SIGNALS_COMPLETE_CONFIG, "embedded complete signal study")
             .expect("the embedded configuration is valid")
     }
 
@@ -997,6 +1005,32 @@ mod tests {
             && n.jtj == JtjForm::Adaptive
             && n.weight_decay == 0.0));
         assert_eq!(c.evaluation.tests, 100);
+    }
+
+    #[test]
+    fn the_complete_signal_study_has_the_simple_ones_signals_at_the_papers_size() {
+        let simple = ReproduceConfig::embedded_signals().networks();
+        let c = ReproduceConfig::embedded_signals_complete();
+        let plans = c.networks();
+        let labels = |p: &[NetworkPlan]| -> Vec<String> {
+            p.iter()
+                .map(|n| format!("{} {}", n.label, n.database.signal_key()))
+                .collect()
+        };
+        assert_eq!(labels(&plans), labels(&simple));
+        assert_eq!(c.case, Case::Complete);
+        let topped = plans[7].database.design(&c.design().unwrap()).unwrap();
+        assert_eq!(topped.len(), 790_625 + 262_144);
+        // At 751,094 training signals the curvature is sub-sampled for every network.
+        assert!(plans.iter().all(|n| n.curvature_samples == Some(16_384)
+            && n.jtj == JtjForm::Adaptive
+            && n.weight_decay == 3e-3
+            && n.max_epochs == 100));
+        let noise = plans[8].noise.as_ref().unwrap();
+        assert_eq!(
+            (noise.percents.as_slice(), noise.copies),
+            (&[0.5, 1.0][..], 1)
+        );
     }
 
     #[test]

@@ -14,7 +14,8 @@ mod run;
 pub use config::{
     AllSignals, BOUND_NOISE_PERCENT, BOUND_POINTS, COMPLETE_CONFIG, Case, CurvatureSamples,
     DEFAULT_CONFIG, DatabasePlan, EvaluationSection, ExtraSection, MIN_PROGNOSIS_CYCLES,
-    NetworkPlan, PrognosisSection, ReproduceConfig, SIGNALS_CONFIG, TrainingSection,
+    NetworkPlan, PrognosisSection, ReproduceConfig, SIGNALS_COMPLETE_CONFIG, SIGNALS_CONFIG,
+    TrainingSection,
 };
 pub use prose::trainer_words;
 
