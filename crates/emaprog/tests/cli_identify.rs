@@ -371,6 +371,53 @@ fn evaluate_prints_the_per_k_json() {
 }
 
 #[test]
+fn evaluate_compares_the_methods_on_noisy_signals_when_asked() {
+    let model = model_dir();
+    let compare = |noise: &str| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = emaprog(&[
+            "evaluate",
+            "--model",
+            model.to_str().unwrap(),
+            "--tests",
+            "4",
+            "--heldout",
+            "0",
+            "--noise",
+            "0",
+            "--method",
+            "net+refine",
+            "--search-noise",
+            noise,
+            "--out",
+            dir.path().to_str().unwrap(),
+            "--json",
+        ]);
+        success_json(&out)
+    };
+    let (clean, noisy) = (compare("0"), compare("1"));
+    assert_eq!(noisy["comparison_noise_percent"], 1.0);
+    // The network's answers in the comparison are on the noisy signals, its evaluation's not.
+    let baseline_k1 = |v: &serde_json::Value| {
+        v["comparison"][0]["baseline"]["per_k"]["k1"]["rmse"]
+            .as_f64()
+            .unwrap()
+    };
+    let evaluated_k1 = clean["per_k"]["k1"]["rmse"].as_f64().unwrap();
+    assert!((baseline_k1(&clean) - evaluated_k1).abs() <= 1e-12 * evaluated_k1);
+    assert_eq!(noisy["per_k"], clean["per_k"]);
+    assert!((baseline_k1(&noisy) - baseline_k1(&clean)).abs() > 1e-6);
+    let bad = emaprog(&[
+        "evaluate",
+        "--model",
+        model.to_str().unwrap(),
+        "--search-noise=-1",
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--search-noise"));
+}
+
+#[test]
 fn net_refine_keeps_to_its_default_budget_and_box() {
     let signal = write_signal(
         "refine.csv",

@@ -35,6 +35,10 @@ pub struct Args {
     /// Test signals used for de/pso (each identification costs thousands of simulations).
     #[arg(long, default_value_t = 20)]
     search_tests: usize,
+    /// Noise on the signals the comparison identifies (the fits and the network alike), % of
+    /// the signal RMS, seeded by --seed: how close each comes to the Cramér–Rao bound.
+    #[arg(long, default_value_t = 0.0, value_name = "PERCENT")]
+    search_noise: f64,
     /// Simulations allowed per de/pso identification.
     #[arg(long, default_value_t = SEARCH_BUDGET)]
     budget: usize,
@@ -49,6 +53,9 @@ pub struct Args {
     json: bool,
 }
 
+/// The noise stream of `--search-noise`, apart from the robustness study's.
+const SEARCH_NOISE_STREAM: u64 = 0x7365_6172_6368;
+
 /// Runs `emaprog evaluate`.
 pub fn run(args: Args) -> Result<()> {
     if args.tests == 0 {
@@ -56,6 +63,12 @@ pub fn run(args: Args) -> Result<()> {
     }
     if let Some(bad) = args.noise.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
         bail!("--noise {bad}: levels are % of the signal RMS, finite and >= 0");
+    }
+    if !(args.search_noise.is_finite() && args.search_noise >= 0.0) {
+        bail!(
+            "--search-noise {}: the level is % of the signal RMS, finite and >= 0",
+            args.search_noise
+        );
     }
     let network = Network::load(&args.model)?;
     let sim = network.simulator()?;
@@ -109,17 +122,25 @@ pub fn run(args: Args) -> Result<()> {
             eprintln!("identifying {cases} test signals with {name} ...");
         }
     };
+    // Its own stream, so the comparison's noise is not the robustness study's.
+    let compared = tests.with_noise(args.search_noise, args.seed ^ SEARCH_NOISE_STREAM);
     let comparisons = compare_methods(
         &others,
         &network,
         &sim,
         &training_box,
-        tests,
+        &compared,
         &settings,
         &mut starting,
     )?;
     if !comparisons.is_empty() {
         write_comparison(&mut doc, &evaluation, &comparisons, &out)?;
+        if args.search_noise > 0.0 {
+            doc.paragraph(format!(
+                "Every method above identified the test signals with white noise of {} % of the signal RMS added.",
+                args.search_noise
+            ));
+        }
     }
     write_report(&doc, &out, "emaprog evaluation")?;
     print_results(&args, &evaluation, &comparisons, &out)
@@ -136,6 +157,7 @@ fn print_results(
         let mut value = serde_json::to_value(evaluation)?;
         if !comparisons.is_empty() {
             value["comparison"] = serde_json::to_value(comparisons)?;
+            value["comparison_noise_percent"] = args.search_noise.into();
         }
         println!("{value}");
     } else {
