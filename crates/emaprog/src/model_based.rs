@@ -270,6 +270,22 @@ pub struct RefineParams {
     pub early_horizon: f64,
 }
 
+/// How far above the noise a noisy signal's fit may stay and still be kept: the residual of the
+/// true k is the noise itself, and on the noise-trained window network at 1 % noise (100 tests)
+/// 1.25× kept the fits that lower the RMSE most (RMSE 1.2–1.4× the Cramér–Rao bound, against
+/// 1.5–1.7× at 1.05× and 1.5–1.9× when every fit is kept).
+pub const NOISE_FIT_MARGIN: f64 = 1.25;
+
+impl RefineParams {
+    /// The fit tolerance for a signal with white noise of `noise_percent` % of its RMS: the
+    /// noiseless default, or [`NOISE_FIT_MARGIN`] times the noise where that is larger.
+    pub fn fit_tolerance_for_noise(noise_percent: f64) -> f64 {
+        Self::default()
+            .fit_tolerance
+            .max(NOISE_FIT_MARGIN * noise_percent / 100.0)
+    }
+}
+
 impl Default for RefineParams {
     fn default() -> Self {
         Self {
@@ -832,6 +848,15 @@ mod tests {
     }
 
     #[test]
+    fn a_noisy_signals_fit_may_stay_a_margin_above_its_noise() {
+        let noiseless = RefineParams::default().fit_tolerance;
+        assert_eq!(RefineParams::fit_tolerance_for_noise(0.0), noiseless);
+        // 1.25 × 0.05 % is under the noiseless tolerance, which then stays.
+        assert_eq!(RefineParams::fit_tolerance_for_noise(0.05), noiseless);
+        assert!((RefineParams::fit_tolerance_for_noise(1.0) - 0.0125).abs() < 1e-15);
+    }
+
+    #[test]
     fn refine_recovers_a_known_k_from_a_nearby_start() {
         let sim = Simulator::new(
             ema_sim::Params::default(),
@@ -1165,7 +1190,7 @@ pub fn compare(
 }
 
 /// The settings of [`compare_methods`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CompareSettings {
     /// Simulations allowed per de/pso identification.
     pub search_budget: usize,
@@ -1176,6 +1201,8 @@ pub struct CompareSettings {
     pub search_tests: usize,
     /// Seed of the fits.
     pub seed: u64,
+    /// net+refine's [`RefineParams::fit_tolerance`] (above the noise on noisy signals).
+    pub fit_tolerance: f64,
 }
 
 /// Each fit among `methods` next to the network `net` on `tests` (see [`compare`]), in order;
@@ -1206,7 +1233,10 @@ pub fn compare_methods(
             budget,
             settings.seed,
             Some(net),
-            RefineParams::default(),
+            RefineParams {
+                fit_tolerance: settings.fit_tolerance,
+                ..RefineParams::default()
+            },
         );
         let Some(estimator) = fit else { continue };
         starting(cases, &estimator.name());

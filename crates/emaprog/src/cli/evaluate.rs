@@ -5,7 +5,8 @@ use ema_sim::Channel;
 use emaprog::document::Document;
 use emaprog::evaluate::{EvalConfig, Evaluation, draw_sets, evaluate};
 use emaprog::model_based::{
-    CompareSettings, Comparison, IdentifyMethod, REFINE_BUDGET, SEARCH_BUDGET, compare_methods,
+    CompareSettings, Comparison, IdentifyMethod, REFINE_BUDGET, RefineParams, SEARCH_BUDGET,
+    compare_methods,
 };
 use emaprog::network::Network;
 use emaprog::report::{table1, write_comparison, write_evaluation, write_report};
@@ -45,6 +46,10 @@ pub struct Args {
     /// Simulations allowed per net+refine identification.
     #[arg(long, default_value_t = REFINE_BUDGET)]
     refine_budget: usize,
+    /// net+refine keeps its fit only if the residual RMS is at most this fraction of the
+    /// signal's RMS [default: 1e-3, or 1.25 × --search-noise / 100 where that is larger].
+    #[arg(long)]
+    fit_tolerance: Option<f64>,
     /// Folder for tables, figures and report.md (default: MODEL/evaluation).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -116,6 +121,9 @@ pub fn run(args: Args) -> Result<()> {
         refine_budget: args.refine_budget,
         search_tests: args.search_tests,
         seed: args.seed,
+        fit_tolerance: args
+            .fit_tolerance
+            .unwrap_or_else(|| RefineParams::fit_tolerance_for_noise(args.search_noise)),
     };
     let mut starting = |cases: usize, name: &str| {
         if !args.json {

@@ -35,9 +35,9 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// net+refine keeps its fit only if the RMS residual is at most this fraction of the
-    /// signal's RMS (raise it above the measurement noise for noisy signals).
-    #[arg(long, default_value_t = RefineParams::default().fit_tolerance)]
-    fit_tolerance: f64,
+    /// signal's RMS [default: 1e-3, or 1.25 × --noise-percent / 100 where that is larger].
+    #[arg(long)]
+    fit_tolerance: Option<f64>,
     /// Central probability of the network's intervals (from the model's calibration.json,
     /// written by `emaprog calibrate`).
     #[arg(long, default_value_t = 0.9)]
@@ -87,7 +87,9 @@ pub fn run(args: Args) -> Result<()> {
         search_box: args.r#box.as_deref().map(parse_box).transpose()?,
         budget: args.budget,
         seed: args.seed,
-        fit_tolerance: args.fit_tolerance,
+        fit_tolerance: args.fit_tolerance.unwrap_or_else(|| {
+            RefineParams::fit_tolerance_for_noise(args.noise_percent.unwrap_or(0.0))
+        }),
         level: args.level,
         noise_percent: args.noise_percent,
         ..IdentifyOptions::default()
