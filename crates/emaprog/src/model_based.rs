@@ -273,7 +273,7 @@ pub struct RefineParams {
 /// How far above the noise a noisy signal's fit may stay and still be kept: the residual of the
 /// true k is the noise itself, and on the noise-trained window network at 1 % noise (100 tests)
 /// 1.25× kept the fits that lower the RMSE most (RMSE 1.2–1.4× the Cramér–Rao bound, against
-/// 1.5–1.7× at 1.05× and 1.5–1.9× when every fit is kept).
+/// 1.5–1.8× at 1.05×, 1.3–1.5× at 2× and 1.4–1.9× when every fit is kept).
 pub const NOISE_FIT_MARGIN: f64 = 1.25;
 
 impl RefineParams {
