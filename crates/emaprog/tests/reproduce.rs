@@ -342,6 +342,10 @@ fn a_signal_study_trains_and_tests_each_network_on_its_own_signal() {
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");
     }
+    // The signal table follows the configuration (ab, then hall), not the labels' order.
+    let section = &md[md.find("What each signal teaches").unwrap()..];
+    let row = |label: &str| section.find(&format!("| N = {label} |")).unwrap();
+    assert!(row("3-ab") < row("2-hall"));
     // The models record their channels and period; the noise network its copies.
     let models: Vec<serde_json::Value> = out
         .join("models")

@@ -368,7 +368,14 @@ fn signal_section(doc: &mut Document, results: &StudyResults) {
     ];
     header.extend(names.iter().cloned());
     let mut rows = Vec::new();
-    for (label, net) in &results.networks {
+    // In the configuration's order (the paper's signal first), not the labels' alphabetical one.
+    let in_study_order = results.config.networks().into_iter().filter_map(|plan| {
+        results
+            .networks
+            .get_key_value(&plan.label)
+            .map(|(label, net)| (label.clone(), net))
+    });
+    for (label, net) in in_study_order {
         let bound = signal_bound(results, net);
         let measures: [(&str, Vec<Option<f64>>); 3] = [
             (
