@@ -10,7 +10,7 @@ use ema_sim::{Channel, CommandKind, FaultVector, Sampling, fault_index};
 use emaprog::calibration::Calibration;
 use emaprog::dataset::{Dataset, signal_column_names};
 use emaprog::identify::{Identifier, IdentifyOptions};
-use emaprog::model_based::{IdentifyMethod, RefineParams};
+use emaprog::model_based::IdentifyMethod;
 use emaprog::network::Network;
 use emaprog::simulation::{Request, simulate as run_simulation};
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
@@ -295,9 +295,7 @@ impl Model {
             search_box: r#box,
             budget,
             seed,
-            fit_tolerance: fit_tolerance.unwrap_or_else(|| {
-                RefineParams::fit_tolerance_for_noise(noise_percent.unwrap_or(0.0))
-            }),
+            fit_tolerance,
             latency_repeats,
             level,
             noise_percent,

@@ -35,8 +35,8 @@ pub struct IdentifyOptions {
     /// Seed of the metaheuristics and of the refinement's restarts.
     pub seed: u64,
     /// net+refine keeps its fit only if the RMS residual is at most this fraction of the
-    /// signal's RMS.
-    pub fit_tolerance: f64,
+    /// signal's RMS [default: [`RefineParams::fit_tolerance_for_noise`] of `noise_percent`].
+    pub fit_tolerance: Option<f64>,
     /// Calls of the network whose median time is the reported latency.
     pub latency_repeats: usize,
     /// Central probability of the network's intervals.
@@ -54,7 +54,7 @@ impl Default for IdentifyOptions {
             search_box: None,
             budget: None,
             seed: 0,
-            fit_tolerance: RefineParams::default().fit_tolerance,
+            fit_tolerance: None,
             latency_repeats: 1000,
             level: 0.9,
             noise_percent: None,
@@ -234,7 +234,11 @@ impl<'a> Identifier<'a> {
                     options.seed,
                     network.map(|n| n as &dyn Estimator),
                     RefineParams {
-                        fit_tolerance: options.fit_tolerance,
+                        fit_tolerance: options.fit_tolerance.unwrap_or_else(|| {
+                            RefineParams::fit_tolerance_for_noise(
+                                options.noise_percent.unwrap_or(0.0),
+                            )
+                        }),
                         ..RefineParams::default()
                     },
                 )

@@ -4,7 +4,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use ema_sim::fault_index;
 use emaprog::calibration::Calibration;
 use emaprog::identify::{Identifier, IdentifyFailure, IdentifyOptions, Report};
-use emaprog::model_based::{IdentifyMethod, RefineParams};
+use emaprog::model_based::IdentifyMethod;
 use emaprog::network::Network;
 use std::path::PathBuf;
 
@@ -87,9 +87,7 @@ pub fn run(args: Args) -> Result<()> {
         search_box: args.r#box.as_deref().map(parse_box).transpose()?,
         budget: args.budget,
         seed: args.seed,
-        fit_tolerance: args.fit_tolerance.unwrap_or_else(|| {
-            RefineParams::fit_tolerance_for_noise(args.noise_percent.unwrap_or(0.0))
-        }),
+        fit_tolerance: args.fit_tolerance,
         level: args.level,
         noise_percent: args.noise_percent,
         ..IdentifyOptions::default()
