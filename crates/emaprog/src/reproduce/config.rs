@@ -1049,7 +1049,13 @@ mod tests {
                 "80-1ms",
                 "80-hall",
                 "80-hall_topup",
-                "80-hall_noise"
+                "80-hall_noise",
+                "80-point_topup",
+                "80-window_topup",
+                "80-abc_topup",
+                "80-abc_rms_topup",
+                "80-omega_topup",
+                "80-1ms_topup"
             ]
         );
         let signals: Vec<String> = plans.iter().map(|n| n.database.signal_key()).collect();
@@ -1064,7 +1070,13 @@ mod tests {
                 "window-1ms",
                 "hall-i+omega_m",
                 "hall-i+omega_m",
-                "hall-i+omega_m"
+                "hall-i+omega_m",
+                "point",
+                "window",
+                "window-i_a+i_b+i_c",
+                "window_rms-i_a+i_b+i_c",
+                "window-i+omega_m",
+                "window-1ms"
             ]
         );
         // The noise network shares the hall database; the topped-up one has its own.
@@ -1088,6 +1100,21 @@ mod tests {
         );
         assert_eq!(plans[2].input_pca, Some(1e-4));
         assert_eq!(plans[6].input_pca, None);
+        // Every other signal topped up too, each with its own database and inputs' processing,
+        // its curvature from 4,096 of the 22,509 signals.
+        for (plain, topped) in (0..6).zip(9..15) {
+            let (p, t) = (&plans[plain], &plans[topped]);
+            assert_eq!(t.database.key(), format!("{}-topup", p.database.key()));
+            assert_eq!(
+                t.database.design(&c.design().unwrap()).unwrap().len(),
+                22_509
+            );
+            assert_eq!(t.input_pca, p.input_pca);
+            assert_eq!(
+                (t.curvature_samples, t.solve, t.jtj, t.noise.is_none()),
+                (Some(4096), SolveKind::Cholesky, JtjForm::Structured, true)
+            );
+        }
         let noise = plans[8].noise.as_ref().unwrap();
         assert_eq!(
             (noise.percents.as_slice(), noise.copies),
