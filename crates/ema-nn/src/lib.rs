@@ -12,6 +12,7 @@
 //!   [`bench::predict_latency_bench`]: single-signal prediction, vectorised ([`forward`]) and not.
 
 pub mod augment;
+pub mod balance;
 pub mod bench;
 pub mod data;
 pub mod durable;

@@ -535,3 +535,51 @@ fn input_pca_trains_on_fewer_inputs_and_saves_a_network_on_the_raw_ones() {
     .unwrap_err();
     assert!(err.to_string().contains("input_pca"), "{err}");
 }
+
+#[test]
+fn balanced_errors_trade_the_other_outputs_for_the_one_given_a_small_scale() {
+    // Three neurons cannot fit five targets: where the capacity goes is the trainer's choice.
+    let data = common::latent_dataset(400, 20, 2);
+    let rmse_per_output = |model: &ema_nn::Model| {
+        let y = model.predict_batch(data.inputs(), 1).unwrap();
+        let mut sums = [0.0; 5];
+        for (row, t) in y.chunks_exact(5).zip(data.targets().chunks_exact(5)) {
+            for j in 0..5 {
+                sums[j] += (row[j] - t[j]).powi(2);
+            }
+        }
+        sums.map(|s| (s / data.n_samples() as f64).sqrt())
+    };
+    let plain = go(&lm_config(3, 30), &data);
+    let config = TrainConfig {
+        error_scales: Some(vec![1.0, 1.0, 1.0, 1.0, 0.01]),
+        ..lm_config(3, 30)
+    };
+    let balanced = go(&config, &data);
+    let (p, b) = (
+        rmse_per_output(&plain.model),
+        rmse_per_output(&balanced.model),
+    );
+    // Saved as an ordinary model of the raw targets: its errors are in their units, the one
+    // weighed most is fitted better and the others pay for it.
+    assert!(b[4] < 0.5 * p[4], "balanced {b:?} against plain {p:?}");
+    assert!(b[..4].iter().sum::<f64>() > p[..4].iter().sum::<f64>());
+    let recorded = &balanced.model.training.as_ref().unwrap().config;
+    assert_eq!(recorded.error_scales, config.error_scales);
+    // One scale per output, each finite and positive.
+    for bad in [vec![1.0; 4], vec![1.0, 1.0, 1.0, 1.0, 0.0], vec![]] {
+        let config = TrainConfig {
+            error_scales: Some(bad.clone()),
+            ..lm_config(3, 1)
+        };
+        let err = train(
+            &config,
+            &data,
+            ModelMeta::default(),
+            &RunOptions::default(),
+            &mut |_| ControlFlow::Continue(()),
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("error_scales"), "{bad:?}: {err}");
+    }
+}

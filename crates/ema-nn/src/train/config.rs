@@ -33,6 +33,12 @@ pub struct TrainConfig {
     /// (the default) trains on the inputs as they are.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub input_pca: Option<f64>,
+    /// Balanced output errors ([`crate::balance`]): one scale per output, in the targets' raw
+    /// units, and the trainer minimises `Σ_j (e_j / scale_j)²` instead of the squared error of
+    /// the `mapminmax` targets (so the logged training and validation MSE are of the balanced
+    /// targets). `None` (the default) is `mapminmax`'s equal weighting.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error_scales: Option<Vec<f64>>,
 }
 
 impl Default for TrainConfig {
@@ -48,6 +54,7 @@ impl Default for TrainConfig {
             chunk_size: 1024,
             method: Method::Lm(LmParams::default()),
             input_pca: None,
+            error_scales: None,
         }
     }
 }
@@ -372,6 +379,14 @@ impl TrainConfig {
                 f,
                 "a fraction of the variance in (0, 1)",
             ));
+        }
+        if let Some(scales) = &self.error_scales {
+            if scales.is_empty() {
+                return Err(invalid("error_scales", "[]", "one scale per output"));
+            }
+            if let Some(s) = scales.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+                return Err(invalid("error_scales", s, "finite scales > 0"));
+            }
         }
         match &self.method {
             Method::Lm(p) => {

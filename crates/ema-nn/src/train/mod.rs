@@ -30,6 +30,7 @@ pub use lbfgs::{Lbfgs, LbfgsState};
 pub use lm::{F32_SAFETY, Lm, LmState, curvature_rows, epoch_form};
 
 use crate::augment::{Augment, join};
+use crate::balance::OutputBalance;
 use crate::data::{Dataset, hex, split};
 use crate::error::{NnError, Result, io_err, json_err};
 use crate::kernels::{mse, par};
@@ -837,6 +838,10 @@ fn train_in_pool(
         meta.output_names
     };
     let trained = Network::from_params(shape, out.best_params)?;
+    let trained = match &sets.balance {
+        Some(balance) => balance.fold(&trained)?,
+        None => trained,
+    };
     let model = Model {
         network: match &pca {
             Some(pca) => pca.fold(&trained)?,
@@ -871,6 +876,8 @@ struct ScaledSplit {
     validation: Option<Dataset>,
     in_scaler: MinMaxScaler,
     out_scaler: MinMaxScaler,
+    /// The gains of balanced output errors (`config.error_scales`), applied after `out_scaler`.
+    balance: Option<OutputBalance>,
     /// The rows of the dataset the training set was made from, in its order.
     train_rows: Vec<usize>,
 }
@@ -891,9 +898,14 @@ impl ScaledSplit {
         let val_raw = with_extra_rows(&sp.validation)?;
         let in_scaler = MinMaxScaler::fit(train_raw.inputs(), data.n_inputs())?;
         let out_scaler = MinMaxScaler::fit(train_raw.targets(), data.n_outputs())?;
-        let train = scaled(&in_scaler, &out_scaler, &train_raw)?;
+        let balance = match &config.error_scales {
+            Some(scales) => Some(OutputBalance::new(scales, &out_scaler)?),
+            None => None,
+        };
+        let scale = |raw| scaled(&in_scaler, &out_scaler, balance.as_ref(), raw);
+        let train = scale(&train_raw)?;
         let validation = if val_raw.n_samples() > 0 {
-            Some(scaled(&in_scaler, &out_scaler, &val_raw)?)
+            Some(scale(&val_raw)?)
         } else {
             None
         };
@@ -902,13 +914,19 @@ impl ScaledSplit {
             validation,
             in_scaler,
             out_scaler,
+            balance,
             train_rows: sp.train,
         })
     }
 
     /// `raw` in the scaled units the network trains on.
     fn scale(&self, raw: &Dataset) -> Result<Dataset> {
-        scaled(&self.in_scaler, &self.out_scaler, raw)
+        scaled(
+            &self.in_scaler,
+            &self.out_scaler,
+            self.balance.as_ref(),
+            raw,
+        )
     }
 
     /// Replaces the scaled inputs of both sets by their coordinates on the principal axes of
@@ -923,14 +941,23 @@ impl ScaledSplit {
     }
 }
 
-/// `raw` scaled by `inputs` and `targets`.
-fn scaled(inputs: &MinMaxScaler, targets: &MinMaxScaler, raw: &Dataset) -> Result<Dataset> {
+/// `raw` scaled by `inputs` and `targets`, its targets then by the gains of `balance`.
+fn scaled(
+    inputs: &MinMaxScaler,
+    targets: &MinMaxScaler,
+    balance: Option<&OutputBalance>,
+    raw: &Dataset,
+) -> Result<Dataset> {
     if raw.n_samples() == 0 {
         return Ok(raw.clone());
     }
+    let mut scaled_targets = targets.transform(raw.targets());
+    if let Some(balance) = balance {
+        balance.apply(&mut scaled_targets);
+    }
     Dataset::new(
         inputs.transform(raw.inputs()),
-        targets.transform(raw.targets()),
+        scaled_targets,
         raw.n_inputs(),
         raw.n_outputs(),
     )

@@ -64,6 +64,12 @@ pub struct Args {
     /// [default: none, the inputs as they are].
     #[arg(long, value_name = "FRACTION")]
     input_pca: Option<f64>,
+    /// Balanced output errors: one scale per fault, in the database's order (k1,k2,...),
+    /// comma-separated; training minimises the sum of each error squared over its scale squared
+    /// instead of weighing every fault by its range. E.g. the Cramér–Rao RMS of `emaprog
+    /// identifiability --noise P`, so that each k counts in units of what its signal allows.
+    #[arg(long, value_name = "S,...")]
+    error_scales: Option<String>,
     /// Also train on noisy copies of every signal at these levels, % of each channel's RMS,
     /// comma-separated (the model records them).
     #[arg(long, value_name = "P,...")]
@@ -103,6 +109,22 @@ fn solve(args: &Args) -> Result<LmSolve> {
     }
 }
 
+/// The per-fault error scales of `--error-scales`.
+fn error_scales(args: &Args) -> Result<Option<Vec<f64>>> {
+    let Some(list) = &args.error_scales else {
+        return Ok(None);
+    };
+    let scales = list
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(|| format!("--error-scales {list:?} must be numbers separated by commas"))?;
+    if let Some(s) = scales.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+        bail!("--error-scales {list:?}: {s} is not a finite scale > 0");
+    }
+    Ok(Some(scales))
+}
+
 /// The noisy copies `--noise-percent` and `--noise-copies` ask for (seeded by `--seed`).
 fn noise_augmentation(args: &Args) -> Result<Option<NoiseAugmentation>> {
     let Some(list) = &args.noise_percent else {
@@ -140,6 +162,7 @@ pub fn run(args: Args) -> Result<()> {
         max_epochs: args.epochs.unwrap_or(defaults.max_epochs),
         time_limit_s: args.time_limit,
         input_pca: args.input_pca,
+        error_scales: error_scales(&args)?,
         method: match args.method.with_defaults() {
             Method::Lm(lm) => Method::Lm(LmParams {
                 weight_decay: args.weight_decay,
