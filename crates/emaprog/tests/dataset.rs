@@ -403,3 +403,17 @@ fn cli_generates_inspects_and_verifies() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("0 ≤ I < N"));
 }
+
+#[test]
+fn the_shipped_window_topup_design_is_the_simple_design_topped_up() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/design-topup-window.toml");
+    let file = emaprog::doe::DesignFile::read(&path).unwrap();
+    let design = file.design().unwrap();
+    let topped = Design::simple().topped_up(16_384).unwrap();
+    assert_eq!(design.len(), 22_509);
+    assert_eq!(design.parts(), topped.parts());
+    assert_eq!(
+        (design.faults(), design.lo(), design.hi()),
+        (topped.faults(), topped.lo(), topped.hi())
+    );
+}
