@@ -32,7 +32,7 @@ impl Dataset {
         if n_outputs == 0 {
             return Err(invalid("n_outputs", n_outputs, "at least 1"));
         }
-        if inputs.is_empty() || inputs.len() % n_inputs != 0 {
+        if inputs.is_empty() || !inputs.len().is_multiple_of(n_inputs) {
             return Err(NnError::ShapeMismatch {
                 what: "inputs (a non-empty multiple of n_inputs)".into(),
                 expected: n_inputs,

@@ -201,7 +201,7 @@ impl Model {
     /// `n × K` outputs in original units.
     pub fn predict_batch(&self, signals: &[f64], threads: usize) -> Result<Vec<f64>> {
         let s = self.network.shape();
-        if signals.len() % s.n_in != 0 {
+        if !signals.len().is_multiple_of(s.n_in) {
             return Err(NnError::ShapeMismatch {
                 what: "signals (a multiple of n_inputs)".into(),
                 expected: s.n_in,

@@ -232,7 +232,7 @@ impl Network {
     /// `n × K` outputs. Uses faer kernels, chunked, with the given number of threads (0 = all).
     pub fn forward_batch(&self, inputs: &[f64], threads: usize) -> Result<Vec<f64>> {
         let s = self.shape;
-        if inputs.len() % s.n_in != 0 {
+        if !inputs.len().is_multiple_of(s.n_in) {
             return Err(NnError::ShapeMismatch {
                 what: "batched inputs (a multiple of n_in)".into(),
                 expected: s.n_in,

@@ -45,7 +45,7 @@ impl MinMaxScaler {
         if n_features == 0 {
             return Err(crate::error::invalid("n_features", 0, "at least 1"));
         }
-        if data.is_empty() || data.len() % n_features != 0 {
+        if data.is_empty() || !data.len().is_multiple_of(n_features) {
             return Err(NnError::ShapeMismatch {
                 what: "scaler fitting data (a non-empty multiple of n_features)".into(),
                 expected: n_features,

@@ -209,7 +209,7 @@ fn join_safetensors(header: &Value, data: &[u8], pad: bool) -> Vec<u8> {
     let mut h = serde_json::to_vec(header).unwrap();
     if pad {
         // safetensors pads the header with spaces to a multiple of 8 bytes.
-        while h.len() % 8 != 0 {
+        while !h.len().is_multiple_of(8) {
             h.push(b' ');
         }
     }

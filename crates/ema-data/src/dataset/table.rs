@@ -166,7 +166,7 @@ impl TableWriter {
     pub(crate) fn push(&mut self, start: u64, signals: &[f64]) -> Result<(), DatasetError> {
         let rows = (signals.len() / self.n) as u64;
         if start != self.next_index()
-            || signals.len() % self.n != 0
+            || !signals.len().is_multiple_of(self.n)
             || start + rows > self.meta.index_end
         {
             return Err(DatasetError::Merge {

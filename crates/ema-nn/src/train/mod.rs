@@ -672,10 +672,10 @@ fn run_epochs<T: Trainer>(
 ) -> Result<StopReason> {
     let cfg = env.setup.config;
     for epoch in run.epoch..cfg.max_epochs {
-        if let Some(limit) = cfg.time_limit_s {
-            if run.elapsed_at(session) >= limit {
-                return Ok(StopReason::TimeLimit);
-            }
+        if let Some(limit) = cfg.time_limit_s
+            && run.elapsed_at(session) >= limit
+        {
+            return Ok(StopReason::TimeLimit);
         }
         let t0 = Instant::now();
         let train = env.train_of(epoch)?;

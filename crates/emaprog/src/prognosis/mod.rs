@@ -320,14 +320,14 @@ fn predict(
     settings: &Settings,
 ) -> Result<(Vec<FaultPrognosis>, Option<FirstCrossing>), PrognosisError> {
     let n = faults.len();
-    if let Some(systematic) = &settings.systematic_std {
-        if systematic.len() != n {
-            return Err(PrognosisError::Setting {
-                name: "systematic_std",
-                value: systematic.len() as f64,
-                allowed: "one value per fault the network estimates",
-            });
-        }
+    if let Some(systematic) = &settings.systematic_std
+        && systematic.len() != n
+    {
+        return Err(PrognosisError::Setting {
+            name: "systematic_std",
+            value: systematic.len() as f64,
+            allowed: "one value per fault the network estimates",
+        });
     }
     let last = cycles[cycles.len() - 1];
     let horizon = settings.horizon_factor * (cycles.len() as f64);

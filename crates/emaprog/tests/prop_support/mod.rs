@@ -358,7 +358,7 @@ fn tweak(value: &mut serde_json::Value, how: u8) {
         Value::Bool(b) => *b = !*b,
         Value::Null => *value = json!(0),
         Value::Object(o) => {
-            if how % 2 == 0 {
+            if how.is_multiple_of(2) {
                 o.clear();
             } else if let Some(k) = o.keys().next().cloned() {
                 let v = o.remove(&k).unwrap();
