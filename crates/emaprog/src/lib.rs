@@ -11,6 +11,7 @@ pub mod errors;
 pub mod evaluate;
 pub mod export;
 pub mod fault_box;
+pub mod folder_lock;
 pub mod health;
 pub mod identifiability;
 pub mod identify;

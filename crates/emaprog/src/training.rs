@@ -2,6 +2,7 @@
 //! shared by `emaprog train` and `emaprog reproduce`.
 
 use crate::dataset::{Dataset, DatasetError, Manifest};
+use crate::folder_lock::{FolderLock, LockError};
 use crate::network::{DataIdentity, NoiseAugmentation};
 use ema_nn::{EpochRecord, ModelMeta, NnError, RunOptions, TrainConfig, TrainOutput};
 use ema_sim::K_NAMES;
@@ -30,14 +31,9 @@ pub enum TrainError {
         /// What is allowed.
         allowed: &'static str,
     },
-    /// The output folder could not be made.
-    #[error("cannot create {path}: {source}")]
-    Io {
-        /// The folder.
-        path: String,
-        /// The cause.
-        source: std::io::Error,
-    },
+    /// The output folder could not be made, or another run is writing into it.
+    #[error(transparent)]
+    Folder(#[from] LockError),
 }
 
 /// The identity of a database as a model records it.
@@ -191,10 +187,8 @@ pub fn train_with_noise(
     resume: bool,
     observer: &mut (dyn FnMut(&EpochRecord) -> ControlFlow<()> + Send),
 ) -> Result<TrainOutput, TrainError> {
-    std::fs::create_dir_all(out).map_err(|source| TrainError::Io {
-        path: out.display().to_string(),
-        source,
-    })?;
+    // Held until the model is saved: a second run on `out` is refused meanwhile.
+    let _lock = FolderLock::acquire(out)?;
     let mut identity = data_identity(dataset, sha256);
     let faults = dataset.chosen_faults().len();
     let data = ema_nn::Dataset::new(

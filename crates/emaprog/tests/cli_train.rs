@@ -1,5 +1,5 @@
 //! `emaprog train` from the outside: options that belong to LM are refused for other methods,
-//! by name, before any data is read.
+//! by name, before any data is read; a folder another run writes into is refused.
 
 use std::process::Command;
 
@@ -47,4 +47,53 @@ fn lm_options_are_refused_for_other_methods() {
 fn a_missing_database_is_named() {
     let err = refusal(&["--jtj", "structured-mixed"]);
     assert!(err.contains("missing.parquet"), "{err}");
+}
+
+#[test]
+fn a_folder_another_run_writes_into_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("small.parquet");
+    let design = dir.path().join("small.toml");
+    std::fs::write(
+        &design,
+        "faults = [\"k1\", \"k3\"]\n[[parts]]\nkind = \"lhs\"\ncount = 30\n",
+    )
+    .unwrap();
+    let generated = Command::new(env!("CARGO_BIN_EXE_emaprog"))
+        .args(["dataset", "generate", "--design"])
+        .arg(&design)
+        .arg("--out")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(generated.status.success(), "{generated:?}");
+    let model = dir.path().join("model");
+    let study = dir.path().join("study");
+    // Another run holds both folders (this test process, through the same lock).
+    let _held = emaprog::folder_lock::FolderLock::acquire(&model).unwrap();
+    let _study = emaprog::folder_lock::FolderLock::acquire(&study).unwrap();
+    let train = Command::new(env!("CARGO_BIN_EXE_emaprog"))
+        .args(["train", "--hidden", "2", "--epochs", "1", "--data"])
+        .arg(&data)
+        .arg("--out")
+        .arg(&model)
+        .output()
+        .unwrap();
+    let reproduce = Command::new(env!("CARGO_BIN_EXE_emaprog"))
+        .args(["reproduce", "--out"])
+        .arg(&study)
+        .output()
+        .unwrap();
+    for (what, out) in [("train", train), ("reproduce", reproduce)] {
+        assert!(!out.status.success(), "{what}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("is in use by another emaprog run"),
+            "{what}: {err}"
+        );
+    }
+    // Nothing was written beside the lock.
+    let written: Vec<_> = std::fs::read_dir(&model).unwrap().flatten().collect();
+    assert_eq!(written.len(), 1, "{written:?}");
+    assert!(!study.join("config.toml").exists());
 }

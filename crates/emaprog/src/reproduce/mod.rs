@@ -23,6 +23,7 @@ use crate::calibration::{CalibrationError, IntervalCheck};
 use crate::dataset::{DatasetError, Progress};
 use crate::doe::DesignError;
 use crate::evaluate::{EstimateError, Evaluation};
+use crate::folder_lock::{FolderLock, LockError};
 use crate::identifiability::{Identifiability, IdentifiabilityError};
 use crate::network::{NetError, current_only};
 use crate::prognosis::{LambdaMetrics, PrognosisError};
@@ -45,6 +46,8 @@ pub fn reproduce(
     reporter: &mut dyn Reporter,
 ) -> Result<StudyResults, ReproduceError> {
     let clock = Instant::now();
+    // Held for the whole study: a second study on `out` is refused meanwhile.
+    let _lock = FolderLock::acquire(out)?;
     let config_text = run::write_config(config, out)?;
     let design = config.design()?;
     let plans = config.networks();
@@ -111,6 +114,9 @@ pub enum ReproduceError {
     /// The prognosis of the scenarios failed.
     #[error(transparent)]
     Prognosis(#[from] PrognosisError),
+    /// The output folder could not be made, or another study is writing into it.
+    #[error(transparent)]
+    Folder(#[from] LockError),
     /// The run was interrupted before a database was complete.
     #[error("database generation was interrupted; run the same command again to continue")]
     Interrupted,
