@@ -1101,7 +1101,7 @@ mod tests {
         assert_eq!(plans[2].input_pca, Some(1e-4));
         assert_eq!(plans[6].input_pca, None);
         // Every other signal topped up too, each with its own database and inputs' processing,
-        // its curvature from 4,096 of the 22,509 signals.
+        // trained alike.
         for (plain, topped) in (0..6).zip(9..15) {
             let (p, t) = (&plans[plain], &plans[topped]);
             assert_eq!(t.database.key(), format!("{}-topup", p.database.key()));
@@ -1112,7 +1112,7 @@ mod tests {
             assert_eq!(t.input_pca, p.input_pca);
             assert_eq!(
                 (t.curvature_samples, t.solve, t.jtj, t.noise.is_none()),
-                (Some(4096), SolveKind::Cholesky, JtjForm::Structured, true)
+                (None, SolveKind::Pcg, JtjForm::Structured, true)
             );
         }
         let noise = plans[8].noise.as_ref().unwrap();
