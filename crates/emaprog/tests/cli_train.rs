@@ -44,6 +44,22 @@ fn lm_options_are_refused_for_other_methods() {
 }
 
 #[test]
+fn number_lists_are_refused_by_flag_and_value() {
+    let err = refusal(&["--noise-percent", "0.5,x"]);
+    assert!(
+        err.contains("--noise-percent \"0.5,x\" must be numbers separated by commas"),
+        "{err}"
+    );
+    let err = refusal(&["--error-scales", "0.002,a"]);
+    assert!(
+        err.contains("--error-scales \"0.002,a\" must be numbers separated by commas"),
+        "{err}"
+    );
+    let err = refusal(&["--error-scales", "0.002,-1"]);
+    assert!(err.contains("-1 is not a finite scale > 0"), "{err}");
+}
+
+#[test]
 fn a_missing_database_is_named() {
     let err = refusal(&["--jtj", "structured-mixed"]);
     assert!(err.contains("missing.parquet"), "{err}");

@@ -1,7 +1,7 @@
 //! `emaprog calibrate`: the intervals of `identify` calibrated on fresh simulations at declared
 //! noise levels, written into the model folder; `--check N` measures their coverage.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use emaprog::calibration::{
     Calibration, CalibrationConfig, IntervalCheck, calibrate, check_coverage,
 };
@@ -38,20 +38,12 @@ pub struct Args {
     json: bool,
 }
 
-/// The noise levels of a `--noise-percent` list.
-pub fn parse_percents(list: &str) -> Result<Vec<f64>> {
-    list.split(',')
-        .map(|p| p.trim().parse::<f64>())
-        .collect::<Result<Vec<_>, _>>()
-        .with_context(|| format!("--noise-percent {list:?} must be numbers separated by commas"))
-}
-
 /// Runs `emaprog calibrate`.
 pub fn run(args: Args) -> Result<()> {
     let network = Network::load(&args.model)?;
     let config = CalibrationConfig {
         signals: args.signals,
-        noise_percent: parse_percents(&args.noise_percent)?,
+        noise_percent: super::parse_numbers("--noise-percent", &args.noise_percent)?,
         seed: args.seed,
     };
     let start = Instant::now();

@@ -46,6 +46,14 @@ impl SignalArgs {
     }
 }
 
+/// The numbers of a comma-separated list given to `flag` (`--noise-percent 0.5,1`).
+pub fn parse_numbers(flag: &str, list: &str) -> anyhow::Result<Vec<f64>> {
+    list.split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(|| format!("{flag} {list:?} must be numbers separated by commas"))
+}
+
 /// The 0-based faults of a `--faults k1,k2,...` list.
 pub fn parse_faults(list: &str) -> anyhow::Result<Vec<usize>> {
     list.split(',')

@@ -114,11 +114,7 @@ fn error_scales(args: &Args) -> Result<Option<Vec<f64>>> {
     let Some(list) = &args.error_scales else {
         return Ok(None);
     };
-    let scales = list
-        .split(',')
-        .map(|p| p.trim().parse::<f64>())
-        .collect::<Result<Vec<_>, _>>()
-        .with_context(|| format!("--error-scales {list:?} must be numbers separated by commas"))?;
+    let scales = super::parse_numbers("--error-scales", list)?;
     if let Some(s) = scales.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
         bail!("--error-scales {list:?}: {s} is not a finite scale > 0");
     }
@@ -130,13 +126,8 @@ fn noise_augmentation(args: &Args) -> Result<Option<NoiseAugmentation>> {
     let Some(list) = &args.noise_percent else {
         return Ok(None);
     };
-    let percents = list
-        .split(',')
-        .map(|p| p.trim().parse::<f64>())
-        .collect::<Result<Vec<_>, _>>()
-        .with_context(|| format!("--noise-percent {list:?} must be numbers separated by commas"))?;
     let noise = NoiseAugmentation {
-        percents,
+        percents: super::parse_numbers("--noise-percent", list)?,
         copies: args.noise_copies,
         seed: args.seed,
         every_epoch: args.noise_every_epoch,
