@@ -525,15 +525,8 @@ fn input_pca_trains_on_fewer_inputs_and_saves_a_network_on_the_raw_ones() {
         input_pca: Some(1.0),
         ..lm_config(6, 1)
     };
-    let err = train(
-        &bad,
-        &data,
-        ModelMeta::default(),
-        &RunOptions::default(),
-        &mut |_| ControlFlow::Continue(()),
-    )
-    .unwrap_err();
-    assert!(err.to_string().contains("input_pca"), "{err}");
+    let err = go_err(&bad, &data);
+    assert!(err.contains("input_pca"), "{err}");
 }
 
 #[test]
@@ -572,14 +565,7 @@ fn balanced_errors_trade_the_other_outputs_for_the_one_given_a_small_scale() {
             error_scales: Some(bad.clone()),
             ..lm_config(3, 1)
         };
-        let err = train(
-            &config,
-            &data,
-            ModelMeta::default(),
-            &RunOptions::default(),
-            &mut |_| ControlFlow::Continue(()),
-        )
-        .unwrap_err();
-        assert!(err.to_string().contains("error_scales"), "{bad:?}: {err}");
+        let err = go_err(&config, &data);
+        assert!(err.contains("error_scales"), "{bad:?}: {err}");
     }
 }
