@@ -348,7 +348,7 @@ proptest! {
 }
 
 /// Every key of the study-configuration schema (the design's included).
-const STUDY_KEYS: [&str; 37] = [
+const STUDY_KEYS: [&str; 38] = [
     "case",
     "design",
     "seed",
@@ -374,6 +374,7 @@ const STUDY_KEYS: [&str; 37] = [
     "channels",
     "dt_sample",
     "input_pca",
+    "error_scales",
     "evaluation",
     "tests",
     "heldout",

@@ -99,9 +99,9 @@ impl CurvatureSamples {
 
 /// `[window]`, `[window_noise]`, `[topup]` or one `[[signals]]` entry: networks beside the
 /// paper's, each section with its own training settings. `[window]` trains on 5 ms window
-/// means; `[window_noise]` on the same window means and noisy copies of them, for measured
-/// signals; `[topup]` on the main sampling of the design topped up with `sobol` Sobol points, to
-/// show what more data buys; each `[[signals]]` entry on the signal it names (sampling, channels,
+/// means; `[window_noise]` on window means and noisy copies of them, for measured signals (both
+/// on the design topped up with `sobol` Sobol points if they name any); `[topup]` on the main
+/// sampling of the design topped up with `sobol` Sobol points, to show what more data buys; each `[[signals]]` entry on the signal it names (sampling, channels,
 /// sample period), so that one study compares what each signal a controller has can teach.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -121,8 +121,8 @@ pub struct ExtraSection {
     pub dt_sample: Option<f64>,
     /// Hidden sizes (empty: none).
     pub hidden: Vec<usize>,
-    /// `[topup]` and `[[signals]]` only: Owen-scrambled Sobol points appended to the design (at
-    /// least 1 in `[topup]`).
+    /// Owen-scrambled Sobol points appended to the design (at least 1 in `[topup]`; 0, the
+    /// default, elsewhere: the design as it is).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub sobol: u64,
     /// `[window_noise]` and `[[signals]]` only: noise levels of the noisy copies, % of the
@@ -156,6 +156,10 @@ pub struct ExtraSection {
     /// none where `[training]` sets one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub input_pca: Option<f64>,
+    /// Balanced output errors (`emaprog train --error-scales`): one scale per fault of the
+    /// case, in k order [default: none, every fault weighed by its range].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error_scales: Option<Vec<f64>>,
 }
 
 fn is_zero(n: &u64) -> bool {
@@ -308,6 +312,7 @@ impl ReproduceConfig {
         self.check_weight_decays()?;
         self.check_lm_forms()?;
         self.check_curvature()?;
+        self.check_error_scales()?;
         self.check_epochs()?;
         self.check_evaluation()?;
         self.check_plans()?;
@@ -474,14 +479,6 @@ impl ReproduceConfig {
     }
 
     fn check_sobol(&self) -> Result<(), String> {
-        for (name, section) in [
-            ("window", &self.window),
-            ("window_noise", &self.window_noise),
-        ] {
-            if section.sobol != 0 {
-                return Err(format!("{name}.sobol: only [topup] tops the design up"));
-            }
-        }
         if !self.topup.hidden.is_empty() && self.topup.sobol == 0 {
             return Err("topup.sobol = 0: a topped-up design needs at least 1 Sobol point".into());
         }
@@ -610,6 +607,31 @@ impl ReproduceConfig {
         Ok(())
     }
 
+    /// One finite, positive scale per fault of the case.
+    fn check_error_scales(&self) -> Result<(), String> {
+        let faults = self
+            .design()
+            .map(|d| d.faults().len())
+            .map_err(|e| e.to_string())?;
+        for (name, section) in self.extras() {
+            let Some(scales) = &section.error_scales else {
+                continue;
+            };
+            if scales.len() != faults {
+                return Err(format!(
+                    "{name}.error_scales has {} scales: one per fault of the case ({faults})",
+                    scales.len()
+                ));
+            }
+            if let Some(s) = scales.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+                return Err(format!(
+                    "{name}.error_scales: {s} is not a finite scale > 0"
+                ));
+            }
+        }
+        Ok(())
+    }
+
     fn check_epochs(&self) -> Result<(), String> {
         let extras = self.extras();
         if self.training.max_epochs == 0 {
@@ -697,6 +719,7 @@ impl ReproduceConfig {
                 other => other.with_defaults(),
             },
             input_pca: plan.input_pca,
+            error_scales: plan.error_scales.clone(),
             ..TrainConfig::default()
         }
     }
@@ -712,9 +735,13 @@ impl ReproduceConfig {
             ..DatabasePlan::of(self.sampling)
         };
         let mut plans = self.plans(&main, "", DatabasePlan::of(self.sampling));
-        let window = DatabasePlan::of(Sampling::Window);
-        plans.extend(self.plans(&self.window, "-window", window.clone()));
-        plans.extend(self.plans(&self.window_noise, "-window-noise", window));
+        let window = |section: &ExtraSection| DatabasePlan {
+            topup_sobol: section.sobol,
+            ..DatabasePlan::of(Sampling::Window)
+        };
+        plans.extend(self.plans(&self.window, "-window", window(&self.window)));
+        let window_noise = window(&self.window_noise);
+        plans.extend(self.plans(&self.window_noise, "-window-noise", window_noise));
         plans.extend(self.plans(&self.topup, "-topup", topped_up));
         for entry in &self.signals {
             let (Some(name), Some(sampling)) = (&entry.name, entry.sampling) else {
@@ -762,6 +789,7 @@ impl ReproduceConfig {
                     .or(t.input_pca)
                     .filter(|&fraction| fraction != 0.0),
                 noise: self.noise_of(section),
+                error_scales: section.error_scales.clone(),
             })
             .collect()
     }
@@ -859,6 +887,8 @@ pub struct NetworkPlan {
     pub input_pca: Option<f64>,
     /// The noisy copies of its signals it also trains on (`None`: the clean signals only).
     pub noise: Option<NoiseAugmentation>,
+    /// Its balanced output errors' scales (`None`: every fault weighed by its range).
+    pub error_scales: Option<Vec<f64>>,
 }
 
 /// The noise of the identifiability analysis, % of the signal's RMS.
@@ -966,11 +996,6 @@ mod tests {
                 "noise_copies = 4",
                 "noise_copies = 0",
                 "window_noise.noise_percent/noise_copies: 0 copies",
-            ),
-            (
-                "[window_noise]\n",
-                "[window_noise]\nsobol = 4\n",
-                "window_noise.sobol: only [topup]",
             ),
         ] {
             assert!(DEFAULT_CONFIG.contains(from), "{from}");
@@ -1293,6 +1318,59 @@ mod tests {
         );
     }
 
+    #[test]
+    fn error_scales_reach_their_sections_networks_one_per_fault() {
+        let scales = "error_scales = [0.002, 0.003, 0.013, 0.01, 0.013]\n";
+        let c = ReproduceConfig::from_toml(
+            &DEFAULT_CONFIG.replace("[window]\n", &format!("[window]\n{scales}")),
+            "t",
+        )
+        .unwrap();
+        for plan in c.networks() {
+            let expected = match plan.label.as_str() {
+                "80-window" => Some(vec![0.002, 0.003, 0.013, 0.01, 0.013]),
+                _ => c.window_noise.error_scales.clone(),
+            };
+            let label = &plan.label;
+            assert_eq!(c.train_config(&plan).error_scales, expected, "{label}");
+        }
+        let four = "error_scales = [0.002, 0.003, 0.013, 0.01]\n";
+        let bad = DEFAULT_CONFIG.replace("[window]\n", &format!("[window]\n{four}"));
+        assert!(
+            refusal(&bad)
+                .contains("window.error_scales has 4 scales: one per fault of the case (5)"),
+            "{}",
+            refusal(&bad)
+        );
+        let negative = "error_scales = [0.002, -0.003, 0.013, 0.01, 0.013]\n";
+        let bad = DEFAULT_CONFIG.replace("[topup]\n", &format!("[topup]\n{negative}"));
+        assert!(refusal(&bad).contains("topup.error_scales: -0.003 is not a finite scale > 0"));
+    }
+
+    #[test]
+    fn the_window_sections_may_top_the_design_up() {
+        let topped = DEFAULT_CONFIG.replace("[window_noise]\n", "[window_noise]\nsobol = 64\n");
+        let c = ReproduceConfig::from_toml(&topped, "t").unwrap();
+        let plans = c.networks();
+        let database = |label: &str| {
+            let plan = plans.iter().find(|p| p.label == label).unwrap();
+            (plan.database.key(), plan.database.signal_key())
+        };
+        // Tested on the same signals as the window network, trained on a database of its own.
+        assert_eq!(database("80-window"), ("window".into(), "window".into()));
+        assert_eq!(
+            database("80-window-noise"),
+            ("window-topup".into(), "window".into())
+        );
+        let noisy = plans.iter().find(|p| p.label == "80-window-noise").unwrap();
+        assert_eq!(
+            noisy.database.design(&c.design().unwrap()).unwrap().len(),
+            6_125 + 64
+        );
+        let both = topped.replace("[window]\n", "[window]\nsobol = 32\n");
+        assert!(refusal(&both).contains("two different databases would be window-topup"));
+    }
+
     /// The error that `toml` is refused with.
     fn refusal(toml: &str) -> String {
         ReproduceConfig::from_toml(toml, "t")
@@ -1312,8 +1390,6 @@ mod tests {
         assert!(refusal(&bad).contains("weight_decay"));
         let bad = DEFAULT_CONFIG.replace("weight_decay = 3e-3", "weight_decay = -1.0");
         assert!(refusal(&bad).contains("window.weight_decay = -1"));
-        let bad = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsobol = 8\n");
-        assert!(refusal(&bad).contains("window.sobol"));
         let bad = DEFAULT_CONFIG.replace("sobol = 16384", "sobol = 0");
         assert!(refusal(&bad).contains("topup.sobol = 0"));
         let bad = DEFAULT_CONFIG

@@ -75,6 +75,13 @@ fn optimiser_words(config: &TrainConfig) -> String {
             "inputs on their principal axes of at least {fraction:e} of the variance (processpca)"
         ));
     }
+    if let Some(scales) = &config.error_scales {
+        let scales: Vec<String> = scales.iter().map(|s| format!("{s}")).collect();
+        words.push(format!(
+            "each k's error in units of its scale ({})",
+            scales.join(" / ")
+        ));
+    }
     words.join(", ")
 }
 
@@ -160,14 +167,17 @@ fn introduction(doc: &mut Document, results: &StudyResults) {
     ));
     let mut suffixes = Vec::new();
     if !c.window.hidden.is_empty() {
-        suffixes.push("`-window`: trained on 5 ms window means (anti-aliased)".to_string());
+        suffixes.push(format!(
+            "`-window`: trained on 5 ms window means (anti-aliased){}",
+            topped_up_words(c.window.sobol)
+        ));
     }
     if !c.window_noise.hidden.is_empty() {
-        suffixes.push(
-            "`-window-noise`: trained on the same window means and noisy copies of them, for \
-             measured signals"
-                .to_string(),
-        );
+        suffixes.push(format!(
+            "`-window-noise`: trained on window means{} and noisy copies of them, for measured \
+             signals",
+            topped_up_words(c.window_noise.sobol)
+        ));
     }
     if !c.topup.hidden.is_empty() {
         let rows = results
@@ -190,16 +200,21 @@ fn introduction(doc: &mut Document, results: &StudyResults) {
         let period = entry
             .dt_sample
             .map_or(String::new(), |dt| format!(", every {} ms", dt * 1e3));
-        let topup = match entry.sobol {
-            0 => String::new(),
-            n => format!(", the design topped up with {n} Sobol points"),
-        };
+        let topup = topped_up_words(entry.sobol);
         suffixes.push(format!(
             "`-{name}`: {sampling} samples of {channels}{period}{topup}"
         ));
     }
     if !suffixes.is_empty() {
         doc.paragraph(format!("{}.", suffixes.join("; ")));
+    }
+}
+
+/// ", the design topped up with N Sobol points", or nothing for the design as it is.
+fn topped_up_words(sobol: u64) -> String {
+    match sobol {
+        0 => String::new(),
+        n => format!(", the design topped up with {n} Sobol points"),
     }
 }
 
