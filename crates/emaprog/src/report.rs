@@ -7,6 +7,7 @@ use crate::evaluate::{Evaluation, PerK, PhaseBin, PhaseReading, ResimulationTrac
 use crate::model_based::Comparison;
 use crate::plot::{Chart, Mark, PlotError, Series};
 use crate::prognosis::calibration::RulCalibration;
+use crate::prognosis::growth::CurvaturePrior;
 use crate::prognosis::{ScenarioEvaluation, cone_chart};
 use crate::reproduce::PrognosisSection;
 use crate::scenario::GrowthLaw;
@@ -564,9 +565,17 @@ pub fn write_prognosis(
             "Calibrated on as many scenarios per law under another seed \
              (`scenarios/LAW-calibration.parquet`; the model folder's `rul_calibration.json`): \
              each estimate is corrected by the network's mean error at that estimate on their \
-             cycles before the end of life, then the RUL intervals are stretched ×{:.2} about \
-             their median, the split-conformal stretch at which they cover the truth on those \
-             scenarios' {} predictions (the tracker's own intervals covered {:.0} %).",
+             cycles before the end of life; the tracks are fitted with the {} (of the {} tried, \
+             the one whose predictions on those scenarios were most often within ±{} of the true \
+             RUL: {:.2}, against {:.2} with the weak prior); then the RUL intervals are stretched \
+             ×{:.2} about their median, the split-conformal stretch at which they cover the \
+             truth on those scenarios' {} predictions (the tracker's own intervals covered \
+             {:.0} %).",
+            c.curvature_prior,
+            c.curvature_priors_tried.len(),
+            settings.alpha,
+            c.accuracy_of(c.curvature_prior),
+            c.accuracy_of(CurvaturePrior::Weak),
             c.scale,
             c.predictions,
             100.0 * c.raw_coverage

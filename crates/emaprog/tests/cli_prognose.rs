@@ -249,6 +249,14 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
         !growing["estimate"].as_array().unwrap().is_empty(),
         "k1 grows through the box, so its bins fill: {growing}"
     );
+    // Then the curvature prior: the first of those tried with the best α-λ accuracy.
+    let tried = learnt["curvature_priors_tried"].as_array().unwrap();
+    assert_eq!(tried.len(), 10);
+    assert_eq!(tried[0]["prior"], "weak");
+    let accuracy = |t: &serde_json::Value| t["alpha_lambda_accuracy"].as_f64().unwrap();
+    let top = tried.iter().map(accuracy).fold(f64::MIN, f64::max);
+    let first_best = tried.iter().find(|t| accuracy(t) == top).unwrap();
+    assert_eq!(learnt["curvature_prior"], first_best["prior"], "{learnt}");
 
     // On the runs it was learnt from, the stretched intervals cover at least the level (the
     // conformal rank is ⌈(n + 1)·0.9⌉ of n), pooled over the three λ.
@@ -264,6 +272,10 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     assert_eq!(
         &scored["settings"]["prognosis"]["estimate_correction"],
         correction
+    );
+    assert_eq!(
+        scored["settings"]["prognosis"]["curvature_prior"],
+        learnt["curvature_prior"]
     );
     let per_lambda = scored["per_lambda"].as_array().unwrap();
     let pooled = per_lambda
@@ -297,6 +309,7 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     let other = json_of(&other);
     assert_eq!(other["settings"]["prognosis"]["interval_scale"], 1.0);
     assert!(other["settings"]["prognosis"]["estimate_correction"].is_null());
+    assert_eq!(other["settings"]["prognosis"]["curvature_prior"], "weak");
     let both = refusal(&[
         "prognose",
         "--model",

@@ -6,6 +6,7 @@ use emaprog::calibration::Calibration;
 use emaprog::history::History;
 use emaprog::network::Network;
 use emaprog::prognosis::calibration::RulCalibration;
+use emaprog::prognosis::growth::CurvaturePrior;
 use emaprog::prognosis::{self, EvaluationSettings, Prognosis, ScenarioEvaluation, Settings};
 use emaprog::scenario::Scenarios;
 use serde_json::{Value, json};
@@ -149,6 +150,12 @@ fn calibrate(args: &Args, network: &Network, settings: Settings) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&calibration)?);
     } else {
         println!(
+            "tracks: {} (α-λ accuracy {:.3} on the runs; the weak prior {:.3})",
+            calibration.curvature_prior,
+            calibration.accuracy_of(calibration.curvature_prior),
+            calibration.accuracy_of(CurvaturePrior::Weak)
+        );
+        println!(
             "RUL intervals at level {}: stretched ×{:.3} about the median (learnt on {} predictions, which the tracker's own intervals covered in {:.1} %); saved to {}",
             calibration.level,
             calibration.scale,
@@ -265,8 +272,8 @@ fn print_table(p: &Prognosis, elapsed_ms: f64) {
 fn calibration_line(settings: &Settings) -> Option<String> {
     settings.estimate_correction.as_ref().map(|_| {
         format!(
-            "calibrated by the model's rul_calibration.json: estimates corrected by the network's mean error, RUL intervals stretched ×{:.3} about the median",
-            settings.interval_scale
+            "calibrated by the model's rul_calibration.json: estimates corrected by the network's mean error, tracks with its {}, RUL intervals stretched ×{:.3} about the median",
+            settings.curvature_prior, settings.interval_scale
         )
     })
 }

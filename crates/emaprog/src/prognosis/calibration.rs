@@ -9,9 +9,16 @@
 //! which each interval must be stretched about its median to cover the truth is a conformal
 //! score; its ⌈(n + 1)·level⌉-th smallest value stretches every later interval so that, on runs
 //! like the calibration's, the intervals cover at the stated level.
+//!
+//! Before the stretch, the tracks' curvature prior is chosen on the same runs: the one of
+//! [`CURVATURE_PRIORS`] under which the most predictions are within ±α of the true RUL (the
+//! field's α-λ accuracy). How much faults bend per cycle² is a property of the fleet the runs
+//! simulate, which no single history shows well: over half a life an exponential track bends by
+//! about one estimator standard deviation.
 
 use super::correction::EstimateCorrection;
-use super::metrics::Prediction;
+use super::growth::CurvaturePrior;
+use super::metrics::{Prediction, alpha_lambda_hit};
 use super::{
     EvaluationSettings, PrognosisError, ScenarioEvaluation, Settings, evaluate_estimates,
     scenario_estimates,
@@ -27,8 +34,24 @@ use std::path::{Path, PathBuf};
 /// The file in a model folder that holds its RUL interval calibration.
 pub const RUL_CALIBRATION_FILE: &str = "rul_calibration.json";
 
-const FORMAT_VERSION: u32 = 2;
-const METHOD: &str = "estimate_correction_then_split_conformal_interval_stretch";
+const FORMAT_VERSION: u32 = 3;
+const METHOD: &str = "estimate_correction_curvature_prior_then_split_conformal_interval_stretch";
+
+/// The curvature priors a calibration chooses among: the weak one (chosen on a tie), then
+/// standard deviations of q from 1e-7 to 1e-3 k per cycle² in half decades, which bend a track
+/// by 0.1 over lives of about 30 to 3,000 cycles.
+pub const CURVATURE_PRIORS: [CurvaturePrior; 10] = [
+    CurvaturePrior::Weak,
+    CurvaturePrior::PerCycleSquared(1e-7),
+    CurvaturePrior::PerCycleSquared(3.162_277_660_168_379_5e-7),
+    CurvaturePrior::PerCycleSquared(1e-6),
+    CurvaturePrior::PerCycleSquared(3.162_277_660_168_379_5e-6),
+    CurvaturePrior::PerCycleSquared(1e-5),
+    CurvaturePrior::PerCycleSquared(3.162_277_660_168_379_5e-5),
+    CurvaturePrior::PerCycleSquared(1e-4),
+    CurvaturePrior::PerCycleSquared(3.162_277_660_168_379_5e-4),
+    CurvaturePrior::PerCycleSquared(1e-3),
+];
 
 /// How much a network's RUL intervals are stretched about their median, and what that was
 /// learnt from.
@@ -51,12 +74,25 @@ pub struct RulCalibration {
     /// The estimator's mean error by estimate, taken off the estimates before the stretch was
     /// learnt (and before every calibrated prediction).
     pub estimate_correction: EstimateCorrection,
+    /// The tracks' curvature prior, chosen on the runs before the stretch was learnt.
+    pub curvature_prior: CurvaturePrior,
+    /// The α-λ accuracy on the runs under each prior of [`CURVATURE_PRIORS`].
+    pub curvature_priors_tried: Vec<CurvatureScore>,
     /// Predictions the stretch was learnt from (every scenario at every λ).
     pub predictions: usize,
     /// The coverage of the unstretched intervals on those predictions.
     pub raw_coverage: f64,
     /// The scenario files, with their growth law, seed and noise.
     pub sources: Vec<CalibrationSource>,
+}
+
+/// How well the predictions on the calibration runs did under one curvature prior.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CurvatureScore {
+    /// The prior.
+    pub prior: CurvaturePrior,
+    /// The fraction of predictions (every scenario at every λ) within ±α of the true RUL.
+    pub alpha_lambda_accuracy: f64,
 }
 
 /// One scenario file a calibration was learnt from.
@@ -108,6 +144,9 @@ impl RulCalibration {
         settings.prognosis.interval_scale = 1.0;
         settings.prognosis.estimate_correction = None;
         settings.prognosis.validate()?;
+        // Only the predictions at each λ are scored here; the horizon's series (the fewest
+        // points it allows) would cost most of each evaluation.
+        settings.predictions = 2;
         // Each run is estimated once: the raw estimates teach the correction, then are
         // corrected and scored.
         let estimates = runs
@@ -117,13 +156,30 @@ impl RulCalibration {
         let estimate_correction =
             learn_correction(network, runs, &estimates, settings.prognosis.threshold);
         settings.prognosis.estimate_correction = Some(estimate_correction.clone());
-        let evaluations: Vec<ScenarioEvaluation> = runs
-            .iter()
-            .zip(estimates)
-            .map(|((scenarios, _), e)| {
-                evaluate_estimates(network.fault_indices(), scenarios, e, &settings)
-            })
-            .collect::<Result<_, _>>()?;
+        let evaluate_all = |settings: &EvaluationSettings| {
+            runs.iter()
+                .zip(&estimates)
+                .map(|((scenarios, _), e)| {
+                    evaluate_estimates(network.fault_indices(), scenarios, e.clone(), settings)
+                })
+                .collect::<Result<Vec<ScenarioEvaluation>, _>>()
+        };
+        // The first prior that scores best, with its predictions.
+        let mut best: Option<(f64, CurvaturePrior, Vec<ScenarioEvaluation>)> = None;
+        let mut curvature_priors_tried = Vec::with_capacity(CURVATURE_PRIORS.len());
+        for prior in CURVATURE_PRIORS {
+            settings.prognosis.curvature_prior = prior;
+            let evaluations = evaluate_all(&settings)?;
+            let accuracy = alpha_lambda_accuracy(&evaluations, settings.alpha);
+            curvature_priors_tried.push(CurvatureScore {
+                prior,
+                alpha_lambda_accuracy: accuracy,
+            });
+            if best.as_ref().is_none_or(|(top, ..)| accuracy > *top) {
+                best = Some((accuracy, prior, evaluations));
+            }
+        }
+        let (_, curvature_prior, evaluations) = best.expect("CURVATURE_PRIORS is not empty");
         let mut scores: Vec<f64> = evaluations
             .iter()
             .flat_map(|e| &e.per_scenario)
@@ -163,6 +219,8 @@ impl RulCalibration {
             level,
             scale,
             estimate_correction,
+            curvature_prior,
+            curvature_priors_tried,
             predictions: scores.len(),
             raw_coverage: covered as f64 / scores.len().max(1) as f64,
             sources: runs
@@ -177,6 +235,14 @@ impl RulCalibration {
                 .collect(),
         };
         Ok(calibration)
+    }
+
+    /// The α-λ accuracy on the calibration runs with `prior` (0 for one not tried).
+    pub fn accuracy_of(&self, prior: CurvaturePrior) -> f64 {
+        self.curvature_priors_tried
+            .iter()
+            .find(|s| s.prior == prior)
+            .map_or(0.0, |s| s.alpha_lambda_accuracy)
     }
 
     /// The file of the RUL calibration of the model in `dir`.
@@ -200,6 +266,8 @@ impl RulCalibration {
                 ))
             } else if !(c.scale.is_finite() && c.scale > 0.0) {
                 Err(format!("scale {}", c.scale))
+            } else if !c.curvature_prior.is_valid() {
+                Err(format!("curvature prior {:?}", c.curvature_prior))
             } else {
                 c.estimate_correction.check(&network.fault_names())
             }
@@ -219,7 +287,22 @@ impl RulCalibration {
     pub fn apply_to(&self, settings: &mut Settings) {
         settings.interval_scale = self.scale;
         settings.estimate_correction = Some(self.estimate_correction.clone());
+        settings.curvature_prior = self.curvature_prior;
     }
+}
+
+/// The fraction of all predictions at the λ of `evaluations` within ±`alpha` of the true RUL.
+fn alpha_lambda_accuracy(evaluations: &[ScenarioEvaluation], alpha: f64) -> f64 {
+    let hits: Vec<bool> = evaluations
+        .iter()
+        .flat_map(|e| &e.per_scenario)
+        .flat_map(|s| {
+            s.at_lambda
+                .iter()
+                .map(|p| alpha_lambda_hit(p, s.eol, alpha))
+        })
+        .collect();
+    hits.iter().filter(|&&hit| hit).count() as f64 / hits.len().max(1) as f64
 }
 
 /// `network`'s mean error by estimate (`estimates`: its own, one block per run) on the cycles of

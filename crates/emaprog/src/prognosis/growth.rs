@@ -4,9 +4,10 @@
 //! A track is the fault's estimate at every cycle of a history, each with the estimator's
 //! standard deviation. The law is a polynomial in the cycle (a straight line, or a line with
 //! curvature, which also follows exponential and power-law growth over the stretch that matters
-//! for a prediction). Both are fitted with a weak Gaussian prior and weighed by their Bayesian
+//! for a prediction). Both are fitted with a Gaussian prior and weighed by their Bayesian
 //! evidence, so a straight track is not given the curvature's extra variance and a bending one is
-//! not forced straight. The crossing cycle's distribution comes from draws of the coefficients'
+//! not forced straight. The curvature's prior is weak unless one learnt from runs to failure is
+//! given ([`CurvaturePrior`]). The crossing cycle's distribution comes from draws of the coefficients'
 //! posterior: a seeded stream, so the same history always gives the same answer.
 
 use crate::stats::quantile;
@@ -44,6 +45,9 @@ pub enum GrowthError {
     /// A standard deviation that is not finite and positive.
     #[error("the estimates' standard deviation must be finite and > 0 (got {0})")]
     BadSigma(f64),
+    /// A curvature prior whose standard deviation is not finite and positive.
+    #[error("the curvature prior's standard deviation must be finite and > 0 (got {0:?})")]
+    BadCurvaturePrior(CurvaturePrior),
 }
 
 /// The polynomial growth laws a track is fitted on.
@@ -68,6 +72,51 @@ impl Law {
 /// range) against the cycle measured in history spans. One span can move k across its whole range
 /// at most, so 1 is weak without being flat (a flat prior would make the evidence meaningless).
 const PRIOR_STD: f64 = 1.0;
+
+/// The prior of a track's curvature q (k = a + b·c + q·c²).
+///
+/// The weak prior is stated in history spans, so it does not know how fast faults bend: over half
+/// a life a curving track's bend is a few estimator standard deviations, which its Occam factor
+/// outweighs, and the straight law predicts late. A prior per cycle² says how much curvature
+/// runs to failure like the calibration's have, whatever the history's length.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CurvaturePrior {
+    /// Standard deviation 1 in the fit's units, as weak as the line's coefficients'.
+    #[default]
+    Weak,
+    /// This standard deviation of q, in k per cycle².
+    PerCycleSquared(f64),
+}
+
+impl std::fmt::Display for CurvaturePrior {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CurvaturePrior::Weak => write!(f, "weak curvature prior"),
+            CurvaturePrior::PerCycleSquared(std) => {
+                write!(f, "curvature prior of std {std:.2e} k per cycle²")
+            }
+        }
+    }
+}
+
+impl CurvaturePrior {
+    /// The prior standard deviation of q in the fit's units, for a history of `span` cycles.
+    fn std_in_spans(self, span: f64) -> f64 {
+        match self {
+            CurvaturePrior::Weak => PRIOR_STD,
+            CurvaturePrior::PerCycleSquared(std) => std * span * span,
+        }
+    }
+
+    /// Whether it is a usable prior (a per-cycle² standard deviation finite and > 0).
+    pub fn is_valid(self) -> bool {
+        match self {
+            CurvaturePrior::Weak => true,
+            CurvaturePrior::PerCycleSquared(std) => std.is_finite() && std > 0.0,
+        }
+    }
+}
 
 /// The largest lag-1 autocorrelation of the residuals taken into account (its inflation of the
 /// standard deviation, √((1 + ρ)/(1 − ρ)), is then 4.4).
@@ -146,8 +195,16 @@ impl GrowthFit {
     /// estimates have standard deviation `sigma`. If the residuals scatter more than `sigma`
     /// says (an estimator's bias varies with k, for one), their spread is used instead, so the
     /// bands are never narrower than the track shows.
-    pub fn fit(cycles: &[f64], estimates: &[f64], sigma: f64) -> Result<Self, GrowthError> {
+    pub fn fit(
+        cycles: &[f64],
+        estimates: &[f64],
+        sigma: f64,
+        curvature: CurvaturePrior,
+    ) -> Result<Self, GrowthError> {
         check_track(cycles, estimates, sigma)?;
+        if !curvature.is_valid() {
+            return Err(GrowthError::BadCurvaturePrior(curvature));
+        }
         let last_cycle = cycles[cycles.len() - 1];
         let span = (last_cycle - cycles[0]).max(1.0);
         let t: Vec<f64> = cycles.iter().map(|c| (c - last_cycle) / span).collect();
@@ -156,10 +213,11 @@ impl GrowthFit {
         } else {
             &[Law::Linear]
         };
-        let sigma = effective_sigma(&t, estimates, sigma, laws);
+        let prior_std = [PRIOR_STD, PRIOR_STD, curvature.std_in_spans(span)];
+        let sigma = effective_sigma(&t, estimates, sigma, laws, &prior_std);
         let fits: Vec<Posterior> = laws
             .iter()
-            .map(|&law| posterior(law, &t, estimates, sigma))
+            .map(|&law| posterior(law, &t, estimates, sigma, &prior_std))
             .collect();
         let best = fits.iter().map(|f| f.log_evidence).fold(f64::MIN, f64::max);
         let raw: Vec<f64> = fits.iter().map(|f| (f.log_evidence - best).exp()).collect();
@@ -309,9 +367,9 @@ fn check_track(cycles: &[f64], estimates: &[f64], sigma: f64) -> Result<(), Grow
 /// residuals' lag-1 autocorrelation ρ by √((1 + ρ)/(1 − ρ)). An estimator's error is not white
 /// from cycle to cycle — its bias moves with k — and correlated errors carry less information
 /// than as many independent ones; the factor is the AR(1) variance inflation of a mean.
-fn effective_sigma(t: &[f64], y: &[f64], sigma: f64, laws: &[Law]) -> f64 {
+fn effective_sigma(t: &[f64], y: &[f64], sigma: f64, laws: &[Law], prior_std: &[f64; 3]) -> f64 {
     let law = laws[laws.len() - 1];
-    let fit = posterior(law, t, y, sigma);
+    let fit = posterior(law, t, y, sigma, prior_std);
     let residuals: Vec<f64> = t
         .iter()
         .zip(y)
@@ -328,11 +386,12 @@ fn effective_sigma(t: &[f64], y: &[f64], sigma: f64, laws: &[Law]) -> f64 {
     sigma.max(spread) * ((1.0 + rho) / (1.0 - rho)).sqrt()
 }
 
-/// Gaussian posterior and evidence of `law` for y = Φβ + ε, ε ~ N(0, σ²), β ~ N(0, PRIOR_STD²).
-fn posterior(law: Law, t: &[f64], y: &[f64], sigma: f64) -> Posterior {
+/// Gaussian posterior and evidence of `law` for y = Φβ + ε, ε ~ N(0, σ²), β_i ~ N(0, τ_i²) with
+/// τ = `prior_std`.
+fn posterior(law: Law, t: &[f64], y: &[f64], sigma: f64, prior_std: &[f64; 3]) -> Posterior {
     let n = law.terms();
     let s2 = sigma * sigma;
-    // A = ΦᵀΦ/σ² + I/τ² (the posterior precision), b = Φᵀy/σ².
+    // A = ΦᵀΦ/σ² + diag(1/τ²) (the posterior precision), b = Φᵀy/σ².
     let mut a = [[0.0; 3]; 3];
     let mut b = [0.0; 3];
     for (&ti, &yi) in t.iter().zip(y) {
@@ -345,7 +404,7 @@ fn posterior(law: Law, t: &[f64], y: &[f64], sigma: f64) -> Posterior {
         }
     }
     for (i, row) in a.iter_mut().enumerate().take(n) {
-        row[i] += 1.0 / (PRIOR_STD * PRIOR_STD);
+        row[i] += 1.0 / (prior_std[i] * prior_std[i]);
     }
     let l = cholesky(&a, n);
     let mean = solve(&l, &b, n);
@@ -353,11 +412,12 @@ fn posterior(law: Law, t: &[f64], y: &[f64], sigma: f64) -> Posterior {
     let yty: f64 = y.iter().map(|v| v * v).sum::<f64>() / s2;
     let bt_mean: f64 = (0..n).map(|i| b[i] * mean[i]).sum();
     let m = t.len() as f64;
-    // log N(y; 0, σ²I + τ²ΦΦᵀ) through Woodbury: the data term and the determinant's.
+    let log_det_prior: f64 = prior_std[..n].iter().map(|t| (t * t).ln()).sum();
+    // log N(y; 0, σ²I + Φ diag(τ²) Φᵀ) through Woodbury: the data term and the determinant's.
     let log_evidence = -0.5
         * (yty - bt_mean
             + m * s2.ln()
-            + n as f64 * (PRIOR_STD * PRIOR_STD).ln()
+            + log_det_prior
             + log_det_a
             + m * (2.0 * std::f64::consts::PI).ln());
     Posterior {
@@ -459,7 +519,7 @@ mod tests {
     #[test]
     fn a_known_linear_growth_rate_is_recovered() {
         let (cycles, k) = noisy_track(200, |c| 0.3 + 0.002 * c, 0.01, 1);
-        let fit = GrowthFit::fit(&cycles, &k, 0.01).unwrap();
+        let fit = GrowthFit::fit(&cycles, &k, 0.01, CurvaturePrior::Weak).unwrap();
         // The slope's standard error is σ / (√n · std(c)) ≈ 0.01 / (14.1 · 57.7) ≈ 1.2e-5.
         assert!(
             (fit.rate_at(199.0) - 0.002).abs() < 5e-5,
@@ -483,7 +543,7 @@ mod tests {
     fn a_bending_track_is_fitted_with_curvature() {
         let law = |c: f64| 0.3 * (c * (0.7f64 / 0.3).ln() / 300.0).exp();
         let (cycles, k) = noisy_track(150, law, 0.005, 2);
-        let fit = GrowthFit::fit(&cycles, &k, 0.005).unwrap();
+        let fit = GrowthFit::fit(&cycles, &k, 0.005, CurvaturePrior::Weak).unwrap();
         assert!(
             fit.curvature_probability() > 0.5,
             "{}",
@@ -495,12 +555,46 @@ mod tests {
     }
 
     #[test]
+    fn a_curvature_prior_per_cycle_squared_finds_a_mild_bend_the_weak_one_misses() {
+        // Exponential growth from 0.3 to 0.7 over 200 cycles (q = k''/2 ≈ 3e-6 per cycle² over
+        // the history), seen for its first 100 cycles with the scatter of a coil-short estimate.
+        let law = |c: f64| 0.3 * (0.7f64 / 0.3).powf(c / 200.0);
+        let truth = 101.0;
+        let mean_error = |prior: CurvaturePrior| {
+            let errors: Vec<f64> = (0..40)
+                .map(|seed| {
+                    let (cycles, k) = noisy_track(100, law, 0.012, 200 + seed);
+                    let fit = GrowthFit::fit(&cycles, &k, 0.012, prior).unwrap();
+                    let median = fit.cycles_to(0.7, 0.9, 1e4).median.unwrap_or(1e4);
+                    (median - truth).abs() / truth
+                })
+                .collect();
+            errors.iter().sum::<f64>() / errors.len() as f64
+        };
+        let weak = mean_error(CurvaturePrior::Weak);
+        let informed = mean_error(CurvaturePrior::PerCycleSquared(3e-6));
+        // Measured: a mean relative error of 0.45 with the weak prior, 0.28 with this one (the
+        // rest is the scatter: half a life shows the bend by about one standard deviation).
+        assert!(
+            informed < 0.35 && informed < 0.7 * weak,
+            "{weak} -> {informed}"
+        );
+        let (cycles, k) = noisy_track(20, law, 0.012, 1);
+        for bad in [0.0, -1e-5, f64::NAN] {
+            let err = GrowthFit::fit(&cycles, &k, 0.012, CurvaturePrior::PerCycleSquared(bad))
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("curvature prior"), "{err}");
+        }
+    }
+
+    #[test]
     fn the_interval_covers_a_linear_truth_at_about_its_level() {
         let trials = 300;
         let covered = (0..trials)
             .filter(|&seed| {
                 let (cycles, k) = noisy_track(100, |c| 0.3 + 0.002 * c, 0.02, 100 + seed);
-                let rul = GrowthFit::fit(&cycles, &k, 0.02)
+                let rul = GrowthFit::fit(&cycles, &k, 0.02, CurvaturePrior::Weak)
                     .unwrap()
                     .cycles_to(0.7, 0.9, 1e5);
                 // Truth: 0.3 + 0.002 c = 0.7 at c = 200, 101 cycles after cycle 99.
@@ -517,7 +611,7 @@ mod tests {
         // the last. A systematic error of 0.02 in k is ±10 cycles at that rate, so the 90 %
         // interval's half-width grows to about 1.645 · 10 ≈ 16 cycles.
         let (cycles, k) = noisy_track(100, |c| 0.3 + 0.002 * c, 0.001, 3);
-        let fit = GrowthFit::fit(&cycles, &k, 0.001).unwrap();
+        let fit = GrowthFit::fit(&cycles, &k, 0.001, CurvaturePrior::Weak).unwrap();
         let width = |shift: f64| {
             let rul = RulPrediction::of(fit.crossing_draws(0.7, shift, 1000.0, 0), 0.9);
             (rul.median.unwrap(), rul.hi.unwrap() - rul.lo.unwrap())
@@ -558,12 +652,12 @@ mod tests {
     #[test]
     fn a_flat_track_is_not_predicted_to_cross_and_a_crossed_one_is_at_zero() {
         let (cycles, k) = noisy_track(100, |_| 0.3, 0.01, 3);
-        let rul = GrowthFit::fit(&cycles, &k, 0.01)
+        let rul = GrowthFit::fit(&cycles, &k, 0.01, CurvaturePrior::Weak)
             .unwrap()
             .cycles_to(0.7, 0.9, 500.0);
         assert_eq!(rul.median, None);
         let (cycles, k) = noisy_track(100, |c| 0.5 + 0.004 * c, 0.001, 4);
-        let rul = GrowthFit::fit(&cycles, &k, 0.001)
+        let rul = GrowthFit::fit(&cycles, &k, 0.001, CurvaturePrior::Weak)
             .unwrap()
             .cycles_to(0.7, 0.9, 500.0);
         assert_eq!(rul.median, Some(0.0));
@@ -571,7 +665,11 @@ mod tests {
 
     #[test]
     fn bad_tracks_are_refused_by_what_is_wrong() {
-        let err = |c: &[f64], k: &[f64], s: f64| GrowthFit::fit(c, k, s).unwrap_err().to_string();
+        let err = |c: &[f64], k: &[f64], s: f64| {
+            GrowthFit::fit(c, k, s, CurvaturePrior::Weak)
+                .unwrap_err()
+                .to_string()
+        };
         assert!(err(&[0.0, 1.0], &[0.1, 0.2], 0.01).contains("at least 3 cycles"));
         assert!(err(&[0.0, 1.0, 2.0], &[0.1, 0.2], 0.01).contains("3 cycles but 2 estimates"));
         assert!(err(&[0.0, 1.0, 1.0], &[0.1, 0.2, 0.3], 0.01).contains("strictly increasing"));

@@ -14,7 +14,7 @@ use correction::EstimateCorrection;
 use ema_data::history::History;
 use ema_data::scenario::Scenarios;
 use ema_sim::K_NAMES;
-use growth::{GrowthError, GrowthFit, RulPrediction};
+use growth::{CurvaturePrior, GrowthError, GrowthFit, RulPrediction};
 use metrics::Prediction;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -105,6 +105,10 @@ pub struct Settings {
     /// (learnt with the RUL calibration; `None`: the estimates as they are).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub estimate_correction: Option<EstimateCorrection>,
+    /// The prior of every track's curvature (learnt with the RUL calibration; the weak one
+    /// without).
+    #[serde(default)]
+    pub curvature_prior: CurvaturePrior,
 }
 
 impl Default for Settings {
@@ -117,6 +121,7 @@ impl Default for Settings {
             systematic_std: None,
             interval_scale: 1.0,
             estimate_correction: None,
+            curvature_prior: CurvaturePrior::Weak,
         }
     }
 }
@@ -156,6 +161,15 @@ impl Settings {
             if !(s.is_finite() && s >= 0.0) {
                 return bad("systematic_std", s, "finite numbers ≥ 0");
             }
+        }
+        if let CurvaturePrior::PerCycleSquared(std) = self.curvature_prior
+            && !self.curvature_prior.is_valid()
+        {
+            return bad(
+                "curvature_prior",
+                std,
+                "a standard deviation per cycle² finite and > 0",
+            );
         }
         Ok(())
     }
@@ -336,11 +350,15 @@ fn predict(
     for (j, &fault) in faults.iter().enumerate() {
         let name = K_NAMES[fault];
         let track: Vec<f64> = estimates.iter().skip(j).step_by(n).copied().collect();
-        let fit = GrowthFit::fit(cycles, &track, settings.sigma_floor).map_err(|source| {
-            PrognosisError::Track {
-                fault: name,
-                source,
-            }
+        let fit = GrowthFit::fit(
+            cycles,
+            &track,
+            settings.sigma_floor,
+            settings.curvature_prior,
+        )
+        .map_err(|source| PrognosisError::Track {
+            fault: name,
+            source,
         })?;
         let systematic = settings.systematic_std.as_ref().map_or(0.0, |s| s[j]);
         let draws = fit.crossing_draws(settings.threshold, systematic, horizon, fault as u64);

@@ -26,6 +26,7 @@ use crate::evaluate::{EstimateError, Evaluation};
 use crate::folder_lock::{FolderLock, LockError};
 use crate::identifiability::{Identifiability, IdentifiabilityError};
 use crate::network::{NetError, current_only};
+use crate::prognosis::growth::CurvaturePrior;
 use crate::prognosis::{LambdaMetrics, PrognosisError};
 use crate::report::ReportError;
 use crate::scenario::ScenarioError;
@@ -232,6 +233,9 @@ pub struct PrognosisRecord {
     /// (`scenarios/LAW-calibration.parquet`).
     #[serde(default = "unit_scale")]
     pub interval_scale: f64,
+    /// The tracks' curvature prior, chosen on the calibration scenarios.
+    #[serde(default)]
+    pub curvature_prior: CurvaturePrior,
     /// Whether the scored scenario file was an earlier run's of the same spec, read instead of
     /// simulated again.
     #[serde(default)]
