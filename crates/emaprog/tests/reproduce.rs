@@ -85,7 +85,7 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
         "Computational cost",
         "N=3-window",
         "N=3-window-noise",
-        "`-window-noise`: trained on the same window means and noisy copies",
+        "`-window-noise`: trained on window means and noisy copies",
         "every signal also once with noise at 1 % of its RMS",
         "| k1 |",
         "Provenance",

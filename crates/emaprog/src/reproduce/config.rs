@@ -922,7 +922,7 @@ mod tests {
         let decays: Vec<f64> = plans.iter().map(|n| n.weight_decay).collect();
         assert_eq!(decays, [0.0, 0.0, 0.0, 3e-3, 3e-3, 0.0]);
         let epochs: Vec<usize> = plans.iter().map(|n| n.max_epochs).collect();
-        assert_eq!(epochs, [40, 40, 40, 100, 40, 25]);
+        assert_eq!(epochs, [40, 40, 40, 100, 150, 25]);
         let jtj: Vec<JtjForm> = plans.iter().map(|n| n.jtj).collect();
         use JtjForm::{Adaptive, Structured, StructuredMixed};
         assert_eq!(
@@ -939,8 +939,22 @@ mod tests {
         let keys: Vec<String> = plans.iter().map(|n| n.database.key()).collect();
         assert_eq!(
             keys,
-            ["point", "point", "point", "window", "window", "point-topup"]
+            [
+                "point",
+                "point",
+                "point",
+                "window",
+                "window-topup",
+                "point-topup"
+            ]
         );
+        // The noise network is tested on the window network's signals, its errors balanced.
+        assert_eq!(plans[4].database.signal_key(), "window");
+        let scales: Vec<Option<usize>> = plans
+            .iter()
+            .map(|n| n.error_scales.as_ref().map(Vec::len))
+            .collect();
+        assert_eq!(scales, [None, None, None, None, Some(5), None]);
         let curvature: Vec<Option<usize>> = plans.iter().map(|n| n.curvature_samples).collect();
         assert_eq!(curvature, [None, None, None, None, Some(4096), None]);
         // Only the noise network trains on noisy copies: 4 per level, seeded by the training.
@@ -953,8 +967,10 @@ mod tests {
         let noises: Vec<Option<&NoiseAugmentation>> =
             plans.iter().map(|n| n.noise.as_ref()).collect();
         assert_eq!(noises, [None, None, None, None, Some(&noise), None]);
-        let topped = plans[5].database.design(&c.design().unwrap()).unwrap();
-        assert_eq!(topped.len(), 6_125 + 16_384);
+        for plan in [&plans[4], &plans[5]] {
+            let topped = plan.database.design(&c.design().unwrap()).unwrap();
+            assert_eq!(topped.len(), 6_125 + 16_384);
+        }
     }
 
     #[test]
@@ -1005,7 +1021,7 @@ mod tests {
         // Without networks the section's levels are not needed.
         let none = DEFAULT_CONFIG
             .replace(
-                "hidden = [80]\nnoise_percent = [0.5, 1.0]\n",
+                "hidden = [80]\nsobol = 16384\nnoise_percent = [0.5, 1.0]\n",
                 "hidden = []\n",
             )
             .replace("network = \"80-window-noise\"", "network = \"80-window\"");
@@ -1329,7 +1345,8 @@ mod tests {
         for plan in c.networks() {
             let expected = match plan.label.as_str() {
                 "80-window" => Some(vec![0.002, 0.003, 0.013, 0.01, 0.013]),
-                _ => c.window_noise.error_scales.clone(),
+                "80-window-noise" => c.window_noise.error_scales.clone(),
+                _ => None,
             };
             let label = &plan.label;
             assert_eq!(c.train_config(&plan).error_scales, expected, "{label}");
@@ -1349,26 +1366,29 @@ mod tests {
 
     #[test]
     fn the_window_sections_may_top_the_design_up() {
-        let topped = DEFAULT_CONFIG.replace("[window_noise]\n", "[window_noise]\nsobol = 64\n");
-        let c = ReproduceConfig::from_toml(&topped, "t").unwrap();
+        // The embedded noise network trains on the topped-up window means.
+        let c = ReproduceConfig::embedded();
         let plans = c.networks();
-        let database = |label: &str| {
+        let database = |plans: &[NetworkPlan], label: &str| {
             let plan = plans.iter().find(|p| p.label == label).unwrap();
             (plan.database.key(), plan.database.signal_key())
         };
         // Tested on the same signals as the window network, trained on a database of its own.
-        assert_eq!(database("80-window"), ("window".into(), "window".into()));
         assert_eq!(
-            database("80-window-noise"),
+            database(&plans, "80-window"),
+            ("window".into(), "window".into())
+        );
+        assert_eq!(
+            database(&plans, "80-window-noise"),
             ("window-topup".into(), "window".into())
         );
-        let noisy = plans.iter().find(|p| p.label == "80-window-noise").unwrap();
-        assert_eq!(
-            noisy.database.design(&c.design().unwrap()).unwrap().len(),
-            6_125 + 64
-        );
-        let both = topped.replace("[window]\n", "[window]\nsobol = 32\n");
-        assert!(refusal(&both).contains("two different databases would be window-topup"));
+        // [window] may top up too: with the same points the two share the database, with
+        // others they are refused.
+        let same = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsobol = 16384\n");
+        let plans = ReproduceConfig::from_toml(&same, "t").unwrap().networks();
+        assert_eq!(database(&plans, "80-window").0, "window-topup");
+        let other = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsobol = 32\n");
+        assert!(refusal(&other).contains("two different databases would be window-topup"));
     }
 
     /// The error that `toml` is refused with.
