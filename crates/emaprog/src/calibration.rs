@@ -95,7 +95,7 @@ pub enum CalibrationError {
         source: std::io::Error,
     },
     /// The file is not a calibration of this layout.
-    #[error("{path}: not a calibration file of format {FORMAT_VERSION}: {message}")]
+    #[error("{path}: not a calibration file this build reads: {message}")]
     Malformed {
         /// The file.
         path: PathBuf,

@@ -320,6 +320,18 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
         runs,
     ]);
     assert!(both.contains("cannot be used with"), "{both}");
+
+    // A calibration of an earlier format is refused by its format, not taken half-read.
+    let file = Path::new(model).join("rul_calibration.json");
+    let mut old = learnt.clone();
+    old["format_version"] = 2.into();
+    old.as_object_mut().unwrap().remove("curvature_prior");
+    std::fs::write(&file, old.to_string()).unwrap();
+    let stale = refusal(&["prognose", "--model", model, "--evaluate", runs]);
+    assert!(
+        stale.contains("format 2") && stale.contains("calibrate again"),
+        "{stale}"
+    );
 }
 
 fn refusal(args: &[&str]) -> String {

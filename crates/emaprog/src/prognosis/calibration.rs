@@ -74,9 +74,12 @@ pub struct RulCalibration {
     /// The estimator's mean error by estimate, taken off the estimates before the stretch was
     /// learnt (and before every calibrated prediction).
     pub estimate_correction: EstimateCorrection,
-    /// The tracks' curvature prior, chosen on the runs before the stretch was learnt.
+    /// The tracks' curvature prior, chosen on the runs before the stretch was learnt (absent
+    /// from files of format 2, which are refused by their format).
+    #[serde(default)]
     pub curvature_prior: CurvaturePrior,
     /// The α-λ accuracy on the runs under each prior of [`CURVATURE_PRIORS`].
+    #[serde(default)]
     pub curvature_priors_tried: Vec<CurvatureScore>,
     /// Predictions the stretch was learnt from (every scenario at every λ).
     pub predictions: usize,
@@ -261,7 +264,8 @@ impl RulCalibration {
         let layout = |c: &Self| {
             if c.format_version != FORMAT_VERSION || c.method != METHOD {
                 Err(format!(
-                    "format {} / method {:?}",
+                    "format {} (method {:?}) where this build reads format {FORMAT_VERSION}: \
+                     calibrate again (emaprog prognose --model DIR --calibrate RUNS.parquet)",
                     c.format_version, c.method
                 ))
             } else if !(c.scale.is_finite() && c.scale > 0.0) {
