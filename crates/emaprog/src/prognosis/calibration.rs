@@ -39,7 +39,7 @@ const METHOD: &str = "estimate_correction_curvature_prior_then_split_conformal_i
 
 /// The curvature priors a calibration chooses among: the weak one (chosen on a tie), then
 /// standard deviations of q from 1e-7 to 1e-3 k per cycle² in half decades, which bend a track
-/// by 0.1 over lives of about 30 to 3,000 cycles.
+/// by 0.1 over lives of about 1,000 to 10 cycles.
 pub const CURVATURE_PRIORS: [CurvaturePrior; 10] = [
     CurvaturePrior::Weak,
     CurvaturePrior::PerCycleSquared(1e-7),

@@ -7,8 +7,8 @@
 //! for a prediction). Both are fitted with a Gaussian prior and weighed by their Bayesian
 //! evidence, so a straight track is not given the curvature's extra variance and a bending one is
 //! not forced straight. The curvature's prior is weak unless one learnt from runs to failure is
-//! given ([`CurvaturePrior`]). The crossing cycle's distribution comes from draws of the coefficients'
-//! posterior: a seeded stream, so the same history always gives the same answer.
+//! given ([`CurvaturePrior`]). The crossing cycle's distribution comes from draws of the
+//! coefficients' posterior: a seeded stream, so the same history always gives the same answer.
 
 use crate::stats::quantile;
 use ema_sim::standard_normal;
@@ -76,8 +76,8 @@ const PRIOR_STD: f64 = 1.0;
 /// The prior of a track's curvature q (k = a + b·c + q·c²).
 ///
 /// The weak prior is stated in history spans, so it does not know how fast faults bend: over half
-/// a life a curving track's bend is a few estimator standard deviations, which its Occam factor
-/// outweighs, and the straight law predicts late. A prior per cycle² says how much curvature
+/// a life an exponential track bends by about one estimator standard deviation, which its Occam
+/// factor outweighs, and the straight law predicts late. A prior per cycle² says how much curvature
 /// runs to failure like the calibration's have, whatever the history's length.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -101,8 +101,9 @@ impl CurvatureSamples {
 /// paper's, each section with its own training settings. `[window]` trains on 5 ms window
 /// means; `[window_noise]` on window means and noisy copies of them, for measured signals (both
 /// on the design topped up with `sobol` Sobol points if they name any); `[topup]` on the main
-/// sampling of the design topped up with `sobol` Sobol points, to show what more data buys; each `[[signals]]` entry on the signal it names (sampling, channels,
-/// sample period), so that one study compares what each signal a controller has can teach.
+/// sampling of the design topped up with `sobol` Sobol points, to show what more data buys;
+/// each `[[signals]]` entry on the signal it names (sampling, channels, sample period), so that
+/// one study compares what each signal a controller has can teach.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct ExtraSection {
