@@ -174,8 +174,8 @@ fn introduction(doc: &mut Document, results: &StudyResults) {
     }
     if !c.window_noise.hidden.is_empty() {
         suffixes.push(format!(
-            "`-window-noise`: trained on window means{} and noisy copies of them, for measured \
-             signals",
+            "`-window-noise`: trained on window means and noisy copies of them, for measured \
+             signals{}",
             topped_up_words(c.window_noise.sobol)
         ));
     }
