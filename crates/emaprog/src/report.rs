@@ -543,6 +543,7 @@ pub fn write_prognosis(
         "scored".to_string(),
         format!("α-λ accuracy at λ = {}", lambdas.join(" / ")),
         "RUL interval coverage".to_string(),
+        "mean interval width, cycles".to_string(),
         "relative accuracy".to_string(),
         "median horizon".to_string(),
     ];
@@ -554,6 +555,11 @@ pub fn write_prognosis(
                 format!("{} of {}", e.scored, e.scenarios),
                 joined(e, |m| m.alpha_lambda_accuracy),
                 joined(e, |m| m.interval_coverage),
+                e.per_lambda
+                    .iter()
+                    .map(|m| format!("{:.0}", m.mean_interval_width))
+                    .collect::<Vec<_>>()
+                    .join(" / "),
                 joined(e, |m| m.relative_accuracy),
                 format!("{:.2}", e.median_horizon_fraction),
             ]
@@ -567,15 +573,21 @@ pub fn write_prognosis(
              each estimate is corrected by the network's mean error at that estimate on their \
              cycles before the end of life; the tracks are fitted with the {} (of the {} tried, \
              the one whose predictions on those scenarios were most often within ±{} of the true \
-             RUL: {:.2}, against {:.2} with the weak prior); then the RUL intervals are stretched \
-             ×{:.2} about their median, the split-conformal stretch at which they cover the \
-             truth on those scenarios' {} predictions (the tracker's own intervals covered \
-             {:.0} %).",
+             RUL: {:.2}, against {:.2} with the weak prior); then each side's half-width h of the \
+             RUL intervals becomes √(h² + ({}·median RUL)²) (of the {} spreads tried, the one \
+             whose intervals cover each law at each λ most evenly: within {:.2} of the level, \
+             against {:.2} with the tracker's spread alone) and they are stretched ×{:.2} about their \
+             median, the split-conformal stretch at which they cover the truth on those \
+             scenarios' {} predictions (the tracker's own intervals covered {:.0} %).",
             c.curvature_prior,
             c.curvature_priors_tried.len(),
             settings.alpha,
             c.accuracy_of(c.curvature_prior),
             c.accuracy_of(CurvaturePrior::Weak),
+            c.relative_spread,
+            c.relative_spreads_tried.len(),
+            c.coverage_gap_of(c.relative_spread),
+            c.coverage_gap_of(0.0),
             c.scale,
             c.predictions,
             100.0 * c.raw_coverage

@@ -257,6 +257,16 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     let top = tried.iter().map(accuracy).fold(f64::MIN, f64::max);
     let first_best = tried.iter().find(|t| accuracy(t) == top).unwrap();
     assert_eq!(learnt["curvature_prior"], first_best["prior"], "{learnt}");
+    // Then the relative spread: the first of those tried whose stretched intervals cover the
+    // law at each λ most evenly, with its own stretch.
+    let spreads = learnt["relative_spreads_tried"].as_array().unwrap();
+    assert_eq!(spreads.len(), 8);
+    assert_eq!(spreads[0]["relative_spread"], 0.0);
+    let gap = |t: &serde_json::Value| t["largest_coverage_gap"].as_f64().unwrap();
+    let least = spreads.iter().map(gap).fold(f64::MAX, f64::min);
+    let most_even = spreads.iter().find(|t| gap(t) == least).unwrap();
+    assert_eq!(learnt["relative_spread"], most_even["relative_spread"]);
+    assert_eq!(learnt["scale"], most_even["scale"]);
 
     // On the runs it was learnt from, the stretched intervals cover at least the level (the
     // conformal rank is ⌈(n + 1)·0.9⌉ of n), pooled over the three λ.
@@ -276,6 +286,10 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     assert_eq!(
         scored["settings"]["prognosis"]["curvature_prior"],
         learnt["curvature_prior"]
+    );
+    assert_eq!(
+        scored["settings"]["prognosis"]["relative_spread"],
+        learnt["relative_spread"]
     );
     let per_lambda = scored["per_lambda"].as_array().unwrap();
     let pooled = per_lambda
@@ -310,6 +324,7 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     assert_eq!(other["settings"]["prognosis"]["interval_scale"], 1.0);
     assert!(other["settings"]["prognosis"]["estimate_correction"].is_null());
     assert_eq!(other["settings"]["prognosis"]["curvature_prior"], "weak");
+    assert_eq!(other["settings"]["prognosis"]["relative_spread"], 0.0);
     let both = refusal(&[
         "prognose",
         "--model",
@@ -324,12 +339,14 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     // A calibration of an earlier format is refused by its format, not taken half-read.
     let file = Path::new(model).join("rul_calibration.json");
     let mut old = learnt.clone();
-    old["format_version"] = 2.into();
-    old.as_object_mut().unwrap().remove("curvature_prior");
+    old["format_version"] = 3.into();
+    for field in ["relative_spread", "relative_spreads_tried"] {
+        old.as_object_mut().unwrap().remove(field);
+    }
     std::fs::write(&file, old.to_string()).unwrap();
     let stale = refusal(&["prognose", "--model", model, "--evaluate", runs]);
     assert!(
-        stale.contains("format 2") && stale.contains("calibrate again"),
+        stale.contains("format 3") && stale.contains("calibrate again"),
         "{stale}"
     );
 }

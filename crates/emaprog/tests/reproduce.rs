@@ -252,6 +252,7 @@ fn check_prognosis(out: &std::path::Path, md: &str) {
     }
     for record in prognosis.values() {
         assert_eq!(record["interval_scale"], calibration["scale"]);
+        assert_eq!(record["relative_spread"], calibration["relative_spread"]);
     }
     assert!(
         !calibration["estimate_correction"]["per_k"]
@@ -259,7 +260,11 @@ fn check_prognosis(out: &std::path::Path, md: &str) {
             .unwrap()
             .is_empty()
     );
-    for needle in ["each estimate is corrected", "RUL intervals are stretched"] {
+    for needle in [
+        "each estimate is corrected",
+        "·median RUL)²)",
+        "they are stretched",
+    ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");
     }
 }

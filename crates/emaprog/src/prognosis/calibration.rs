@@ -10,6 +10,14 @@
 //! score; its ⌈(n + 1)·level⌉-th smallest value stretches every later interval so that, on runs
 //! like the calibration's, the intervals cover at the stated level.
 //!
+//! A tracker's interval says how well the history pins its growth law down, not how far the true
+//! track may bend away from that law beyond the history; that error grows with the RUL itself.
+//! So before the stretch each side's half-width gets a spread in proportion to the median RUL, in
+//! quadrature, of the size in [`RELATIVE_SPREADS`] whose stretched intervals cover the runs of
+//! each growth law at each λ most evenly: on the simple case's runs, the tracker's intervals
+//! alone, stretched to cover 90 % of them all, covered the linear runs in 100 % and the power-law
+//! ones in 77 %.
+//!
 //! Before the stretch, the tracks' curvature prior is chosen on the same runs: the one of
 //! [`CURVATURE_PRIORS`] under which the most predictions are within ±α of the true RUL (the
 //! field's α-λ accuracy). How much faults bend per cycle² is a property of the fleet the runs
@@ -17,7 +25,7 @@
 //! about one estimator standard deviation.
 
 use super::correction::EstimateCorrection;
-use super::growth::CurvaturePrior;
+use super::growth::{CurvaturePrior, RulPrediction, widened_half_width};
 use super::metrics::{Prediction, alpha_lambda_hit};
 use super::{
     EvaluationSettings, PrognosisError, ScenarioEvaluation, Settings, evaluate_estimates,
@@ -27,15 +35,16 @@ use crate::calibration::{CalibrationError, conformal_half_width, load_for_weight
 use crate::evaluate::Estimator;
 use crate::network::Network;
 use crate::provenance::CODE_VERSION;
-use ema_data::scenario::Scenarios;
+use ema_data::scenario::{GrowthLaw, Scenarios};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The file in a model folder that holds its RUL interval calibration.
 pub const RUL_CALIBRATION_FILE: &str = "rul_calibration.json";
 
-const FORMAT_VERSION: u32 = 3;
-const METHOD: &str = "estimate_correction_curvature_prior_then_split_conformal_interval_stretch";
+const FORMAT_VERSION: u32 = 4;
+const METHOD: &str =
+    "estimate_correction_curvature_prior_relative_spread_then_split_conformal_interval_stretch";
 
 /// The curvature priors a calibration chooses among: the weak one (chosen on a tie), then
 /// standard deviations of q from 1e-7 to 1e-3 k per cycle² in half decades, which bend a track
@@ -52,6 +61,11 @@ pub const CURVATURE_PRIORS: [CurvaturePrior; 10] = [
     CurvaturePrior::PerCycleSquared(3.162_277_660_168_379_5e-4),
     CurvaturePrior::PerCycleSquared(1e-3),
 ];
+
+/// The relative spreads a calibration chooses among (0, the tracker's intervals alone, chosen on
+/// a tie): a fraction of the median RUL added in quadrature to each side of an interval before
+/// its stretch. From 1 on the spread dominates every interval of the simple case's runs.
+pub const RELATIVE_SPREADS: [f64; 8] = [0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0];
 
 /// How much a network's RUL intervals are stretched about their median, and what that was
 /// learnt from.
@@ -71,6 +85,14 @@ pub struct RulCalibration {
     pub level: f64,
     /// The stretch about the median (1: the tracker's own intervals).
     pub scale: f64,
+    /// The fraction of the median RUL added in quadrature to each side of every interval before
+    /// the stretch, chosen among [`RELATIVE_SPREADS`] (absent from files of format 3, which are
+    /// refused by their format).
+    #[serde(default)]
+    pub relative_spread: f64,
+    /// The stretch and coverage under each spread of [`RELATIVE_SPREADS`].
+    #[serde(default)]
+    pub relative_spreads_tried: Vec<SpreadScore>,
     /// The estimator's mean error by estimate, taken off the estimates before the stretch was
     /// learnt (and before every calibrated prediction).
     pub estimate_correction: EstimateCorrection,
@@ -98,6 +120,21 @@ pub struct CurvatureScore {
     pub alpha_lambda_accuracy: f64,
 }
 
+/// The intervals on the calibration runs under one relative spread, each stretched to cover
+/// them all at the level.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpreadScore {
+    /// The fraction of the median RUL added in quadrature to each side.
+    pub relative_spread: f64,
+    /// The conformal stretch under it.
+    pub scale: f64,
+    /// The largest gap between the level and the coverage of the predictions of one growth law
+    /// at one λ (the spread with the smallest is chosen).
+    pub largest_coverage_gap: f64,
+    /// The mean width of the finite intervals, in cycles.
+    pub mean_width: f64,
+}
+
 /// One scenario file a calibration was learnt from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CalibrationSource {
@@ -113,9 +150,10 @@ pub struct CalibrationSource {
     pub scenarios: usize,
 }
 
-/// The conformal score of one prediction: the smallest stretch of its interval about the median
-/// that covers the true RUL (∞ when no crossing was predicted).
-pub fn stretch_needed(prediction: &Prediction, eol: f64) -> f64 {
+/// The conformal score of one prediction: the smallest stretch of its interval about the median,
+/// each side widened by `relative_spread` of the median, that covers the true RUL (∞ when no
+/// crossing was predicted).
+pub fn stretch_needed(prediction: &Prediction, eol: f64, relative_spread: f64) -> f64 {
     let truth = eol - prediction.cycle;
     let Some(median) = prediction.median else {
         return f64::INFINITY;
@@ -131,7 +169,8 @@ pub fn stretch_needed(prediction: &Prediction, eol: f64) -> f64 {
             f64::INFINITY
         }
     };
-    side(median - truth, median - lo).max(side(truth - median, hi - median))
+    let half = |h: f64| widened_half_width(h, median, relative_spread);
+    side(median - truth, half(median - lo)).max(side(truth - median, half(hi - median)))
 }
 
 impl RulCalibration {
@@ -183,25 +222,35 @@ impl RulCalibration {
             }
         }
         let (_, curvature_prior, evaluations) = best.expect("CURVATURE_PRIORS is not empty");
-        let mut scores: Vec<f64> = evaluations
-            .iter()
-            .flat_map(|e| &e.per_scenario)
-            .flat_map(|s| s.at_lambda.iter().map(|p| stretch_needed(p, s.eol)))
-            .collect();
-        scores.sort_by(f64::total_cmp);
+        let predictions = run_predictions(runs, &evaluations);
         let level = settings.prognosis.level;
         // The conformal rank ⌈(n + 1)·level⌉ must be at most n (level < 1: validated).
         let needed = (1..)
             .find(|&n: &usize| ((n as f64 + 1.0) * level).ceil() as usize <= n)
             .expect("a level below 1 has a rank within n for some n");
-        if scores.len() < needed {
+        if predictions.len() < needed {
             return Err(PrognosisError::TooFewToCalibrate {
-                predictions: scores.len(),
+                predictions: predictions.len(),
                 needed,
                 level,
             });
         }
-        let scale = conformal_half_width(&scores, level).map_err(PrognosisError::Calibration)?;
+        let relative_spreads_tried = RELATIVE_SPREADS
+            .iter()
+            .map(|&spread| score_spread(&predictions, spread, level))
+            .collect::<Result<Vec<_>, _>>()?;
+        // The first spread whose intervals cover the laws and λs most evenly.
+        let chosen = relative_spreads_tried
+            .iter()
+            .reduce(|best, s| {
+                if s.largest_coverage_gap < best.largest_coverage_gap {
+                    s
+                } else {
+                    best
+                }
+            })
+            .expect("RELATIVE_SPREADS is not empty");
+        let (scale, relative_spread) = (chosen.scale, chosen.relative_spread);
         if !scale.is_finite() {
             return Err(PrognosisError::Setting {
                 name: "level",
@@ -209,7 +258,10 @@ impl RulCalibration {
                 allowed: "a level at which the calibration runs' intervals can cover (too many predicted no crossing; calibrate on longer runs)",
             });
         }
-        let covered = scores.iter().filter(|&&s| s <= 1.0).count();
+        let covered = predictions
+            .iter()
+            .filter(|p| stretch_needed(&p.prediction, p.eol, 0.0) <= 1.0)
+            .count();
         let calibration = Self {
             format_version: FORMAT_VERSION,
             method: METHOD.into(),
@@ -221,11 +273,13 @@ impl RulCalibration {
             threshold: settings.prognosis.threshold,
             level,
             scale,
+            relative_spread,
+            relative_spreads_tried,
             estimate_correction,
             curvature_prior,
             curvature_priors_tried,
-            predictions: scores.len(),
-            raw_coverage: covered as f64 / scores.len().max(1) as f64,
+            predictions: predictions.len(),
+            raw_coverage: covered as f64 / predictions.len().max(1) as f64,
             sources: runs
                 .iter()
                 .map(|(s, file)| CalibrationSource {
@@ -246,6 +300,15 @@ impl RulCalibration {
             .iter()
             .find(|s| s.prior == prior)
             .map_or(0.0, |s| s.alpha_lambda_accuracy)
+    }
+
+    /// The largest gap between the level and one law's coverage at one λ on the calibration
+    /// runs with `relative_spread` (1 for one not tried).
+    pub fn coverage_gap_of(&self, relative_spread: f64) -> f64 {
+        self.relative_spreads_tried
+            .iter()
+            .find(|s| s.relative_spread == relative_spread)
+            .map_or(1.0, |s| s.largest_coverage_gap)
     }
 
     /// The file of the RUL calibration of the model in `dir`.
@@ -270,6 +333,8 @@ impl RulCalibration {
                 ))
             } else if !(c.scale.is_finite() && c.scale > 0.0) {
                 Err(format!("scale {}", c.scale))
+            } else if !(c.relative_spread.is_finite() && c.relative_spread >= 0.0) {
+                Err(format!("relative spread {}", c.relative_spread))
             } else if !c.curvature_prior.is_valid() {
                 Err(format!("curvature prior {:?}", c.curvature_prior))
             } else {
@@ -290,9 +355,93 @@ impl RulCalibration {
     /// Makes `settings` predict as calibrated: the estimates corrected, the intervals stretched.
     pub fn apply_to(&self, settings: &mut Settings) {
         settings.interval_scale = self.scale;
+        settings.relative_spread = self.relative_spread;
         settings.estimate_correction = Some(self.estimate_correction.clone());
         settings.curvature_prior = self.curvature_prior;
     }
+}
+
+/// One prediction on a calibration run, with what it is grouped and scored by.
+struct RunPrediction {
+    /// The run's growth law.
+    law: GrowthLaw,
+    /// Which of the evaluation's λ it was made at.
+    lambda: usize,
+    prediction: Prediction,
+    /// The run's end of life.
+    eol: f64,
+}
+
+/// Every prediction at the λ of `evaluations` (one per run of `runs`).
+fn run_predictions(
+    runs: &[(&Scenarios, String)],
+    evaluations: &[ScenarioEvaluation],
+) -> Vec<RunPrediction> {
+    runs.iter()
+        .zip(evaluations)
+        .flat_map(|((scenarios, _), e)| {
+            e.per_scenario.iter().flat_map(move |s| {
+                s.at_lambda
+                    .iter()
+                    .enumerate()
+                    .map(move |(lambda, &prediction)| RunPrediction {
+                        law: scenarios.spec.law,
+                        lambda,
+                        prediction,
+                        eol: s.eol,
+                    })
+            })
+        })
+        .collect()
+}
+
+/// The conformal stretch at `level` of `predictions` under `relative_spread`, and how evenly the
+/// stretched intervals cover each growth law at each λ.
+fn score_spread(
+    predictions: &[RunPrediction],
+    relative_spread: f64,
+    level: f64,
+) -> Result<SpreadScore, PrognosisError> {
+    let scores: Vec<f64> = predictions
+        .iter()
+        .map(|p| stretch_needed(&p.prediction, p.eol, relative_spread))
+        .collect();
+    let mut sorted = scores.clone();
+    sorted.sort_by(f64::total_cmp);
+    let scale = conformal_half_width(&sorted, level).map_err(PrognosisError::Calibration)?;
+    // (covered, predictions) per law and λ.
+    let mut groups: Vec<((GrowthLaw, usize), (usize, usize))> = Vec::new();
+    for (p, &score) in predictions.iter().zip(&scores) {
+        let key = (p.law, p.lambda);
+        let at = match groups.iter().position(|(k, _)| *k == key) {
+            Some(i) => i,
+            None => {
+                groups.push((key, (0, 0)));
+                groups.len() - 1
+            }
+        };
+        let (covered, total) = &mut groups[at].1;
+        *covered += usize::from(score <= scale);
+        *total += 1;
+    }
+    let largest_coverage_gap = groups
+        .iter()
+        .map(|(_, (covered, total))| (*covered as f64 / *total as f64 - level).abs())
+        .fold(0.0, f64::max);
+    let widths: Vec<f64> = predictions
+        .iter()
+        .filter_map(|p| {
+            let Prediction { median, lo, hi, .. } = p.prediction;
+            let rul = RulPrediction { median, lo, hi }.stretched(scale, relative_spread);
+            Some(rul.hi? - rul.lo?).filter(|w| w.is_finite())
+        })
+        .collect();
+    Ok(SpreadScore {
+        relative_spread,
+        scale,
+        largest_coverage_gap,
+        mean_width: widths.iter().sum::<f64>() / widths.len().max(1) as f64,
+    })
 }
 
 /// The fraction of all predictions at the λ of `evaluations` within ±`alpha` of the true RUL.
@@ -343,22 +492,66 @@ mod tests {
     #[test]
     fn the_stretch_needed_is_the_gap_over_the_half_width_on_the_truths_side() {
         // End of life 200, prediction at cycle 100: the true RUL is 100.
-        assert_eq!(stretch_needed(&at(100.0, 90.0, 80.0, 95.0), 200.0), 2.0);
-        assert_eq!(stretch_needed(&at(100.0, 120.0, 110.0, 150.0), 200.0), 2.0);
-        assert_eq!(stretch_needed(&at(100.0, 100.0, 90.0, 110.0), 200.0), 0.0);
-        assert!(stretch_needed(&at(100.0, 95.0, 90.0, 110.0), 200.0) < 1.0);
+        assert_eq!(
+            stretch_needed(&at(100.0, 90.0, 80.0, 95.0), 200.0, 0.0),
+            2.0
+        );
+        assert_eq!(
+            stretch_needed(&at(100.0, 120.0, 110.0, 150.0), 200.0, 0.0),
+            2.0
+        );
+        assert_eq!(
+            stretch_needed(&at(100.0, 100.0, 90.0, 110.0), 200.0, 0.0),
+            0.0
+        );
+        assert!(stretch_needed(&at(100.0, 95.0, 90.0, 110.0), 200.0, 0.0) < 1.0);
         // An open upper end covers any later truth; no predicted crossing covers none.
         let open = Prediction {
             hi: None,
             ..at(100.0, 50.0, 40.0, 0.0)
         };
-        assert_eq!(stretch_needed(&open, 200.0), 0.0);
+        assert_eq!(stretch_needed(&open, 200.0, 0.0), 0.0);
         let none = Prediction {
             median: None,
             lo: None,
             hi: None,
             cycle: 100.0,
         };
-        assert_eq!(stretch_needed(&none, 200.0), f64::INFINITY);
+        assert_eq!(stretch_needed(&none, 200.0, 0.0), f64::INFINITY);
+        // A relative spread widens the side in quadrature: gap 10 over √(5² + (0.1·90)²).
+        let widened = stretch_needed(&at(100.0, 90.0, 80.0, 95.0), 200.0, 0.1);
+        assert!((widened - 10.0 / 106f64.sqrt()).abs() < 1e-12, "{widened}");
+    }
+
+    /// Predictions of median 100 cycles whose true RUL is off by up to ±10 % on both laws, with
+    /// tracker half-widths `half`.
+    fn off_by_ten_percent(law: GrowthLaw, half: f64) -> Vec<RunPrediction> {
+        (0..40)
+            .map(|i| {
+                let error = 10.0 * (i as f64 + 0.5) / 40.0 * if i % 2 == 0 { 1.0 } else { -1.0 };
+                RunPrediction {
+                    law,
+                    lambda: 0,
+                    prediction: at(0.0, 100.0, 100.0 - half, 100.0 + half),
+                    eol: 100.0 + error,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_relative_spread_evens_out_the_coverage_of_laws_whose_tracker_intervals_differ() {
+        // The same relative errors, but the tracker is sure of one law (±1) and not of the
+        // other (±10): stretched alone to cover 90 % of all, its intervals cover every run of the
+        // unsure law and 80 % of the sure one's.
+        let mut predictions = off_by_ten_percent(GrowthLaw::Linear, 1.0);
+        predictions.extend(off_by_ten_percent(GrowthLaw::Power, 10.0));
+        let alone = score_spread(&predictions, 0.0, 0.9).unwrap();
+        let spread = score_spread(&predictions, 1.0, 0.9).unwrap();
+        assert!(alone.largest_coverage_gap >= 0.09, "{alone:?}");
+        assert!(spread.largest_coverage_gap < 0.03, "{spread:?}");
+        // Both cover 90 % of all predictions; the spread's intervals are ±(9 to 10) cycles.
+        assert!((spread.scale * 100.0 - 9.0).abs() < 1.0, "{spread:?}");
+        assert!(spread.mean_width < alone.mean_width, "{spread:?} {alone:?}");
     }
 }

@@ -176,18 +176,27 @@ impl RulPrediction {
         }
     }
 
-    /// The interval stretched about the median by `scale` (its lower end not below 0 cycles);
-    /// an open end stays open.
-    pub fn stretched(self, scale: f64) -> Self {
+    /// The interval widened about the median: each side's half-width h becomes
+    /// `scale`·√(h² + (`relative_spread`·median)²), its lower end not below 0 cycles; an open end
+    /// stays open. `relative_spread` 0 stretches the tracker's own interval by `scale`.
+    pub fn stretched(self, scale: f64, relative_spread: f64) -> Self {
         let Some(median) = self.median else {
             return self;
         };
+        let half = |h: f64| scale * widened_half_width(h, median, relative_spread);
         Self {
             median: Some(median),
-            lo: self.lo.map(|lo| (median - scale * (median - lo)).max(0.0)),
-            hi: self.hi.map(|hi| median + scale * (hi - median)),
+            lo: self.lo.map(|lo| (median - half(median - lo)).max(0.0)),
+            hi: self.hi.map(|hi| median + half(hi - median)),
         }
     }
+}
+
+/// The half-width `h` of an interval about `median`, before its stretch, with a spread in
+/// proportion to the median added in quadrature: `√(h² + (relative_spread·median)²)` (`h` itself,
+/// exactly, when `relative_spread` is 0).
+pub fn widened_half_width(h: f64, median: f64, relative_spread: f64) -> f64 {
+    h.hypot(relative_spread * median)
 }
 
 impl GrowthFit {
@@ -633,20 +642,46 @@ mod tests {
             lo: Some(80.0),
             hi: Some(130.0),
         };
-        let wide = rul.stretched(2.0);
+        let wide = rul.stretched(2.0, 0.0);
         assert_eq!(
             (wide.median, wide.lo, wide.hi),
             (Some(100.0), Some(60.0), Some(160.0))
         );
-        assert_eq!(rul.stretched(6.0).lo, Some(0.0), "not below 0 cycles");
-        let open = RulPrediction { hi: None, ..rul }.stretched(2.0);
+        assert_eq!(rul.stretched(6.0, 0.0).lo, Some(0.0), "not below 0 cycles");
+        let open = RulPrediction { hi: None, ..rul }.stretched(2.0, 0.0);
         assert_eq!((open.lo, open.hi), (Some(60.0), None));
         let never = RulPrediction {
             median: None,
             lo: None,
             hi: None,
         };
-        assert_eq!(never.stretched(2.0), never);
+        assert_eq!(never.stretched(2.0, 0.5), never);
+    }
+
+    #[test]
+    fn a_relative_spread_adds_in_quadrature_to_each_side() {
+        let rul = RulPrediction {
+            median: Some(100.0),
+            lo: Some(70.0),
+            hi: Some(140.0),
+        };
+        // Sides 30 and 40 with a spread of 0.4 × 100 = 40: √(30² + 40²) = 50, √(40² + 40²).
+        let wide = rul.stretched(1.0, 0.4);
+        assert_eq!(wide.lo, Some(50.0));
+        let hi = wide.hi.unwrap();
+        assert!((hi - (100.0 + 40.0 * 2f64.sqrt())).abs() < 1e-12, "{hi}");
+        // Then stretched: twice each side.
+        assert_eq!(rul.stretched(2.0, 0.4).lo, Some(0.0), "not below 0 cycles");
+        let twice = rul.stretched(0.5, 0.4);
+        assert_eq!(twice.lo, Some(75.0));
+        // A tight tracker interval takes the relative spread's width.
+        let tight = RulPrediction {
+            lo: Some(100.0),
+            hi: Some(100.0),
+            ..rul
+        }
+        .stretched(1.0, 0.2);
+        assert_eq!((tight.lo, tight.hi), (Some(80.0), Some(120.0)));
     }
 
     #[test]

@@ -101,6 +101,11 @@ pub struct Settings {
     /// Every RUL interval is stretched about its median by this factor: the conformal stretch
     /// of a [`calibration::RulCalibration`] (1: the tracker's posterior intervals as they are).
     pub interval_scale: f64,
+    /// Before the stretch, each side of every RUL interval gets a spread of this fraction of the
+    /// median RUL, in quadrature ([`growth::widened_half_width`]): the error of extrapolating a
+    /// track whose true law the history cannot show, which grows with the RUL itself (learnt
+    /// with the RUL calibration; 0: the tracker's spread alone).
+    pub relative_spread: f64,
     /// The estimator's mean error by estimate, taken off every estimate before it is tracked
     /// (learnt with the RUL calibration; `None`: the estimates as they are).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -120,6 +125,7 @@ impl Default for Settings {
             sigma_floor: 1e-3,
             systematic_std: None,
             interval_scale: 1.0,
+            relative_spread: 0.0,
             estimate_correction: None,
             curvature_prior: CurvaturePrior::Weak,
         }
@@ -127,6 +133,11 @@ impl Default for Settings {
 }
 
 impl Settings {
+    /// `rul` as these settings predict it: widened by the relative spread, then stretched.
+    fn widened(&self, rul: RulPrediction) -> RulPrediction {
+        rul.stretched(self.interval_scale, self.relative_spread)
+    }
+
     /// Takes the estimate correction, if any, off `estimates` (row-major, a column per fault).
     fn correct(&self, estimates: &mut [f64]) {
         if let Some(c) = &self.estimate_correction {
@@ -156,6 +167,13 @@ impl Settings {
         }
         if !(self.interval_scale.is_finite() && self.interval_scale > 0.0) {
             return bad("interval_scale", self.interval_scale, "a finite number > 0");
+        }
+        if !(self.relative_spread.is_finite() && self.relative_spread >= 0.0) {
+            return bad(
+                "relative_spread",
+                self.relative_spread,
+                "a finite number ≥ 0",
+            );
         }
         for &s in self.systematic_std.iter().flatten() {
             if !(s.is_finite() && s >= 0.0) {
@@ -366,7 +384,7 @@ fn predict(
             None => draws.clone(),
             Some(min) => min.iter().zip(&draws).map(|(a, b)| a.min(*b)).collect(),
         });
-        let rul = RulPrediction::of(draws, settings.level).stretched(settings.interval_scale);
+        let rul = settings.widened(RulPrediction::of(draws, settings.level));
         per_k.push(FaultPrognosis {
             k: name,
             k_now: fit.level_at(last),
@@ -385,8 +403,10 @@ fn predict(
         .min_by(|a, b| a.0.total_cmp(&b.0))
         .map(|(_, k)| FirstCrossing {
             k,
-            rul_cycles: RulPrediction::of(first_draws.unwrap_or_default(), settings.level)
-                .stretched(settings.interval_scale),
+            rul_cycles: settings.widened(RulPrediction::of(
+                first_draws.unwrap_or_default(),
+                settings.level,
+            )),
         });
     Ok((per_k, first))
 }

@@ -233,6 +233,10 @@ pub struct PrognosisRecord {
     /// (`scenarios/LAW-calibration.parquet`).
     #[serde(default = "unit_scale")]
     pub interval_scale: f64,
+    /// The fraction of the median RUL added in quadrature to each side of the intervals before
+    /// the stretch, chosen on the calibration scenarios.
+    #[serde(default)]
+    pub relative_spread: f64,
     /// The tracks' curvature prior, chosen on the calibration scenarios.
     #[serde(default)]
     pub curvature_prior: CurvaturePrior,

@@ -464,6 +464,7 @@ pub(super) fn prognosis(
                 median_horizon_fraction: e.median_horizon_fraction,
                 systematic_std: systematic_std.clone(),
                 interval_scale: settings.prognosis.interval_scale,
+                relative_spread: settings.prognosis.relative_spread,
                 curvature_prior: settings.prognosis.curvature_prior,
                 scenarios_reused: reused,
             };
