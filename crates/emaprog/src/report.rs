@@ -7,7 +7,7 @@ use crate::evaluate::{Evaluation, PerK, PhaseBin, PhaseReading, ResimulationTrac
 use crate::model_based::Comparison;
 use crate::plot::{Chart, Mark, PlotError, Series};
 use crate::prognosis::calibration::RulCalibration;
-use crate::prognosis::growth::CurvaturePrior;
+use crate::prognosis::growth::{CurvaturePrior, RelativeSpread};
 use crate::prognosis::{ScenarioEvaluation, cone_chart};
 use crate::reproduce::PrognosisSection;
 use crate::scenario::GrowthLaw;
@@ -574,8 +574,9 @@ pub fn write_prognosis(
              cycles before the end of life; the tracks are fitted with the {} (of the {} tried, \
              the one whose predictions on those scenarios were most often within ±{} of the true \
              RUL: {:.2}, against {:.2} with the weak prior); then each side's half-width h of the \
-             RUL intervals becomes √(h² + ({}·median RUL)²) (of the {} spreads tried, the one \
-             whose intervals cover each law at each λ most evenly: within {:.2} of the level, \
+             RUL intervals becomes √(h² + s²) with s = {} (the median RUL after a history of \
+             that many cycles; of the {} spreads tried, the one whose intervals cover each law at \
+             each λ most evenly: within {:.2} of the level, \
              against {:.2} with the tracker's spread alone) and they are stretched ×{:.2} about their \
              median, the split-conformal stretch at which they cover the truth on those \
              scenarios' {} predictions (the tracker's own intervals covered {:.0} %).",
@@ -587,7 +588,7 @@ pub fn write_prognosis(
             c.relative_spread,
             c.relative_spreads_tried.len(),
             c.coverage_gap_of(c.relative_spread),
-            c.coverage_gap_of(0.0),
+            c.coverage_gap_of(RelativeSpread::NONE),
             c.scale,
             c.predictions,
             100.0 * c.raw_coverage

@@ -260,8 +260,9 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     // Then the relative spread: the first of those tried whose stretched intervals cover the
     // law at each λ most evenly, with its own stretch.
     let spreads = learnt["relative_spreads_tried"].as_array().unwrap();
-    assert_eq!(spreads.len(), 8);
-    assert_eq!(spreads[0]["relative_spread"], 0.0);
+    assert_eq!(spreads.len(), 22);
+    let none = serde_json::json!({"fraction": 0.0, "horizon_exponent": 0.0});
+    assert_eq!(spreads[0]["relative_spread"], none);
     let gap = |t: &serde_json::Value| t["largest_coverage_gap"].as_f64().unwrap();
     let least = spreads.iter().map(gap).fold(f64::MAX, f64::min);
     let most_even = spreads.iter().find(|t| gap(t) == least).unwrap();
@@ -324,7 +325,7 @@ fn a_calibration_stretches_the_intervals_until_they_cover_its_scenarios() {
     assert_eq!(other["settings"]["prognosis"]["interval_scale"], 1.0);
     assert!(other["settings"]["prognosis"]["estimate_correction"].is_null());
     assert_eq!(other["settings"]["prognosis"]["curvature_prior"], "weak");
-    assert_eq!(other["settings"]["prognosis"]["relative_spread"], 0.0);
+    assert_eq!(other["settings"]["prognosis"]["relative_spread"], none);
     let both = refusal(&[
         "prognose",
         "--model",

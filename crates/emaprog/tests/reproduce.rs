@@ -262,7 +262,7 @@ fn check_prognosis(out: &std::path::Path, md: &str) {
     );
     for needle in [
         "each estimate is corrected",
-        "·median RUL)²)",
+        "becomes √(h² + s²)",
         "they are stretched",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");

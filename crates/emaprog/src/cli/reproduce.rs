@@ -135,7 +135,7 @@ pub fn run(args: Args) -> Result<()> {
             .map(|m| format!("λ = {}: {}", m.lambda, at(m)))
             .collect();
         println!(
-            "prognosis by N = {}, {law} growth ({} of {} scored), α-λ accuracy / RUL coverage at {} (half-widths h widened to √(h² + ({}·median)²), stretched ×{:.2})",
+            "prognosis by N = {}, {law} growth ({} of {} scored), α-λ accuracy / RUL coverage at {} (half-widths h widened to √(h² + s²), s = {}, stretched ×{:.2})",
             p.network,
             p.scored,
             p.scenarios,

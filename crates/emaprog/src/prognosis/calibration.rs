@@ -12,11 +12,11 @@
 //!
 //! A tracker's interval says how well the history pins its growth law down, not how far the true
 //! track may bend away from that law beyond the history; that error grows with the RUL itself.
-//! So before the stretch each side's half-width gets a spread in proportion to the median RUL, in
-//! quadrature, of the size in [`RELATIVE_SPREADS`] whose stretched intervals cover the runs of
-//! each growth law at each λ most evenly: on the simple case's runs, the tracker's intervals
-//! alone, stretched to cover 90 % of them all, covered the linear runs in 100 % and the power-law
-//! ones in 77 %.
+//! So before the stretch each side's half-width gets a [`RelativeSpread`] in quadrature, a
+//! fraction of the median RUL that may grow with the RUL over the history's span: of those of
+//! [`relative_spreads`], the one whose stretched intervals cover the runs of each growth law at
+//! each λ most evenly. On the simple case's runs the tracker's intervals alone, stretched to cover
+//! 90 % of them all, covered the linear runs in 100 % and the power-law ones in 77 %.
 //!
 //! Before the stretch, the tracks' curvature prior is chosen on the same runs: the one of
 //! [`CURVATURE_PRIORS`] under which the most predictions are within ±α of the true RUL (the
@@ -25,7 +25,7 @@
 //! about one estimator standard deviation.
 
 use super::correction::EstimateCorrection;
-use super::growth::{CurvaturePrior, RulPrediction, widened_half_width};
+use super::growth::{CurvaturePrior, RelativeSpread, RulPrediction};
 use super::metrics::{Prediction, alpha_lambda_hit};
 use super::{
     EvaluationSettings, PrognosisError, ScenarioEvaluation, Settings, evaluate_estimates,
@@ -62,10 +62,25 @@ pub const CURVATURE_PRIORS: [CurvaturePrior; 10] = [
     CurvaturePrior::PerCycleSquared(1e-3),
 ];
 
-/// The relative spreads a calibration chooses among (0, the tracker's intervals alone, chosen on
-/// a tie): a fraction of the median RUL added in quadrature to each side of an interval before
-/// its stretch. From 1 on the spread dominates every interval of the simple case's runs.
-pub const RELATIVE_SPREADS: [f64; 8] = [0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0];
+/// The fractions of the median RUL a relative spread may have (from 1 on the spread dominates every
+/// interval of the simple case's runs) ...
+const SPREAD_FRACTIONS: [f64; 7] = [0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0];
+/// ... and its horizon exponents: 0.5 widens an interval twice as much, relative to its RUL, at a
+/// crossing four history spans ahead as at one a span ahead.
+const HORIZON_EXPONENTS: [f64; 3] = [0.0, 0.25, 0.5];
+
+/// The relative spreads a calibration chooses among, in order (the first is chosen on a tie):
+/// none (the tracker's intervals alone), then every fraction at each horizon exponent in turn.
+pub fn relative_spreads() -> Vec<RelativeSpread> {
+    let mut spreads = vec![RelativeSpread::NONE];
+    for horizon_exponent in HORIZON_EXPONENTS {
+        spreads.extend(SPREAD_FRACTIONS.map(|fraction| RelativeSpread {
+            fraction,
+            horizon_exponent,
+        }));
+    }
+    spreads
+}
 
 /// How much a network's RUL intervals are stretched about their median, and what that was
 /// learnt from.
@@ -85,12 +100,12 @@ pub struct RulCalibration {
     pub level: f64,
     /// The stretch about the median (1: the tracker's own intervals).
     pub scale: f64,
-    /// The fraction of the median RUL added in quadrature to each side of every interval before
-    /// the stretch, chosen among [`RELATIVE_SPREADS`] (absent from files of format 3, which are
-    /// refused by their format).
+    /// The spread added in quadrature to each side of every interval before the stretch, chosen
+    /// among [`relative_spreads`] (absent from files of format 3, which are refused by their
+    /// format).
     #[serde(default)]
-    pub relative_spread: f64,
-    /// The stretch and coverage under each spread of [`RELATIVE_SPREADS`].
+    pub relative_spread: RelativeSpread,
+    /// The stretch and coverage under each spread of [`relative_spreads`].
     #[serde(default)]
     pub relative_spreads_tried: Vec<SpreadScore>,
     /// The estimator's mean error by estimate, taken off the estimates before the stretch was
@@ -124,8 +139,8 @@ pub struct CurvatureScore {
 /// them all at the level.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SpreadScore {
-    /// The fraction of the median RUL added in quadrature to each side.
-    pub relative_spread: f64,
+    /// The spread added in quadrature to each side.
+    pub relative_spread: RelativeSpread,
     /// The conformal stretch under it.
     pub scale: f64,
     /// The largest gap between the level and the coverage of the predictions of one growth law
@@ -151,9 +166,9 @@ pub struct CalibrationSource {
 }
 
 /// The conformal score of one prediction: the smallest stretch of its interval about the median,
-/// each side widened by `relative_spread` of the median, that covers the true RUL (∞ when no
-/// crossing was predicted).
-pub fn stretch_needed(prediction: &Prediction, eol: f64, relative_spread: f64) -> f64 {
+/// each side widened by `spread`, that covers the true RUL (∞ when no crossing was predicted).
+/// Scored histories begin at cycle 0, so the prediction's cycle is its history's span.
+pub fn stretch_needed(prediction: &Prediction, eol: f64, spread: RelativeSpread) -> f64 {
     let truth = eol - prediction.cycle;
     let Some(median) = prediction.median else {
         return f64::INFINITY;
@@ -169,7 +184,8 @@ pub fn stretch_needed(prediction: &Prediction, eol: f64, relative_spread: f64) -
             f64::INFINITY
         }
     };
-    let half = |h: f64| widened_half_width(h, median, relative_spread);
+    let s = spread.cycles(median, prediction.cycle);
+    let half = |h: f64| h.hypot(s);
     side(median - truth, half(median - lo)).max(side(truth - median, half(hi - median)))
 }
 
@@ -235,9 +251,9 @@ impl RulCalibration {
                 level,
             });
         }
-        let relative_spreads_tried = RELATIVE_SPREADS
-            .iter()
-            .map(|&spread| score_spread(&predictions, spread, level))
+        let relative_spreads_tried = relative_spreads()
+            .into_iter()
+            .map(|spread| score_spread(&predictions, spread, level))
             .collect::<Result<Vec<_>, _>>()?;
         // The first spread whose intervals cover the laws and λs most evenly.
         let chosen = relative_spreads_tried
@@ -249,7 +265,7 @@ impl RulCalibration {
                     best
                 }
             })
-            .expect("RELATIVE_SPREADS is not empty");
+            .expect("there are relative spreads to try");
         let (scale, relative_spread) = (chosen.scale, chosen.relative_spread);
         if !scale.is_finite() {
             return Err(PrognosisError::Setting {
@@ -260,7 +276,7 @@ impl RulCalibration {
         }
         let covered = predictions
             .iter()
-            .filter(|p| stretch_needed(&p.prediction, p.eol, 0.0) <= 1.0)
+            .filter(|p| stretch_needed(&p.prediction, p.eol, RelativeSpread::NONE) <= 1.0)
             .count();
         let calibration = Self {
             format_version: FORMAT_VERSION,
@@ -304,7 +320,7 @@ impl RulCalibration {
 
     /// The largest gap between the level and one law's coverage at one λ on the calibration
     /// runs with `relative_spread` (1 for one not tried).
-    pub fn coverage_gap_of(&self, relative_spread: f64) -> f64 {
+    pub fn coverage_gap_of(&self, relative_spread: RelativeSpread) -> f64 {
         self.relative_spreads_tried
             .iter()
             .find(|s| s.relative_spread == relative_spread)
@@ -333,8 +349,8 @@ impl RulCalibration {
                 ))
             } else if !(c.scale.is_finite() && c.scale > 0.0) {
                 Err(format!("scale {}", c.scale))
-            } else if !(c.relative_spread.is_finite() && c.relative_spread >= 0.0) {
-                Err(format!("relative spread {}", c.relative_spread))
+            } else if !c.relative_spread.is_valid() {
+                Err(format!("relative spread {:?}", c.relative_spread))
             } else if !c.curvature_prior.is_valid() {
                 Err(format!("curvature prior {:?}", c.curvature_prior))
             } else {
@@ -399,7 +415,7 @@ fn run_predictions(
 /// stretched intervals cover each growth law at each λ.
 fn score_spread(
     predictions: &[RunPrediction],
-    relative_spread: f64,
+    relative_spread: RelativeSpread,
     level: f64,
 ) -> Result<SpreadScore, PrognosisError> {
     let scores: Vec<f64> = predictions
@@ -432,7 +448,11 @@ fn score_spread(
         .iter()
         .filter_map(|p| {
             let Prediction { median, lo, hi, .. } = p.prediction;
-            let rul = RulPrediction { median, lo, hi }.stretched(scale, relative_spread);
+            let rul = RulPrediction { median, lo, hi }.stretched(
+                scale,
+                relative_spread,
+                p.prediction.cycle,
+            );
             Some(rul.hi? - rul.lo?).filter(|w| w.is_finite())
         })
         .collect();
@@ -493,33 +513,40 @@ mod tests {
     fn the_stretch_needed_is_the_gap_over_the_half_width_on_the_truths_side() {
         // End of life 200, prediction at cycle 100: the true RUL is 100.
         assert_eq!(
-            stretch_needed(&at(100.0, 90.0, 80.0, 95.0), 200.0, 0.0),
+            stretch_needed(&at(100.0, 90.0, 80.0, 95.0), 200.0, RelativeSpread::NONE),
             2.0
         );
         assert_eq!(
-            stretch_needed(&at(100.0, 120.0, 110.0, 150.0), 200.0, 0.0),
+            stretch_needed(&at(100.0, 120.0, 110.0, 150.0), 200.0, RelativeSpread::NONE),
             2.0
         );
         assert_eq!(
-            stretch_needed(&at(100.0, 100.0, 90.0, 110.0), 200.0, 0.0),
+            stretch_needed(&at(100.0, 100.0, 90.0, 110.0), 200.0, RelativeSpread::NONE),
             0.0
         );
-        assert!(stretch_needed(&at(100.0, 95.0, 90.0, 110.0), 200.0, 0.0) < 1.0);
+        assert!(stretch_needed(&at(100.0, 95.0, 90.0, 110.0), 200.0, RelativeSpread::NONE) < 1.0);
         // An open upper end covers any later truth; no predicted crossing covers none.
         let open = Prediction {
             hi: None,
             ..at(100.0, 50.0, 40.0, 0.0)
         };
-        assert_eq!(stretch_needed(&open, 200.0, 0.0), 0.0);
+        assert_eq!(stretch_needed(&open, 200.0, RelativeSpread::NONE), 0.0);
         let none = Prediction {
             median: None,
             lo: None,
             hi: None,
             cycle: 100.0,
         };
-        assert_eq!(stretch_needed(&none, 200.0, 0.0), f64::INFINITY);
+        assert_eq!(
+            stretch_needed(&none, 200.0, RelativeSpread::NONE),
+            f64::INFINITY
+        );
         // A relative spread widens the side in quadrature: gap 10 over √(5² + (0.1·90)²).
-        let widened = stretch_needed(&at(100.0, 90.0, 80.0, 95.0), 200.0, 0.1);
+        let spread = RelativeSpread {
+            fraction: 0.1,
+            horizon_exponent: 0.0,
+        };
+        let widened = stretch_needed(&at(100.0, 90.0, 80.0, 95.0), 200.0, spread);
         assert!((widened - 10.0 / 106f64.sqrt()).abs() < 1e-12, "{widened}");
     }
 
@@ -546,8 +573,12 @@ mod tests {
         // unsure law and 80 % of the sure one's.
         let mut predictions = off_by_ten_percent(GrowthLaw::Linear, 1.0);
         predictions.extend(off_by_ten_percent(GrowthLaw::Power, 10.0));
-        let alone = score_spread(&predictions, 0.0, 0.9).unwrap();
-        let spread = score_spread(&predictions, 1.0, 0.9).unwrap();
+        let alone = score_spread(&predictions, RelativeSpread::NONE, 0.9).unwrap();
+        let fraction = RelativeSpread {
+            fraction: 1.0,
+            horizon_exponent: 0.0,
+        };
+        let spread = score_spread(&predictions, fraction, 0.9).unwrap();
         assert!(alone.largest_coverage_gap >= 0.09, "{alone:?}");
         assert!(spread.largest_coverage_gap < 0.03, "{spread:?}");
         // Both cover 90 % of all predictions; the spread's intervals are ±(9 to 10) cycles.

@@ -176,14 +176,16 @@ impl RulPrediction {
         }
     }
 
-    /// The interval widened about the median: each side's half-width h becomes
-    /// `scale`·√(h² + (`relative_spread`·median)²), its lower end not below 0 cycles; an open end
-    /// stays open. `relative_spread` 0 stretches the tracker's own interval by `scale`.
-    pub fn stretched(self, scale: f64, relative_spread: f64) -> Self {
+    /// The interval widened about the median, after a history of `span` cycles: each side's
+    /// half-width h becomes `scale`·√(h² + s²), s the `spread` at this median, its lower end not
+    /// below 0 cycles; an open end stays open. With [`RelativeSpread::NONE`] it stretches the
+    /// tracker's own interval by `scale`.
+    pub fn stretched(self, scale: f64, spread: RelativeSpread, span: f64) -> Self {
         let Some(median) = self.median else {
             return self;
         };
-        let half = |h: f64| scale * widened_half_width(h, median, relative_spread);
+        let s = spread.cycles(median, span);
+        let half = |h: f64| scale * h.hypot(s);
         Self {
             median: Some(median),
             lo: self.lo.map(|lo| (median - half(median - lo)).max(0.0)),
@@ -192,11 +194,52 @@ impl RulPrediction {
     }
 }
 
-/// The half-width `h` of an interval about `median`, before its stretch, with a spread in
-/// proportion to the median added in quadrature: `√(h² + (relative_spread·median)²)` (`h` itself,
-/// exactly, when `relative_spread` is 0).
-pub fn widened_half_width(h: f64, median: f64, relative_spread: f64) -> f64 {
-    h.hypot(relative_spread * median)
+/// The spread added in quadrature to each side of a RUL interval before its stretch: the error
+/// of extrapolating a track whose true law the history cannot show, which grows with how far
+/// beyond the history the crossing lies. In cycles, `fraction`·median·(median / span)^
+/// `horizon_exponent` for a median RUL after a history of `span` cycles.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct RelativeSpread {
+    /// The spread as a fraction of the median RUL, where the crossing lies one history span ahead.
+    pub fraction: f64,
+    /// How much faster than the RUL it grows with the RUL over the history's span (0: in
+    /// proportion to the RUL).
+    pub horizon_exponent: f64,
+}
+
+impl RelativeSpread {
+    /// No spread: the tracker's interval alone.
+    pub const NONE: Self = Self {
+        fraction: 0.0,
+        horizon_exponent: 0.0,
+    };
+
+    /// The spread in cycles for the median RUL `median` after a history of `span` cycles (at
+    /// least 1; 0 for [`RelativeSpread::NONE`]).
+    pub fn cycles(self, median: f64, span: f64) -> f64 {
+        self.fraction * median * (median / span.max(1.0)).powf(self.horizon_exponent)
+    }
+
+    /// Whether both parameters are finite and ≥ 0.
+    pub fn is_valid(self) -> bool {
+        [self.fraction, self.horizon_exponent]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+    }
+}
+
+impl std::fmt::Display for RelativeSpread {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.horizon_exponent == 0.0 {
+            write!(f, "{}·median", self.fraction)
+        } else {
+            write!(
+                f,
+                "{}·median·(median/history)^{}",
+                self.fraction, self.horizon_exponent
+            )
+        }
+    }
 }
 
 impl GrowthFit {
@@ -642,20 +685,29 @@ mod tests {
             lo: Some(80.0),
             hi: Some(130.0),
         };
-        let wide = rul.stretched(2.0, 0.0);
+        let none = RelativeSpread::NONE;
+        let wide = rul.stretched(2.0, none, 100.0);
         assert_eq!(
             (wide.median, wide.lo, wide.hi),
             (Some(100.0), Some(60.0), Some(160.0))
         );
-        assert_eq!(rul.stretched(6.0, 0.0).lo, Some(0.0), "not below 0 cycles");
-        let open = RulPrediction { hi: None, ..rul }.stretched(2.0, 0.0);
+        assert_eq!(
+            rul.stretched(6.0, none, 100.0).lo,
+            Some(0.0),
+            "not below 0 cycles"
+        );
+        let open = RulPrediction { hi: None, ..rul }.stretched(2.0, none, 100.0);
         assert_eq!((open.lo, open.hi), (Some(60.0), None));
         let never = RulPrediction {
             median: None,
             lo: None,
             hi: None,
         };
-        assert_eq!(never.stretched(2.0, 0.5), never);
+        let spread = RelativeSpread {
+            fraction: 0.5,
+            horizon_exponent: 0.0,
+        };
+        assert_eq!(never.stretched(2.0, spread, 100.0), never);
     }
 
     #[test]
@@ -665,23 +717,45 @@ mod tests {
             lo: Some(70.0),
             hi: Some(140.0),
         };
+        let fraction = |fraction| RelativeSpread {
+            fraction,
+            horizon_exponent: 0.0,
+        };
         // Sides 30 and 40 with a spread of 0.4 × 100 = 40: √(30² + 40²) = 50, √(40² + 40²).
-        let wide = rul.stretched(1.0, 0.4);
+        let wide = rul.stretched(1.0, fraction(0.4), 50.0);
         assert_eq!(wide.lo, Some(50.0));
         let hi = wide.hi.unwrap();
         assert!((hi - (100.0 + 40.0 * 2f64.sqrt())).abs() < 1e-12, "{hi}");
         // Then stretched: twice each side.
-        assert_eq!(rul.stretched(2.0, 0.4).lo, Some(0.0), "not below 0 cycles");
-        let twice = rul.stretched(0.5, 0.4);
+        let stretched = rul.stretched(2.0, fraction(0.4), 50.0);
+        assert_eq!(stretched.lo, Some(0.0), "not below 0 cycles");
+        let twice = rul.stretched(0.5, fraction(0.4), 50.0);
         assert_eq!(twice.lo, Some(75.0));
         // A tight tracker interval takes the relative spread's width.
         let tight = RulPrediction {
             lo: Some(100.0),
             hi: Some(100.0),
             ..rul
-        }
-        .stretched(1.0, 0.2);
-        assert_eq!((tight.lo, tight.hi), (Some(80.0), Some(120.0)));
+        };
+        let at = |spread, span| {
+            let r = tight.stretched(1.0, spread, span);
+            (r.hi.unwrap() - 100.0, 100.0 - r.lo.unwrap())
+        };
+        assert_eq!(at(fraction(0.2), 50.0), (20.0, 20.0));
+        // With a horizon exponent the spread grows with the RUL over the history: 0.1 × 100 ×
+        // (100 / 25)^0.5 = 20 after 25 cycles, 10 after 100; the span counts as 1 at least.
+        let growing = RelativeSpread {
+            fraction: 0.1,
+            horizon_exponent: 0.5,
+        };
+        let (hi, lo) = at(growing, 25.0);
+        assert!(
+            (hi - 20.0).abs() < 1e-12 && (lo - 20.0).abs() < 1e-12,
+            "{hi} {lo}"
+        );
+        assert!((at(growing, 100.0).0 - 10.0).abs() < 1e-12);
+        assert_eq!(at(growing, 0.0), at(growing, 1.0));
+        assert_eq!(RelativeSpread::NONE.cycles(100.0, 25.0), 0.0);
     }
 
     #[test]

@@ -14,7 +14,7 @@ use correction::EstimateCorrection;
 use ema_data::history::History;
 use ema_data::scenario::Scenarios;
 use ema_sim::K_NAMES;
-use growth::{CurvaturePrior, GrowthError, GrowthFit, RulPrediction};
+use growth::{CurvaturePrior, GrowthError, GrowthFit, RelativeSpread, RulPrediction};
 use metrics::Prediction;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -101,11 +101,10 @@ pub struct Settings {
     /// Every RUL interval is stretched about its median by this factor: the conformal stretch
     /// of a [`calibration::RulCalibration`] (1: the tracker's posterior intervals as they are).
     pub interval_scale: f64,
-    /// Before the stretch, each side of every RUL interval gets a spread of this fraction of the
-    /// median RUL, in quadrature ([`growth::widened_half_width`]): the error of extrapolating a
-    /// track whose true law the history cannot show, which grows with the RUL itself (learnt
-    /// with the RUL calibration; 0: the tracker's spread alone).
-    pub relative_spread: f64,
+    /// Before the stretch, each side of every RUL interval gets this spread in quadrature (learnt
+    /// with the RUL calibration; none: the tracker's spread alone).
+    #[serde(default)]
+    pub relative_spread: RelativeSpread,
     /// The estimator's mean error by estimate, taken off every estimate before it is tracked
     /// (learnt with the RUL calibration; `None`: the estimates as they are).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -125,7 +124,7 @@ impl Default for Settings {
             sigma_floor: 1e-3,
             systematic_std: None,
             interval_scale: 1.0,
-            relative_spread: 0.0,
+            relative_spread: RelativeSpread::NONE,
             estimate_correction: None,
             curvature_prior: CurvaturePrior::Weak,
         }
@@ -133,9 +132,10 @@ impl Default for Settings {
 }
 
 impl Settings {
-    /// `rul` as these settings predict it: widened by the relative spread, then stretched.
-    fn widened(&self, rul: RulPrediction) -> RulPrediction {
-        rul.stretched(self.interval_scale, self.relative_spread)
+    /// `rul`, after a history of `span` cycles, as these settings predict it: widened by the
+    /// relative spread, then stretched.
+    fn widened(&self, rul: RulPrediction, span: f64) -> RulPrediction {
+        rul.stretched(self.interval_scale, self.relative_spread, span)
     }
 
     /// Takes the estimate correction, if any, off `estimates` (row-major, a column per fault).
@@ -168,11 +168,17 @@ impl Settings {
         if !(self.interval_scale.is_finite() && self.interval_scale > 0.0) {
             return bad("interval_scale", self.interval_scale, "a finite number > 0");
         }
-        if !(self.relative_spread.is_finite() && self.relative_spread >= 0.0) {
+        let spread = self.relative_spread;
+        if !spread.is_valid() {
+            let value = if spread.fraction.is_finite() && spread.fraction >= 0.0 {
+                spread.horizon_exponent
+            } else {
+                spread.fraction
+            };
             return bad(
                 "relative_spread",
-                self.relative_spread,
-                "a finite number ≥ 0",
+                value,
+                "a fraction and an exponent finite and ≥ 0",
             );
         }
         for &s in self.systematic_std.iter().flatten() {
@@ -362,6 +368,7 @@ fn predict(
         });
     }
     let last = cycles[cycles.len() - 1];
+    let span = last - cycles[0];
     let horizon = settings.horizon_factor * (cycles.len() as f64);
     let mut per_k = Vec::with_capacity(n);
     let mut first_draws: Option<Vec<f64>> = None;
@@ -384,7 +391,7 @@ fn predict(
             None => draws.clone(),
             Some(min) => min.iter().zip(&draws).map(|(a, b)| a.min(*b)).collect(),
         });
-        let rul = settings.widened(RulPrediction::of(draws, settings.level));
+        let rul = settings.widened(RulPrediction::of(draws, settings.level), span);
         per_k.push(FaultPrognosis {
             k: name,
             k_now: fit.level_at(last),
@@ -403,10 +410,10 @@ fn predict(
         .min_by(|a, b| a.0.total_cmp(&b.0))
         .map(|(_, k)| FirstCrossing {
             k,
-            rul_cycles: settings.widened(RulPrediction::of(
-                first_draws.unwrap_or_default(),
-                settings.level,
-            )),
+            rul_cycles: settings.widened(
+                RulPrediction::of(first_draws.unwrap_or_default(), settings.level),
+                span,
+            ),
         });
     Ok((per_k, first))
 }

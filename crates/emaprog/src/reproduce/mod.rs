@@ -26,7 +26,7 @@ use crate::evaluate::{EstimateError, Evaluation};
 use crate::folder_lock::{FolderLock, LockError};
 use crate::identifiability::{Identifiability, IdentifiabilityError};
 use crate::network::{NetError, current_only};
-use crate::prognosis::growth::CurvaturePrior;
+use crate::prognosis::growth::{CurvaturePrior, RelativeSpread};
 use crate::prognosis::{LambdaMetrics, PrognosisError};
 use crate::report::ReportError;
 use crate::scenario::ScenarioError;
@@ -233,10 +233,10 @@ pub struct PrognosisRecord {
     /// (`scenarios/LAW-calibration.parquet`).
     #[serde(default = "unit_scale")]
     pub interval_scale: f64,
-    /// The fraction of the median RUL added in quadrature to each side of the intervals before
-    /// the stretch, chosen on the calibration scenarios.
+    /// The spread added in quadrature to each side of the intervals before the stretch, chosen
+    /// on the calibration scenarios.
     #[serde(default)]
-    pub relative_spread: f64,
+    pub relative_spread: RelativeSpread,
     /// The tracks' curvature prior, chosen on the calibration scenarios.
     #[serde(default)]
     pub curvature_prior: CurvaturePrior,
