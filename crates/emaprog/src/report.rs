@@ -574,8 +574,8 @@ pub fn write_prognosis(
              cycles before the end of life; the tracks are fitted with the {} (of the {} tried, \
              the one whose predictions on those scenarios were most often within ±{} of the true \
              RUL: {:.2}, against {:.2} with the weak prior); then each side's half-width h of the \
-             RUL intervals becomes √(h² + s²) with s = {} (the median RUL after a history of \
-             that many cycles; of the {} spreads tried, the one whose intervals cover each law at \
+             RUL intervals becomes √(h² + s²) with s = {} (median: the median RUL; history: the \
+             cycles tracked so far; of the {} spreads tried, the one whose intervals cover each law at \
              each λ most evenly: within {:.2} of the level, \
              against {:.2} with the tracker's spread alone) and they are stretched ×{:.2} about their \
              median, the split-conformal stretch at which they cover the truth on those \
