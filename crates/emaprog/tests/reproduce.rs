@@ -101,7 +101,7 @@ fn a_small_study_writes_every_artefact_and_reuses_them() {
         .lines()
         .find(|l| l.starts_with("Information is not learnability"))
         .unwrap();
-    assert!(folds.contains("point sampling k1 ") && folds.contains("window sampling k1 "));
+    assert!(folds.contains("`point` k1 ") && folds.contains("`window` k1 "));
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("<svg") && html.contains("<table>"));
     let results: serde_json::Value =
@@ -344,6 +344,8 @@ fn a_signal_study_trains_and_tests_each_network_on_its_own_signal() {
         "`-hall`: hall samples of i,omega_m, the design topped up with 8 Sobol points",
         "| N = 3-ab | window i_a,i_b, 10 ms | 100 |",
         "| Cramér–Rao bound |",
+        // Each signal's bound study by its own key, not by a sampling two signals may share.
+        "`window-i_a+i_b-10ms`: between steps",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");
     }

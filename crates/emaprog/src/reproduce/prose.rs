@@ -320,15 +320,15 @@ fn bound_section(doc: &mut Document, results: &StudyResults) {
         first.settings.step,
         results
             .identifiability
-            .values()
-            .map(step_sensitivity)
+            .iter()
+            .map(|(signal, b)| step_sensitivity(signal, b))
             .collect::<Vec<_>>()
             .join("; "),
     ));
     let folds: Vec<String> = results
         .identifiability
-        .values()
-        .filter_map(fold_summary)
+        .iter()
+        .filter_map(|(signal, b)| fold_summary(signal, b))
         .collect();
     if !folds.is_empty() {
         doc.paragraph(format!(
@@ -450,8 +450,9 @@ fn k_names(results: &StudyResults) -> Vec<String> {
         .unwrap_or_default()
 }
 
-/// One sampling's fold ratio per k (`None` for an analysis recorded before it existed).
-fn fold_summary(b: &Identifiability) -> Option<String> {
+/// One signal's fold ratio per k (`None` for an analysis recorded before it existed), named by
+/// its key in `run.json`'s `identifiability` (two signals may share a sampling).
+fn fold_summary(signal: &str, b: &Identifiability) -> Option<String> {
     if b.fold_median.is_empty() {
         return None;
     }
@@ -460,21 +461,17 @@ fn fold_summary(b: &Identifiability) -> Option<String> {
         .iter()
         .map(|(k, fold)| format!("{k} {fold:.2}"))
         .collect();
-    Some(format!(
-        "{} sampling {}",
-        b.settings.sampling,
-        per_k.join(", ")
-    ))
+    Some(format!("`{signal}` {}", per_k.join(", ")))
 }
 
-/// How much the bound of one sampling moves over the steps of its step study.
-fn step_sensitivity(b: &Identifiability) -> String {
+/// How much the bound of one signal (named as in [`fold_summary`]) moves over the steps of its
+/// step study.
+fn step_sensitivity(signal: &str, b: &Identifiability) -> String {
     let (first, last) = (b.step_study.first(), b.step_study.last());
     let (ratio, k) = b.step_sensitivity().unwrap_or((f64::NAN, "–".into()));
     format!(
-        "{} sampling: between steps {} and {} the median bound of every k stays within a \
-         factor {ratio:.2} (largest for {k})",
-        b.settings.sampling,
+        "`{signal}`: between steps {} and {} the median bound of every k stays within a factor \
+         {ratio:.2} (largest for {k})",
         first.map_or(f64::NAN, |s| s.step),
         last.map_or(f64::NAN, |s| s.step),
     )
