@@ -62,8 +62,7 @@ pub const CURVATURE_PRIORS: [CurvaturePrior; 10] = [
     CurvaturePrior::PerCycleSquared(1e-3),
 ];
 
-/// The fractions of the median RUL a relative spread may have (from 1 on the spread dominates every
-/// interval of the simple case's runs) ...
+/// The fractions of the median RUL a relative spread may have ...
 const SPREAD_FRACTIONS: [f64; 7] = [0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0];
 /// ... and its horizon exponents: 0.5 widens an interval twice as much, relative to its RUL, at a
 /// crossing four history spans ahead as at one a span ahead.
@@ -368,7 +367,8 @@ impl RulCalibration {
         self.threshold == threshold && self.level == level
     }
 
-    /// Makes `settings` predict as calibrated: the estimates corrected, the intervals stretched.
+    /// Makes `settings` predict as calibrated: the estimates corrected, the tracks' prior set, the
+    /// intervals widened and stretched.
     pub fn apply_to(&self, settings: &mut Settings) {
         settings.interval_scale = self.scale;
         settings.relative_spread = self.relative_spread;
