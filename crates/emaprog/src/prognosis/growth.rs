@@ -726,11 +726,11 @@ mod tests {
         assert_eq!(wide.lo, Some(50.0));
         let hi = wide.hi.unwrap();
         assert!((hi - (100.0 + 40.0 * 2f64.sqrt())).abs() < 1e-12, "{hi}");
-        // Then stretched: twice each side.
-        let stretched = rul.stretched(2.0, fraction(0.4), 50.0);
-        assert_eq!(stretched.lo, Some(0.0), "not below 0 cycles");
-        let twice = rul.stretched(0.5, fraction(0.4), 50.0);
-        assert_eq!(twice.lo, Some(75.0));
+        // Then stretched: each widened side times the scale.
+        let doubled = rul.stretched(2.0, fraction(0.4), 50.0);
+        assert_eq!(doubled.lo, Some(0.0), "100 − 2 × 50, not below 0 cycles");
+        let halved = rul.stretched(0.5, fraction(0.4), 50.0);
+        assert_eq!(halved.lo, Some(75.0));
         // A tight tracker interval takes the relative spread's width.
         let tight = RulPrediction {
             lo: Some(100.0),
