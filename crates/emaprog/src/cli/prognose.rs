@@ -156,9 +156,9 @@ fn calibrate(args: &Args, network: &Network, settings: Settings) -> Result<()> {
             calibration.accuracy_of(CurvaturePrior::Weak)
         );
         println!(
-            "RUL intervals at level {}: each side's half-width h widened to √(h² + s²), s = {} (of the {} spreads tried, the one that covers each law and λ most evenly), then stretched ×{:.3} about the median (learnt on {} predictions, which the tracker's own intervals covered in {:.1} %); saved to {}",
+            "RUL intervals at level {}: {} (of the {} spreads tried, the one that covers each law and λ most evenly), then stretched ×{:.3} about the median (learnt on {} predictions, which the tracker's own intervals covered in {:.1} %); saved to {}",
             calibration.level,
-            calibration.relative_spread,
+            calibration.relative_spread.widening(),
             calibration.relative_spreads_tried.len(),
             calibration.scale,
             calibration.predictions,
@@ -274,8 +274,10 @@ fn print_table(p: &Prognosis, elapsed_ms: f64) {
 fn calibration_line(settings: &Settings) -> Option<String> {
     settings.estimate_correction.as_ref().map(|_| {
         format!(
-            "calibrated by the model's rul_calibration.json: estimates corrected by the network's mean error, tracks with its {}, RUL intervals' half-widths h widened to √(h² + s²), s = {}, and stretched ×{:.3} about the median",
-            settings.curvature_prior, settings.relative_spread, settings.interval_scale
+            "calibrated by the model's rul_calibration.json: estimates corrected by the network's mean error, tracks with its {}, RUL intervals' {}, and stretched ×{:.3} about the median",
+            settings.curvature_prior,
+            settings.relative_spread.widening(),
+            settings.interval_scale
         )
     })
 }

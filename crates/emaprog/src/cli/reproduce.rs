@@ -135,12 +135,12 @@ pub fn run(args: Args) -> Result<()> {
             .map(|m| format!("λ = {}: {}", m.lambda, at(m)))
             .collect();
         println!(
-            "prognosis by N = {}, {law} growth ({} of {} scored), α-λ accuracy / RUL coverage at {} (half-widths h widened to √(h² + s²), s = {}, stretched ×{:.2})",
+            "prognosis by N = {}, {law} growth ({} of {} scored), α-λ accuracy / RUL coverage at {} ({}, stretched ×{:.2})",
             p.network,
             p.scored,
             p.scenarios,
             per_lambda.join(", "),
-            p.relative_spread,
+            p.relative_spread.widening(),
             p.interval_scale
         );
     }

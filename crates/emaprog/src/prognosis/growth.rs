@@ -220,6 +220,11 @@ impl RelativeSpread {
         self.fraction * median * (median / span.max(1.0)).powf(self.horizon_exponent)
     }
 
+    /// What it does to an interval, in words for the terminal and the report.
+    pub fn widening(self) -> String {
+        format!("half-widths h widened to √(h² + s²), s = {self}")
+    }
+
     /// Whether both parameters are finite and ≥ 0.
     pub fn is_valid(self) -> bool {
         [self.fraction, self.horizon_exponent]

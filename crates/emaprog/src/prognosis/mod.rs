@@ -169,17 +169,13 @@ impl Settings {
             return bad("interval_scale", self.interval_scale, "a finite number > 0");
         }
         let spread = self.relative_spread;
-        if !spread.is_valid() {
-            let value = if spread.fraction.is_finite() && spread.fraction >= 0.0 {
-                spread.horizon_exponent
-            } else {
-                spread.fraction
-            };
-            return bad(
-                "relative_spread",
-                value,
-                "a fraction and an exponent finite and ≥ 0",
-            );
+        for (name, value) in [
+            ("relative_spread.fraction", spread.fraction),
+            ("relative_spread.horizon_exponent", spread.horizon_exponent),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return bad(name, value, "a finite number ≥ 0");
+            }
         }
         for &s in self.systematic_std.iter().flatten() {
             if !(s.is_finite() && s >= 0.0) {
