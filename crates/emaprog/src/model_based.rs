@@ -1010,31 +1010,26 @@ mod tests {
             max_simulations: 600,
             tolerance: 1e-12,
         };
-        let problem = Problem::new(
-            &sim,
-            &measured,
-            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
-        )
-        .unwrap();
-        let de = differential_evolution(
-            &problem,
-            &DeParams {
+        // Each search counts its own simulations, so each gets a fresh problem.
+        let problem = || {
+            Problem::new(
+                &sim,
+                &measured,
+                &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
+            )
+            .unwrap()
+        };
+        let run_de = || {
+            let params = DeParams {
                 population: 20,
                 generations: 29,
                 ..DeParams::default()
-            },
-            &budget,
-            3,
-        )
-        .unwrap();
-        let problem = Problem::new(
-            &sim,
-            &measured,
-            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
-        )
-        .unwrap();
+            };
+            differential_evolution(&problem(), &params, &budget, 3).unwrap()
+        };
+        let de = run_de();
         let pso = particle_swarm(
-            &problem,
+            &problem(),
             &PsoParams {
                 particles: 20,
                 iterations: 29,
@@ -1052,24 +1047,7 @@ mod tests {
             assert!(found.simulations <= 600);
         }
         // Same seed, same answer.
-        let problem = Problem::new(
-            &sim,
-            &measured,
-            &FaultBox::uniform(&indices, 0.25, 0.75).unwrap(),
-        )
-        .unwrap();
-        let again = differential_evolution(
-            &problem,
-            &DeParams {
-                population: 20,
-                generations: 29,
-                ..DeParams::default()
-            },
-            &budget,
-            3,
-        )
-        .unwrap();
-        assert_eq!(again.k, de.k);
+        assert_eq!(run_de().k, de.k);
     }
 
     #[test]
