@@ -1,0 +1,103 @@
+"""Where a network's error under measurement noise comes from: inside or outside the signals' span.
+
+White noise reaches every input direction alike, but the signals of the training box span only a
+few of them. This check asks whether a network lets through the noise of directions the signals
+never take (which principal-component inputs or more noisy training copies could remove) or
+whether its error under noise comes from the directions that carry the faults. It simulates
+signals with the independent simulator `mm1.py` (k uniform in the model's box), finds the
+principal axes of the network's scaled inputs over them, and prints each k's RMSE with the noise
+whole, kept to the first m axes, and kept to the others. The network is evaluated here in numpy
+from its `model.safetensors` and `model.json`, not by emaprog.
+
+    python reference/noise_subspace.py --model DIR [--signals 2000] [--noise-percent 1] \\
+        [--axes 20,40,60] [--seed 0]
+"""
+
+import argparse
+import json
+import os
+import struct
+
+import numpy as np
+
+from check_intervals import draw_faults, load_identity
+import mm1
+
+
+def load_network(model_dir):
+    """The network as a function of raw signals (rows) to k (rows), from its saved files."""
+    with open(os.path.join(model_dir, "model.json")) as f:
+        model = json.load(f)
+    if model.get("format") != "ema-nn/shallow-tanh":
+        raise SystemExit(f"{model_dir}: not a shallow tanh network")
+    with open(os.path.join(model_dir, model["weights_file"]), "rb") as f:
+        raw = f.read()
+    (length,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8 : 8 + length])
+    weights = {}
+    for name, entry in header.items():
+        if name == "__metadata__":
+            continue
+        begin, end = entry["data_offsets"]
+        block = raw[8 + length + begin : 8 + length + end]
+        weights[name] = np.frombuffer(block, dtype="<f8").reshape(entry["shape"])
+    inputs, targets = model["input_scaling"], model["target_scaling"]
+
+    def scale(x):
+        return (x - np.array(inputs["x_offset"])) * np.array(inputs["gain"]) - 1.0
+
+    def predict(x):
+        hidden = np.tanh(scale(x) @ weights["w1"].T + weights["b1"])
+        y = hidden @ weights["w2"].T + weights["b2"]
+        return (y + 1.0) / np.array(targets["gain"]) + np.array(targets["x_offset"])
+
+    return predict, np.array(inputs["gain"])
+
+
+def rmse(estimate, truth):
+    return np.sqrt(np.mean((estimate - truth) ** 2, axis=0))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--model", required=True)
+    parser.add_argument("--signals", type=int, default=2000)
+    parser.add_argument("--noise-percent", type=float, default=1.0)
+    parser.add_argument("--axes", default="20,40,60")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    identity = load_identity(args.model)
+    if identity.get("sampling", "point") not in mm1.SAMPLINGS:
+        raise SystemExit(f"sampling {identity.get('sampling')} is not one mm1.py simulates")
+    predict, gain = load_network(args.model)
+    rng = np.random.default_rng(args.seed)
+    k = draw_faults(identity, args.signals, rng)
+    columns = [int(name[1:]) - 1 for name in identity["faults"]]
+    truth = k[:, columns]
+    clean = mm1.simulate(k, identity.get("sampling", "point"))
+    rms = np.sqrt(np.mean(clean**2, axis=1, keepdims=True))
+    noise = rng.standard_normal(clean.shape) * (args.noise_percent / 100.0) * rms
+
+    # Principal axes in the network's own input units, where its first layer sees the noise.
+    scaled_noise = noise * gain
+    _, axes = np.linalg.eigh(np.cov((clean * gain).T))
+    axes = axes[:, ::-1]
+
+    names = identity["faults"]
+    print(f"{args.signals} signals of mm1.py, noise {args.noise_percent} % of each signal's RMS")
+    print("noise".ljust(28) + "".join(n.rjust(9) for n in names))
+
+    def row(label, estimate):
+        print(label.ljust(28) + "".join(f"{v:9.5f}" for v in rmse(estimate, truth)))
+
+    row("none", predict(clean))
+    row("whole", predict(clean + noise))
+    for m in [int(a) for a in args.axes.split(",")]:
+        inside = (scaled_noise @ axes[:, :m] @ axes[:, :m].T) / gain
+        row(f"on the first {m} axes only", predict(clean + inside))
+        row(f"on the other {clean.shape[1] - m} only", predict(clean + noise - inside))
+
+
+if __name__ == "__main__":
+    main()
