@@ -6,11 +6,13 @@ never take (which principal-component inputs or more noisy training copies could
 whether its error under noise comes from the directions that carry the faults. It simulates
 signals with the independent simulator `mm1.py` (k uniform in the model's box), finds the
 principal axes of the network's scaled inputs over them, and prints each k's RMSE with the noise
-whole, kept to the first m axes, and kept to the others. The network is evaluated here in numpy
-from its `model.safetensors` and `model.json`, not by emaprog.
+whole, kept to the first m axes, and kept to the others; with `--bound-points P`, also the
+Cramér–Rao bound's RMS over P random fault vectors when only the first m axes are measured
+(finite-difference sensitivities from mm1.py), the price of principal-component inputs. The
+network is evaluated here in numpy from its `model.safetensors` and `model.json`, not by emaprog.
 
     python reference/noise_subspace.py --model DIR [--signals 2000] [--noise-percent 1] \\
-        [--axes 20,40,60] [--seed 0]
+        [--axes 20,40,60] [--bound-points 40] [--seed 0]
 """
 
 import argparse
@@ -58,12 +60,44 @@ def rmse(estimate, truth):
     return np.sqrt(np.mean((estimate - truth) ** 2, axis=0))
 
 
+def sensitivities(identity, k, step=0.005):
+    """The signals of the fault vectors `k` (rows) and their derivatives by each of the model's
+    faults (central differences of mm1.py): shapes (B, samples) and (B, samples, faults)."""
+    columns = [int(name[1:]) - 1 for name in identity["faults"]]
+    shifted = [k]
+    for c in columns:
+        for sign in (1.0, -1.0):
+            moved = k.copy()
+            moved[:, c] += sign * step
+            shifted.append(moved)
+    signals = mm1.simulate(np.vstack(shifted), identity.get("sampling", "point"))
+    n = len(k)
+    up = [signals[n * (1 + 2 * j) : n * (2 + 2 * j)] for j in range(len(columns))]
+    down = [signals[n * (2 + 2 * j) : n * (3 + 2 * j)] for j in range(len(columns))]
+    return signals[:n], np.stack([(u - d) / (2 * step) for u, d in zip(up, down)], axis=2)
+
+
+def bound_on_axes(signals, derivatives, percent, gain, axes):
+    """The Cramér–Rao bound's RMS over the signals per fault when only the scaled signals'
+    coordinates on `axes` (columns) are measured, with white noise of `percent` % of each
+    signal's RMS."""
+    variances = []
+    for signal, derivative in zip(signals, derivatives):
+        sigma = (percent / 100.0) * np.sqrt(np.mean(signal**2)) * gain
+        seen = axes.T @ (derivative * gain[:, None])
+        noise = (axes.T * sigma**2) @ axes
+        fisher = seen.T @ np.linalg.solve(noise, seen)
+        variances.append(np.diag(np.linalg.inv(fisher)))
+    return np.sqrt(np.mean(variances, axis=0))
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--model", required=True)
     parser.add_argument("--signals", type=int, default=2000)
     parser.add_argument("--noise-percent", type=float, default=1.0)
     parser.add_argument("--axes", default="20,40,60")
+    parser.add_argument("--bound-points", type=int, default=0)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
@@ -97,6 +131,18 @@ def main():
         inside = (scaled_noise @ axes[:, :m] @ axes[:, :m].T) / gain
         row(f"on the first {m} axes only", predict(clean + inside))
         row(f"on the other {clean.shape[1] - m} only", predict(clean + noise - inside))
+    if args.bound_points:
+        # mm1.py takes k in [0, 1] only, and a central difference needs a step either side.
+        points = draw_faults(identity, args.bound_points, rng)
+        points[:, columns] = np.clip(points[:, columns], 0.005, 0.995)
+        signals, derivatives = sensitivities(identity, points)
+        whole = bound_on_axes(signals, derivatives, args.noise_percent, gain, axes)
+        print(f"Cramér–Rao RMS over {args.bound_points} points, measuring the first m axes (× all)")
+        for m in [int(a) for a in args.axes.split(",")]:
+            bound = bound_on_axes(signals, derivatives, args.noise_percent, gain, axes[:, :m])
+            print(f"first {m} axes".ljust(28) + "".join(f"{v:9.5f}" for v in bound)
+                  + "   " + " ".join(f"{b / w:.3f}" for b, w in zip(bound, whole)))
+        print("all axes".ljust(28) + "".join(f"{v:9.5f}" for v in whole))
 
 
 if __name__ == "__main__":
