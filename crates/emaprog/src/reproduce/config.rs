@@ -957,7 +957,7 @@ mod tests {
             .collect();
         assert_eq!(scales, [None, None, None, None, Some(5), None]);
         let curvature: Vec<Option<usize>> = plans.iter().map(|n| n.curvature_samples).collect();
-        assert_eq!(curvature, [None, None, None, None, Some(4096), None]);
+        assert_eq!(curvature, [None, None, None, None, Some(16_384), None]);
         // Only the noise network trains on noisy copies: 4 per level, seeded by the training.
         let noise = NoiseAugmentation {
             percents: vec![0.5, 1.0],
@@ -968,9 +968,9 @@ mod tests {
         let noises: Vec<Option<&NoiseAugmentation>> =
             plans.iter().map(|n| n.noise.as_ref()).collect();
         assert_eq!(noises, [None, None, None, None, Some(&noise), None]);
-        for plan in [&plans[4], &plans[5]] {
+        for (plan, sobol) in [(&plans[4], 65_536), (&plans[5], 16_384)] {
             let topped = plan.database.design(&c.design().unwrap()).unwrap();
-            assert_eq!(topped.len(), 6_125 + 16_384);
+            assert_eq!(topped.len(), 6_125 + sobol);
         }
     }
 
@@ -1022,7 +1022,7 @@ mod tests {
         // Without networks the section's levels are not needed.
         let none = DEFAULT_CONFIG
             .replace(
-                "hidden = [80]\nsobol = 16384\nnoise_percent = [0.5, 1.0]\n",
+                "hidden = [80]\nsobol = 65536\nnoise_percent = [0.5, 1.0]\n",
                 "hidden = []\n",
             )
             .replace("network = \"80-window-noise\"", "network = \"80-window\"");
@@ -1252,7 +1252,7 @@ mod tests {
                 Some(2048),
                 Some(2048),
                 None,
-                Some(4096),
+                Some(16_384),
                 Some(2048)
             ]
         );
@@ -1385,7 +1385,7 @@ mod tests {
         );
         // [window] may top up too: with the same points the two share the database, with
         // others they are refused.
-        let same = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsobol = 16384\n");
+        let same = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsobol = 65536\n");
         let plans = ReproduceConfig::from_toml(&same, "t").unwrap().networks();
         assert_eq!(database(&plans, "80-window").0, "window-topup");
         let other = DEFAULT_CONFIG.replace("[window]\n", "[window]\nsobol = 32\n");
