@@ -22,7 +22,7 @@ import struct
 
 import numpy as np
 
-from check_intervals import draw_faults, load_identity
+from check_intervals import K_NAMES, draw_faults, load_identity
 import mm1
 
 
@@ -56,6 +56,11 @@ def load_network(model_dir):
     return predict, np.array(inputs["gain"])
 
 
+def fault_columns(identity):
+    """The columns of the model's faults in an 8-column fault vector."""
+    return [K_NAMES.index(name) for name in identity["faults"]]
+
+
 def rmse(estimate, truth):
     return np.sqrt(np.mean((estimate - truth) ** 2, axis=0))
 
@@ -63,7 +68,7 @@ def rmse(estimate, truth):
 def sensitivities(identity, k, step=0.005):
     """The signals of the fault vectors `k` (rows) and their derivatives by each of the model's
     faults (central differences of mm1.py): shapes (B, samples) and (B, samples, faults)."""
-    columns = [int(name[1:]) - 1 for name in identity["faults"]]
+    columns = fault_columns(identity)
     shifted = [k]
     for c in columns:
         for sign in (1.0, -1.0):
@@ -107,7 +112,7 @@ def main():
     predict, gain = load_network(args.model)
     rng = np.random.default_rng(args.seed)
     k = draw_faults(identity, args.signals, rng)
-    columns = [int(name[1:]) - 1 for name in identity["faults"]]
+    columns = fault_columns(identity)
     truth = k[:, columns]
     clean = mm1.simulate(k, identity.get("sampling", "point"))
     rms = np.sqrt(np.mean(clean**2, axis=1, keepdims=True))
