@@ -75,7 +75,7 @@ def sensitivities(identity, k, step=0.005):
             moved = k.copy()
             moved[:, c] += sign * step
             shifted.append(moved)
-    signals = mm1.simulate(np.vstack(shifted), identity.get("sampling", "point"))
+    signals = mm1.simulate(np.vstack(shifted), identity["sampling"])
     n = len(k)
     up = [signals[n * (1 + 2 * j) : n * (2 + 2 * j)] for j in range(len(columns))]
     down = [signals[n * (2 + 2 * j) : n * (3 + 2 * j)] for j in range(len(columns))]
@@ -107,14 +107,14 @@ def main():
     args = parser.parse_args()
 
     identity = load_identity(args.model)
-    if identity.get("sampling", "point") not in mm1.SAMPLINGS:
-        raise SystemExit(f"sampling {identity.get('sampling')} is not one mm1.py simulates")
+    if identity["sampling"] not in mm1.SAMPLINGS:
+        raise SystemExit(f"sampling {identity['sampling']} is not one mm1.py simulates")
     predict, gain = load_network(args.model)
     rng = np.random.default_rng(args.seed)
     k = draw_faults(identity, args.signals, rng)
     columns = fault_columns(identity)
     truth = k[:, columns]
-    clean = mm1.simulate(k, identity.get("sampling", "point"))
+    clean = mm1.simulate(k, identity["sampling"])
     rms = np.sqrt(np.mean(clean**2, axis=1, keepdims=True))
     noise = rng.standard_normal(clean.shape) * (args.noise_percent / 100.0) * rms
 
