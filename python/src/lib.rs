@@ -181,7 +181,7 @@ impl Model {
         x: &Bound<'py, PyAny>,
     ) -> PyResult<(usize, Bound<'py, PyArrayDyn<f64>>)> {
         let array = contiguous_f64(x)?;
-        let width = self.network.model.network.shape().n_in;
+        let width = self.network.signal_width();
         match *array.shape() {
             [rows, w] if w == width => Ok((rows, array)),
             [_, w] => Err(PyValueError::new_err(format!(
@@ -198,12 +198,19 @@ impl Model {
 
 #[pymethods]
 impl Model {
-    /// Loads and checks a model folder (`model.json` + `model.safetensors`).
+    /// Loads and checks a model folder (`model.json` + `model.safetensors`). A network trained
+    /// with `--noise-level-input` answers at `noise_percent` (% of each channel's RMS), which
+    /// `predict` then needs.
     #[staticmethod]
-    fn load(py: Python<'_>, dir: PathBuf) -> PyResult<Self> {
+    #[pyo3(signature = (dir, noise_percent=None))]
+    fn load(py: Python<'_>, dir: PathBuf, noise_percent: Option<f64>) -> PyResult<Self> {
         let (network, calibration) = py.detach(|| {
             let network = Network::load(&dir).map_err(value_error)?;
             let calibration = Calibration::load(&dir, &network).map_err(value_error)?;
+            let network = match noise_percent {
+                Some(percent) => network.at_noise_level(percent).map_err(value_error)?,
+                None => network,
+            };
             Ok::<_, PyErr>((network, calibration))
         })?;
         Ok(Self {
@@ -225,7 +232,7 @@ impl Model {
         let (rows, array) = self.signals(x)?;
         let readonly = array.readonly();
         let signals = readonly.as_slice().map_err(value_error)?;
-        let model = &self.network.model;
+        let model = self.network.answering_model().map_err(value_error)?;
         let k = py
             .detach(|| model.predict_batch(signals, threads))
             .map_err(value_error)?;
@@ -248,7 +255,7 @@ impl Model {
         let (_, array) = self.signals(x)?;
         let readonly = array.readonly();
         let signals = readonly.as_slice().map_err(value_error)?;
-        let model = &self.network.model;
+        let model = self.network.answering_model().map_err(value_error)?;
         py.detach(|| {
             (0..repeats.max(1))
                 .map(|_| {
@@ -334,7 +341,7 @@ impl Model {
     /// Inputs per signal (channels × samples).
     #[getter]
     fn n_inputs(&self) -> usize {
-        self.network.model.network.shape().n_in
+        self.network.signal_width()
     }
 
     /// The channels of each input signal, in order.

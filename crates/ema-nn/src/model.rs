@@ -154,6 +154,57 @@ impl Model {
         Ok(())
     }
 
+    /// The model with its last input held at `value` (raw units) and folded into the first
+    /// layer's biases: one input fewer, the same answers for every signal whose last input is
+    /// `value`. A network that reads a condition (the noise level, say) after its signal becomes
+    /// a plain network of the signal at that condition.
+    pub fn with_last_input_fixed(&self, value: f64) -> Result<Model> {
+        let s = self.network.shape();
+        if s.n_in < 2 || !value.is_finite() {
+            return Err(NnError::BadField {
+                field: "fixed input".into(),
+                reason: format!(
+                    "{value} for the last of {} inputs: needs ≥ 2 inputs and a finite value",
+                    s.n_in
+                ),
+            });
+        }
+        let last = s.n_in - 1;
+        let mut scaled = [0.0];
+        let scaler = &self.input_scaler;
+        let last_scaler = MinMaxScaler {
+            x_min: vec![scaler.x_min[last]],
+            x_max: vec![scaler.x_max[last]],
+            x_offset: vec![scaler.x_offset[last]],
+            gain: vec![scaler.gain[last]],
+        };
+        last_scaler.transform_into(&[value], &mut scaled);
+        let w1 = self.network.w1();
+        let mut b1 = self.network.b1();
+        let kept: Vec<f64> = w1
+            .chunks_exact(s.n_in)
+            .zip(&mut b1)
+            .flat_map(|(row, b)| {
+                *b += row[last] * scaled[0];
+                row[..last].iter().copied()
+            })
+            .collect();
+        let shape = Shape::new(last, s.n_hidden, s.n_out)?;
+        let network =
+            Network::from_layers(shape, &kept, &b1, &self.network.w2(), &self.network.b2())?;
+        let drop_last = |v: &[f64]| v[..last].to_vec();
+        Ok(Model {
+            network,
+            input_scaler: MinMaxScaler {
+                x_min: drop_last(&scaler.x_min),
+                x_max: drop_last(&scaler.x_max),
+                x_offset: drop_last(&scaler.x_offset),
+                gain: drop_last(&scaler.gain),
+            },
+            ..self.clone()
+        })
+    }
+
     /// Predicts k (original units) for one raw signal; allocation-free.
     pub fn predict_into(
         &self,

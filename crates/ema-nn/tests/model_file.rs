@@ -72,6 +72,43 @@ fn round_trip_is_bit_exact() {
 }
 
 #[test]
+fn a_fixed_last_input_folds_into_the_first_layer() {
+    let model = trained();
+    let signals = common::latent_dataset(20, 8, 4);
+    for value in [-0.3, 0.0, 0.7, 2.5] {
+        let folded = model.with_last_input_fixed(value).unwrap();
+        assert_eq!(folded.network.shape().n_in, 7);
+        assert_eq!(folded.input_scaler.len(), 7);
+        assert!(folded.validate().is_ok());
+        for r in 0..signals.n_samples() {
+            let mut full = signals.input(r).to_vec();
+            *full.last_mut().unwrap() = value;
+            let (a, b) = (
+                model.predict(&full).unwrap(),
+                folded.predict(&full[..7]).unwrap(),
+            );
+            for (a, b) in a.iter().zip(&b) {
+                assert!(
+                    (a - b).abs() <= 1e-12 * (1.0 + a.abs()),
+                    "{value}: {a} vs {b}"
+                );
+            }
+        }
+    }
+    assert!(model.with_last_input_fixed(f64::NAN).is_err());
+    let one_input = model
+        .with_last_input_fixed(0.0)
+        .and_then(|m| (0..5).try_fold(m, |m, _| m.with_last_input_fixed(0.0)))
+        .unwrap();
+    assert_eq!(one_input.network.shape().n_in, 2);
+    let last = one_input.with_last_input_fixed(0.0).unwrap();
+    assert!(matches!(
+        last.with_last_input_fixed(0.0),
+        Err(NnError::BadField { .. })
+    ));
+}
+
+#[test]
 fn damaged_files_are_rejected() {
     let model = trained();
     let good = tempfile::tempdir().unwrap();

@@ -254,7 +254,9 @@ fn errors_at(
     seed: u64,
 ) -> Result<NoiseCalibration, CalibrationError> {
     let set = clean.with_noise(percent, seed.wrapping_add(NOISE_STREAM));
-    let estimates = network.estimate_batch(&set.signals, set.samples)?;
+    let estimates = network
+        .at_noise_level(percent)?
+        .estimate_batch(&set.signals, set.samples)?;
     let outputs = network.fault_indices().len();
     Ok(NoiseCalibration::of(
         percent, &set.truth, &estimates, outputs,

@@ -22,6 +22,9 @@ pub enum EstimateError {
     /// The model-based fit could not run.
     #[error("the model-based fit: {0}")]
     ModelBased(#[from] IdentifyError),
+    /// A network that reads the noise level was not given one it can use.
+    #[error(transparent)]
+    Level(Box<crate::network::NetError>),
     /// Test sets drawn for other faults than the estimator estimates.
     #[error("the test sets hold {sets:?}, the estimator estimates {estimator:?}")]
     OtherFaults {
@@ -47,6 +50,11 @@ pub trait Estimator: Sync {
             .map(|s| self.estimate(s))
             .collect::<Result<_, _>>()?;
         Ok(rows.concat())
+    }
+    /// The estimator for signals with `percent` % measurement noise (of each channel's RMS), for
+    /// one that reads the noise level; `None` for one that answers every signal alike.
+    fn for_noise(&self, _percent: f64) -> Result<Option<Box<dyn Estimator + '_>>, EstimateError> {
+        Ok(None)
     }
 }
 
@@ -345,20 +353,24 @@ pub fn evaluate(
             sets: names(sets.test_box.indices()),
         });
     }
-    let (test_stats, estimates) = per_k(estimator, tests)?;
+    let at_level = |percent| -> Result<_, EstimateError> { estimator.for_noise(percent) };
+    let noiseless = at_level(0.0)?;
+    let noiseless = noiseless.as_deref().unwrap_or(estimator);
+    let (test_stats, estimates) = per_k(noiseless, tests)?;
     let (heldout_stats, heldout_estimates) = if heldout.is_empty() {
         (PerK::new(), Vec::new())
     } else {
-        per_k(estimator, heldout)?
+        per_k(noiseless, heldout)?
     };
     let robustness = config
         .noise_percent
         .iter()
         .map(|&percent| {
             let noisy = tests.with_noise(percent, config.seed ^ 0x6e6f697365);
+            let at_percent = at_level(percent)?;
             Ok(NoiseLevel {
                 percent_of_rms: percent,
-                per_k: per_k(estimator, &noisy)?.0,
+                per_k: per_k(at_percent.as_deref().unwrap_or(estimator), &noisy)?.0,
             })
         })
         .collect::<Result<_, EstimateError>>()?;
@@ -372,7 +384,7 @@ pub fn evaluate(
         heldout: heldout_stats,
         robustness,
         resimulation,
-        latency_us: latency(estimator, tests, config.latency_repeats),
+        latency_us: latency(noiseless, tests, config.latency_repeats),
         phase: phase_reading(
             indices,
             &sets.test_box,

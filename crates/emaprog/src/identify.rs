@@ -13,6 +13,7 @@ use crate::stats::Spread;
 use crate::warnings::{Warning, estimate_warnings, input_warnings};
 use ema_sim::{Channel, K_NAMES, K_NOMINAL, MODEL_VERSION, Simulator};
 use serde_json::{Map, Value, json};
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
@@ -122,7 +123,8 @@ pub enum IdentifyFailure {
 /// The identification set up once: the simulator the signal must come from, the faults and the
 /// box a fit searches. Identifies any number of signals.
 pub struct Identifier<'a> {
-    network: Option<&'a Network>,
+    /// The network, at the declared noise level if it reads the level.
+    network: Option<Cow<'a, Network>>,
     calibration: Option<&'a Calibration>,
     options: IdentifyOptions,
     sim: Simulator,
@@ -165,6 +167,13 @@ impl<'a> Identifier<'a> {
             });
         }
         check_level(options.level)?;
+        let network = match network {
+            Some(net) if net.reads_noise_level() => {
+                let declared = options.noise_percent.or(net.answering_noise_level());
+                Some(Cow::Owned(net.at_declared_noise(declared)?))
+            }
+            other => other.map(Cow::Borrowed),
+        };
         Ok(Self {
             network,
             calibration: None,
@@ -183,7 +192,9 @@ impl<'a> Identifier<'a> {
 
     /// The channels the signal must hold, in order.
     pub fn channels(&self) -> &[Channel] {
-        self.network.map_or(&[Channel::I][..], |n| n.channels())
+        self.network
+            .as_deref()
+            .map_or(&[Channel::I][..], |n| n.channels())
     }
 
     /// What a signal file must look like: its samples, their period and sampling, and the
@@ -219,7 +230,7 @@ impl<'a> Identifier<'a> {
         }
         let options = &self.options;
         let start = Instant::now();
-        let (k, simulations, latency_us) = match (options.method, self.network) {
+        let (k, simulations, latency_us) = match (options.method, self.network.as_deref()) {
             (IdentifyMethod::Net, Some(net)) => {
                 let k = net.estimate(signal)?;
                 let latency = median_latency_us(net, signal, options.latency_repeats);
@@ -250,12 +261,12 @@ impl<'a> Identifier<'a> {
             }
         };
         let seconds = start.elapsed().as_secs_f64();
-        let names: Vec<&'static str> = match (options.method, self.network) {
+        let names: Vec<&'static str> = match (options.method, self.network.as_deref()) {
             (IdentifyMethod::Net, Some(net)) => net.fault_names(),
             _ => self.indices.iter().map(|&i| K_NAMES[i]).collect(),
         };
         let mut warnings = Vec::new();
-        if let Some(net) = self.network {
+        if let Some(net) = self.network.as_deref() {
             warnings.extend(input_warnings(net, signal));
             // The training box applies where the answer is the network's own.
             let training_box = (options.method == IdentifyMethod::Net).then(|| net.training_box());

@@ -61,6 +61,11 @@ pub struct NoiseAugmentation {
     /// Whether every epoch trains on copies with noise of its own (absent: drawn once).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub every_epoch: bool,
+    /// Whether the network reads the noise level as one more input after the signal: 0 on the
+    /// clean rows, the copy's level on the noisy ones, and the level a user declares when it
+    /// answers (absent: it reads the signal alone and must suit every level at once).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub level_input: bool,
 }
 
 /// The paper's signal: the current `i` alone (the serde default of a channel list).
@@ -96,6 +101,26 @@ pub enum NetError {
         /// This build's version.
         expected: String,
     },
+    /// The network reads the noise level, and the level asked for is not one.
+    #[error(
+        "noise level {percent} %: the network reads the measurement noise as an input; declare \
+         it as a % ≥ 0 of the signal's RMS (it was trained at {trained})"
+    )]
+    NoiseLevel {
+        /// The level asked for.
+        percent: f64,
+        /// The levels it was trained at, in words.
+        trained: String,
+    },
+    /// The network reads the noise level, and none was declared.
+    #[error(
+        "the network reads the measurement noise level as an input: declare it (`--noise-percent \
+         P`, a % of the signal's RMS; it was trained at {trained})"
+    )]
+    NoNoiseLevel {
+        /// The levels it was trained at, in words.
+        trained: String,
+    },
     /// The model's parameters no longer build a simulator.
     #[error("{path}: {source}")]
     Simulator {
@@ -107,12 +132,16 @@ pub enum NetError {
 }
 
 /// A loaded network with its training identity.
+#[derive(Clone)]
 pub struct Network {
-    /// The model (weights, scalings, names).
+    /// The model as saved (weights, scalings, names).
     pub model: Model,
     /// Its training database.
     pub identity: DataIdentity,
     indices: Vec<usize>,
+    /// A network that reads the noise level: the level it answers at and the model with that
+    /// level folded into its first layer ([`Network::at_noise_level`]).
+    at_level: Option<(f64, Model)>,
 }
 
 impl Network {
@@ -137,6 +166,7 @@ impl Network {
             model,
             identity,
             indices,
+            at_level: None,
         };
         network
             .check_identity()
@@ -196,14 +226,99 @@ impl Network {
             .map_err(|e| format!("`data_identity.command`: {e}"))?;
         let inputs = self.model.network.shape().n_in;
         let per_channel = id.sampling.samples_per_channel(id.params.n_samples());
-        let samples = per_channel.saturating_mul(id.channels.len());
+        let level = usize::from(self.reads_noise_level());
+        let samples = per_channel
+            .saturating_mul(id.channels.len())
+            .saturating_add(level);
         if samples != inputs {
             return Err(format!(
-                "the data identity describes {} channel(s) × {per_channel} samples = {samples} inputs, the network has {inputs}",
+                "the data identity describes {} channel(s) × {per_channel} samples{} = {samples} \
+                 inputs, the network has {inputs}",
                 id.channels.len(),
+                if level == 1 { " + the noise level" } else { "" },
             ));
         }
         Ok(())
+    }
+
+    /// Whether the network reads the measurement noise level as its last input (trained with
+    /// `--noise-level-input`); it then answers only at a declared level.
+    pub fn reads_noise_level(&self) -> bool {
+        self.identity
+            .noise_augmentation
+            .as_ref()
+            .is_some_and(|noise| noise.level_input)
+    }
+
+    /// Samples of one input signal, every channel together.
+    pub fn signal_width(&self) -> usize {
+        let id = &self.identity;
+        id.sampling.samples_per_channel(id.params.n_samples()) * id.channels.len()
+    }
+
+    /// The network answering signals with `percent` % measurement noise (of each channel's
+    /// RMS). A network that reads the noise level gets it folded into its first layer, at most
+    /// the highest level it was trained at (it has not seen more); any other is returned as it is.
+    pub fn at_noise_level(&self, percent: f64) -> Result<Self, NetError> {
+        let Some(noise) = self
+            .identity
+            .noise_augmentation
+            .as_ref()
+            .filter(|n| n.level_input)
+        else {
+            return Ok(self.clone());
+        };
+        let highest = noise.percents.iter().copied().fold(0.0, f64::max);
+        if !(percent.is_finite() && percent >= 0.0) {
+            return Err(NetError::NoiseLevel {
+                percent,
+                trained: self.trained_levels(),
+            });
+        }
+        let level = percent.min(highest);
+        let folded = self.model.with_last_input_fixed(level)?;
+        Ok(Self {
+            at_level: Some((level, folded)),
+            ..self.clone()
+        })
+    }
+
+    /// [`Network::at_noise_level`] at a level a user declared, which a network that reads the
+    /// noise level needs; any other network is returned as it is.
+    pub fn at_declared_noise(&self, percent: Option<f64>) -> Result<Self, NetError> {
+        match percent {
+            Some(percent) => self.at_noise_level(percent),
+            None if self.reads_noise_level() => Err(NetError::NoNoiseLevel {
+                trained: self.trained_levels(),
+            }),
+            None => Ok(self.clone()),
+        }
+    }
+
+    /// The noise levels the network was trained at, in words (0 % being the clean signals).
+    fn trained_levels(&self) -> String {
+        let mut levels = vec!["0".to_string()];
+        if let Some(noise) = &self.identity.noise_augmentation {
+            levels.extend(noise.percents.iter().map(|p| p.to_string()));
+        }
+        format!("{} %", levels.join(", "))
+    }
+
+    /// The model that answers signals: the saved one, or for a network that reads the noise
+    /// level, the one at the level [`Network::at_noise_level`] fixed.
+    pub fn answering_model(&self) -> Result<&Model, NetError> {
+        match &self.at_level {
+            Some((_, model)) => Ok(model),
+            None if self.reads_noise_level() => Err(NetError::NoNoiseLevel {
+                trained: self.trained_levels(),
+            }),
+            None => Ok(&self.model),
+        }
+    }
+
+    /// The noise level the network answers at, for one that reads it and has been given one.
+    pub fn answering_noise_level(&self) -> Option<f64> {
+        self.at_level.as_ref().map(|(level, _)| *level)
     }
 
     /// The simulator that produced the training data (same parameters, command, sampling).
@@ -269,6 +384,12 @@ fn output_indices(model: &Model, path: &str) -> Result<Vec<usize>, NetError> {
     Ok(indices)
 }
 
+impl From<NetError> for EstimateError {
+    fn from(error: NetError) -> Self {
+        Self::Level(Box::new(error))
+    }
+}
+
 impl Estimator for Network {
     fn name(&self) -> String {
         "net".into()
@@ -279,10 +400,17 @@ impl Estimator for Network {
     }
 
     fn estimate(&self, signal: &[f64]) -> Result<Vec<f64>, EstimateError> {
-        Ok(self.model.predict(signal)?)
+        Ok(self.answering_model()?.predict(signal)?)
     }
 
     fn estimate_batch(&self, signals: &[f64], _samples: usize) -> Result<Vec<f64>, EstimateError> {
-        Ok(self.model.predict_batch(signals, 0)?)
+        Ok(self.answering_model()?.predict_batch(signals, 0)?)
+    }
+
+    fn for_noise(&self, percent: f64) -> Result<Option<Box<dyn Estimator + '_>>, EstimateError> {
+        if !self.reads_noise_level() {
+            return Ok(None);
+        }
+        Ok(Some(Box::new(self.at_noise_level(percent)?)))
     }
 }

@@ -94,7 +94,8 @@ impl NoiseAugmentation {
 pub struct NoisyCopies<'a> {
     /// Levels, copies, seed and whether every epoch draws afresh.
     pub noise: &'a NoiseAugmentation,
-    /// Channels per signal, each `samples` long, one after the other.
+    /// Channels per signal, each `samples` long, one after the other (then the noise level, if
+    /// the network reads it).
     pub channels: usize,
     /// Samples per channel.
     pub samples: usize,
@@ -123,12 +124,15 @@ impl ema_nn::augment::Augment for NoisyCopies<'_> {
                 let (block, r) = (i / rows.len(), rows[i % rows.len()]);
                 let percent = noise.percents[block / noise.copies];
                 noisy.copy_from_slice(data.input(r));
+                let (signal, level) = noisy.split_at_mut(self.channels * self.samples);
                 let row_stream = (draw * blocks as u64 + block as u64) * all_rows + r as u64;
-                for (h, channel) in noisy.chunks_mut(self.samples).enumerate() {
+                for (h, channel) in signal.chunks_mut(self.samples).enumerate() {
                     let std = percent / 100.0 * ema_sim::rms(channel);
                     let stream = row_stream * self.channels as u64 + h as u64;
                     ema_sim::add_measurement_noise(channel, std, noise.seed, stream);
                 }
+                // The level input, when the network has one (the clean rows carry 0).
+                level.fill(percent);
             });
         let targets: Vec<f64> = (0..blocks)
             .flat_map(|_| rows.iter().flat_map(|&r| data.target(r)))
@@ -144,6 +148,18 @@ impl ema_nn::augment::Augment for NoisyCopies<'_> {
     fn identity(&self) -> String {
         serde_json::to_string(self.noise).unwrap_or_default()
     }
+}
+
+/// The network's input rows: the signals, each followed by a noise level of 0 when the network
+/// reads the level (the noisy copies carry theirs).
+fn network_inputs(signals: &[f64], width: usize, level_input: bool) -> Vec<f64> {
+    if !level_input {
+        return signals.to_vec();
+    }
+    signals
+        .chunks(width)
+        .flat_map(|signal| signal.iter().copied().chain([0.0]))
+        .collect()
 }
 
 /// Trains `config` on the database at `data` and writes the model, its log and checkpoints to
@@ -191,16 +207,23 @@ pub fn train_with_noise(
     let _lock = FolderLock::acquire(out)?;
     let mut identity = data_identity(dataset, sha256);
     let faults = dataset.chosen_faults().len();
-    let data = ema_nn::Dataset::new(
-        dataset.signals().to_vec(),
-        dataset.k_chosen(),
-        dataset.signal_width(),
-        faults,
-    )?;
     if let Some(noise) = noise {
         noise.validate()?;
+        if noise.level_input && config.input_pca.is_some() {
+            return Err(TrainError::Augmentation {
+                value: "a noise-level input with input PCA".into(),
+                allowed: "one or the other (the principal axes would mix the level into the signal)",
+            });
+        }
         identity.noise_augmentation = Some(noise.clone());
     }
+    let level_input = noise.is_some_and(|noise| noise.level_input);
+    let data = ema_nn::Dataset::new(
+        network_inputs(dataset.signals(), dataset.signal_width(), level_input),
+        dataset.k_chosen(),
+        dataset.signal_width() + usize::from(level_input),
+        faults,
+    )?;
     let copies = noise.map(|noise| NoisyCopies {
         noise,
         channels: dataset.channels().len(),
@@ -238,6 +261,7 @@ mod tests {
             copies: 2,
             seed: 9,
             every_epoch: false,
+            level_input: false,
         };
         noise.validate().unwrap();
         let copies = NoisyCopies {
@@ -282,6 +306,58 @@ mod tests {
     }
 
     #[test]
+    fn a_level_input_carries_0_on_the_clean_rows_and_the_level_on_the_copies() {
+        use ema_nn::augment::Augment;
+        let samples = 50;
+        let signal: Vec<f64> = (0..samples).map(|i| (i as f64 * 0.3).cos() + 3.0).collect();
+        let rows = network_inputs(&[signal.clone(), signal.clone()].concat(), samples, true);
+        assert_eq!(rows.len(), 2 * (samples + 1));
+        assert_eq!(&rows[..samples], signal.as_slice());
+        assert_eq!((rows[samples], rows[2 * samples + 1]), (0.0, 0.0));
+        let data = ema_nn::Dataset::new(rows, vec![0.4, 0.6], samples + 1, 1).unwrap();
+        let noise = NoiseAugmentation {
+            percents: vec![0.5, 2.0],
+            copies: 1,
+            seed: 3,
+            every_epoch: false,
+            level_input: true,
+        };
+        let copies = NoisyCopies {
+            noise: &noise,
+            channels: 1,
+            samples,
+        };
+        let extra = copies.extra_rows(&data, &[0, 1], 0).unwrap();
+        for (row, percent) in [(0, 0.5), (1, 0.5), (2, 2.0), (3, 2.0)] {
+            let (noisy, level) = extra.input(row).split_at(samples);
+            assert_eq!(level, [percent], "row {row}");
+            assert_ne!(noisy, signal.as_slice(), "row {row} has its noise");
+        }
+        // The level is not noise's to touch, and the signal's noise does not see the level: the
+        // same copies as without the level input.
+        let plain = ema_nn::Dataset::new(
+            [signal.clone(), signal].concat(),
+            vec![0.4, 0.6],
+            samples,
+            1,
+        )
+        .unwrap();
+        let without = NoisyCopies {
+            noise: &NoiseAugmentation {
+                level_input: false,
+                ..noise.clone()
+            },
+            channels: 1,
+            samples,
+        }
+        .extra_rows(&plain, &[0, 1], 0)
+        .unwrap();
+        for row in 0..4 {
+            assert_eq!(&extra.input(row)[..samples], without.input(row));
+        }
+    }
+
+    #[test]
     fn an_augmentation_out_of_range_is_refused() {
         let bad = |percents: Vec<f64>, copies| {
             NoiseAugmentation {
@@ -289,6 +365,7 @@ mod tests {
                 copies,
                 seed: 0,
                 every_epoch: false,
+                level_input: false,
             }
             .validate()
             .unwrap_err()

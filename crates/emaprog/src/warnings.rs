@@ -144,7 +144,11 @@ pub fn estimate_warnings(
 
 /// Channels of `signal` (the network's input layout) with samples outside the training range.
 pub fn input_warnings(network: &Network, signal: &[f64]) -> Vec<Warning> {
-    let scaler = &network.model.input_scaler;
+    // A network that reads the noise level is checked on its signal inputs, once it has a level.
+    let Ok(model) = network.answering_model() else {
+        return Vec::new();
+    };
+    let scaler = &model.input_scaler;
     let channels = network.channels();
     if signal.len() != scaler.len() || channels.is_empty() {
         return Vec::new();

@@ -323,6 +323,9 @@ fn check_network_refusal(e: &NetError, dir: &Path) -> Result<(), TestCaseError> 
         ),
         NetError::ModelVersion { found, .. } => prop_assert!(found != MODEL_VERSION),
         NetError::Simulator { .. } => {}
+        NetError::NoiseLevel { .. } | NetError::NoNoiseLevel { .. } => {
+            prop_assert!(false, "loading a model asks for no noise level: {message}")
+        }
     }
     prop_assert!(
         message.contains(&shown(dir)),
@@ -339,11 +342,13 @@ fn check_network_load(dir: &Path) -> Result<(), TestCaseError> {
         Ok(net) => net,
         Err(e) => return check_network_refusal(&e, dir),
     };
-    let n_in = net.model.network.shape().n_in;
+    let n_in = net.signal_width();
     prop_assert_eq!(n_in, net.channels().len() * net.identity.params.n_samples());
     let faults = net.fault_names();
     prop_assert_eq!(faults.len(), net.model.network.shape().n_out);
     let estimate = net
+        .at_noise_level(0.0)
+        .map_err(|e| TestCaseError::fail(format!("no noiseless network: {e}")))?
         .estimate(&vec![0.1; n_in])
         .map_err(|e| TestCaseError::fail(format!("a loaded network cannot estimate: {e}")))?;
     prop_assert_eq!(estimate.len(), faults.len());

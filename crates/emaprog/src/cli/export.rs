@@ -23,6 +23,10 @@ pub struct Args {
     /// Scalar type of the Rust export (C is double, ONNX float32).
     #[arg(long, value_enum, default_value = "f64")]
     float: Float,
+    /// For a network trained with --noise-level-input: the measurement noise (% of each
+    /// channel's RMS) the exported network answers at, folded into its first layer.
+    #[arg(long, value_name = "P")]
+    noise_percent: Option<f64>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -30,11 +34,12 @@ pub struct Args {
 
 /// Runs `emaprog export`.
 pub fn run(args: Args) -> Result<()> {
-    let network = Network::load(&args.model)?;
+    let network = Network::load(&args.model)?.at_declared_noise(args.noise_percent)?;
+    let model = network.answering_model()?;
     let about = About::of(&network, &args.model)?;
-    let bytes = export(&network.model, &about, args.format, args.float)?;
+    let bytes = export(model, &about, args.format, args.float)?;
     write_atomic(&args.out, &bytes)?;
-    let layers = Layers::of(&network.model);
+    let layers = Layers::of(model);
     let cost = layers.cost(args.float.bytes());
     // ONNX folds the scalings into the layers and holds its own buffers.
     let (multiply_adds, buffer_bytes) = match args.format {

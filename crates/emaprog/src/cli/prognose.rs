@@ -51,6 +51,10 @@ pub struct Args {
     /// cone of every scenario's predictions.
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
+    /// The measurement noise of the history's signals, % of each channel's RMS: a network
+    /// trained with --noise-level-input answers at it [default: a scenario file's own level].
+    #[arg(long, value_name = "P")]
+    noise_percent: Option<f64>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -107,7 +111,10 @@ pub fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     let path = args.history.as_deref().context("--history is required")?;
-    let history = read_history(path, args.scenario, &network)?;
+    let (history, file_noise) = read_history(path, args.scenario, &network)?;
+    let network = network
+        .at_declared_noise(args.noise_percent.or(file_noise))
+        .context("--noise-percent")?;
     let started = std::time::Instant::now();
     let result = prognosis::prognose(&network, &history, &settings)?;
     let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -177,14 +184,19 @@ fn check_alpha(alpha: f64) -> Result<()> {
     Ok(())
 }
 
-fn read_history(path: &Path, scenario: Option<usize>, network: &Network) -> Result<History> {
+/// The history, and its noise level when a scenario file records one.
+fn read_history(
+    path: &Path,
+    scenario: Option<usize>,
+    network: &Network,
+) -> Result<(History, Option<f64>)> {
     let is_parquet = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
     if !is_parquet {
         let id = &network.identity;
         let samples = id.sampling.samples_per_channel(id.params.n_samples());
-        return Ok(History::read_csv(path, network.channels(), samples)?);
+        return Ok((History::read_csv(path, network.channels(), samples)?, None));
     }
     let scenarios = Scenarios::read(path)?;
     let chosen = match (scenario, scenarios.spec.scenarios) {
@@ -196,7 +208,10 @@ fn read_history(path: &Path, scenario: Option<usize>, network: &Network) -> Resu
             n - 1
         ),
     };
-    Ok(History::from_scenarios(&scenarios, chosen)?)
+    Ok((
+        History::from_scenarios(&scenarios, chosen)?,
+        Some(scenarios.spec.noise_percent),
+    ))
 }
 
 /// The JSON of a prognosis: `per_k` keyed by fault name, `first`, and the settings.

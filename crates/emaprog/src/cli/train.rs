@@ -81,6 +81,11 @@ pub struct Args {
     /// once (the validation signals' copies are drawn once either way).
     #[arg(long, requires = "noise_percent")]
     noise_every_epoch: bool,
+    /// With --noise-percent: give the network the noise level (%) as one more input, 0 on the
+    /// clean signals, so that one network suits noiseless and noisy signals alike; it then
+    /// answers at the level a user declares (`identify --noise-percent P`).
+    #[arg(long, requires = "noise_percent")]
+    noise_level_input: bool,
     /// Continue an interrupted run from its checkpoint.
     #[arg(long)]
     resume: bool,
@@ -131,6 +136,7 @@ fn noise_augmentation(args: &Args) -> Result<Option<NoiseAugmentation>> {
         copies: args.noise_copies,
         seed: args.seed,
         every_epoch: args.noise_every_epoch,
+        level_input: args.noise_level_input,
     };
     noise.validate().context("--noise-percent/--noise-copies")?;
     Ok(Some(noise))

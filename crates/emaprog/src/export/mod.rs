@@ -187,24 +187,28 @@ impl About {
             .unwrap_or_else(|| "unknown".into());
         let id = &net.identity;
         let channels = ema_sim::Channel::join(net.channels());
-        Ok(Self {
-            lines: vec![
-                format!("model: {} (weights sha256 {sha})", dir.display()),
-                format!(
-                    "signal: {} samples of {channels} ({} sampling, {} s apart), under the command {}, simulator {}",
-                    net.model.network.shape().n_in,
-                    id.sampling.as_str(),
-                    id.params.dt_sample,
-                    id.command.label(),
-                    id.model_version,
-                ),
-                format!(
-                    "trained on: {} rows, dataset sha256 {}, parameters {}",
-                    id.rows, id.dataset_sha256, id.params_hash
-                ),
-                format!("outputs: {}", net.model.output_names.join(", ")),
-            ],
-        })
+        let mut lines = vec![
+            format!("model: {} (weights sha256 {sha})", dir.display()),
+            format!(
+                "signal: {} samples of {channels} ({} sampling, {} s apart), under the command {}, simulator {}",
+                net.signal_width(),
+                id.sampling.as_str(),
+                id.params.dt_sample,
+                id.command.label(),
+                id.model_version,
+            ),
+            format!(
+                "trained on: {} rows, dataset sha256 {}, parameters {}",
+                id.rows, id.dataset_sha256, id.params_hash
+            ),
+            format!("outputs: {}", net.model.output_names.join(", ")),
+        ];
+        if let Some(level) = net.answering_noise_level() {
+            lines.push(format!(
+                "measurement noise: answers signals with {level} % noise (of each channel's RMS), folded into the first layer"
+            ));
+        }
+        Ok(Self { lines })
     }
 }
 

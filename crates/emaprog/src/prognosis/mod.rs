@@ -315,15 +315,16 @@ impl FaultPrognosis {
     }
 }
 
-/// Identifies every cycle of `history` with `network`, fits each fault's track and predicts its
-/// crossing of the threshold.
+/// Identifies every cycle of `history` with `network` (at the history's noise level, if it reads
+/// the level: [`Network::at_noise_level`]), fits each fault's track and predicts its crossing of
+/// the threshold.
 pub fn prognose(
     network: &Network,
     history: &History,
     settings: &Settings,
 ) -> Result<Prognosis, PrognosisError> {
     settings.validate()?;
-    let width = network.model.network.shape().n_in;
+    let width = network.signal_width();
     if history.signal_width() != width {
         return Err(PrognosisError::SignalWidth {
             got: history.signal_width(),
@@ -508,13 +509,17 @@ pub fn evaluate(
 }
 
 /// `network`'s own estimates of every row of a scenario file (row-major, a column per fault),
-/// once the file is checked to be simulated like the network's training data.
+/// once the file is checked to be simulated like the network's training data; a network that
+/// reads the noise level reads the file's.
 fn scenario_estimates(
     network: &Network,
     scenarios: &Scenarios,
 ) -> Result<Vec<f64>, PrognosisError> {
     check_compatible(network, scenarios)?;
-    let width = network.model.network.shape().n_in;
+    let network = network
+        .at_noise_level(scenarios.spec.noise_percent)
+        .map_err(EstimateError::from)?;
+    let width = network.signal_width();
     Ok(network.estimate_batch(&scenarios.signals, width)?)
 }
 

@@ -138,6 +138,10 @@ pub struct ExtraSection {
     /// epoch [default: false, drawn once].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_every_epoch: Option<bool>,
+    /// `[window_noise]` and `[[signals]]` only: the network reads the noise level as one more
+    /// input [default: false, the signal alone].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_level_input: Option<bool>,
     /// LM only: the L2 penalty of these networks [default: training.weight_decay].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weight_decay: Option<f64>,
@@ -493,10 +497,11 @@ impl ReproduceConfig {
             if !section.noise_percent.is_empty()
                 || section.noise_copies.is_some()
                 || section.noise_every_epoch.is_some()
+                || section.noise_level_input.is_some()
             {
                 return Err(format!(
-                    "{name}.noise_percent/noise_copies/noise_every_epoch: only [window_noise] \
-                     and [[signals]] entries train on noisy copies"
+                    "{name}.noise_percent/noise_copies/noise_every_epoch/noise_level_input: only \
+                     [window_noise] and [[signals]] entries train on noisy copies"
                 ));
             }
         }
@@ -516,10 +521,13 @@ impl ReproduceConfig {
                 noise
                     .validate()
                     .map_err(|e| format!("{name}.noise_percent/noise_copies: {e}"))?;
-            } else if section.noise_copies.is_some() || section.noise_every_epoch.is_some() {
+            } else if section.noise_copies.is_some()
+                || section.noise_every_epoch.is_some()
+                || section.noise_level_input.is_some()
+            {
                 return Err(format!(
-                    "{name}.noise_copies/noise_every_epoch without noise_percent: name the \
-                     noise levels of the copies"
+                    "{name}.noise_copies/noise_every_epoch/noise_level_input without \
+                     noise_percent: name the noise levels of the copies"
                 ));
             }
         }
@@ -533,6 +541,7 @@ impl ReproduceConfig {
             copies: section.noise_copies.unwrap_or(1),
             seed: self.training.seed,
             every_epoch: section.noise_every_epoch.unwrap_or(false),
+            level_input: section.noise_level_input.unwrap_or(false),
         })
     }
 
@@ -964,6 +973,7 @@ mod tests {
             copies: 4,
             seed: c.training.seed,
             every_epoch: false,
+            level_input: false,
         };
         let noises: Vec<Option<&NoiseAugmentation>> =
             plans.iter().map(|n| n.noise.as_ref()).collect();
@@ -987,17 +997,17 @@ mod tests {
             (
                 "[window]\n",
                 "[window]\nnoise_percent = [1.0]\n",
-                "window.noise_percent/noise_copies/noise_every_epoch: only [window_noise]",
+                "window.noise_percent/noise_copies/noise_every_epoch/noise_level_input: only",
             ),
             (
                 "[window]\n",
                 "[window]\nnoise_every_epoch = true\n",
-                "window.noise_percent/noise_copies/noise_every_epoch: only [window_noise]",
+                "window.noise_percent/noise_copies/noise_every_epoch/noise_level_input: only",
             ),
             (
                 "[topup]\n",
                 "[topup]\nnoise_copies = 2\n",
-                "topup.noise_percent/noise_copies/noise_every_epoch: only [window_noise]",
+                "topup.noise_percent/noise_copies/noise_every_epoch/noise_level_input: only",
             ),
             (
                 "noise_percent = [0.5, 1.0]",
@@ -1028,6 +1038,17 @@ mod tests {
             .replace("network = \"80-window-noise\"", "network = \"80-window\"");
         let c = ReproduceConfig::from_toml(&none, "t").unwrap();
         assert!(c.networks().iter().all(|n| n.noise.is_none()));
+        // The level input goes with the copies, into the plan and the report's words.
+        let with_level = DEFAULT_CONFIG.replacen(
+            "noise_percent = [0.5, 1.0]\n",
+            "noise_percent = [0.5, 1.0]\nnoise_level_input = true\n",
+            1,
+        );
+        let c = ReproduceConfig::from_toml(&with_level, "t").unwrap();
+        let plan = &c.networks()[4];
+        assert!(plan.noise.as_ref().is_some_and(|n| n.level_input));
+        let words = trainer_words(&c.train_config(plan), plan.noise.as_ref());
+        assert!(words.contains("the noise level one more input"), "{words}");
     }
 
     #[test]
@@ -1207,7 +1228,7 @@ mod tests {
             (
                 "hidden = [80]",
                 "hidden = [80]\nnoise_copies = 2",
-                "signals \"hall\".noise_copies/noise_every_epoch without noise_percent",
+                "signals \"hall\".noise_copies/noise_every_epoch/noise_level_input without",
             ),
             (
                 "name = \"hall\"",

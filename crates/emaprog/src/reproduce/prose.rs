@@ -32,7 +32,7 @@ pub fn trainer_words(config: &TrainConfig, noise: Option<&NoiseAugmentation>) ->
 fn noise_words(noise: &NoiseAugmentation) -> String {
     let levels: Vec<String> = noise.percents.iter().map(|p| format!("{p} %")).collect();
     format!(
-        "every signal also {} with noise at {} of its RMS (seed {}{})",
+        "every signal also {} with noise at {} of its RMS (seed {}{}){}",
         match noise.copies {
             1 => "once".to_string(),
             n => format!("{n} times"),
@@ -41,6 +41,11 @@ fn noise_words(noise: &NoiseAugmentation) -> String {
         noise.seed,
         if noise.every_epoch {
             ", drawn afresh every epoch"
+        } else {
+            ""
+        },
+        if noise.level_input {
+            ", the noise level one more input (0 on the clean signals)"
         } else {
             ""
         }
