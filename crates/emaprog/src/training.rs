@@ -71,11 +71,11 @@ impl NoiseAugmentation {
             || self
                 .percents
                 .iter()
-                .any(|p| !(p.is_finite() && *p > 0.0 && *p <= 100.0))
+                .any(|p| !(p.is_finite() && *p >= 0.0 && *p <= 100.0))
         {
             return bad(
                 format!("noise levels {:?}", self.percents),
-                "at least one level, each a % in (0, 100]",
+                "at least one level, each a % in [0, 100] (0: exact copies of the clean signals)",
             );
         }
         let noisy_rows_per_row = self.copies.checked_mul(self.percents.len());
@@ -355,6 +355,22 @@ mod tests {
         for row in 0..4 {
             assert_eq!(&extra.input(row)[..samples], without.input(row));
         }
+        // A level of 0 gives exact copies of the clean rows, level input 0: weight, not noise.
+        let clean_copies = NoisyCopies {
+            noise: &NoiseAugmentation {
+                percents: vec![0.0, 0.0, 2.0],
+                ..noise.clone()
+            },
+            channels: 1,
+            samples,
+        }
+        .extra_rows(&data, &[0, 1], 0)
+        .unwrap();
+        assert_eq!(clean_copies.n_samples(), 6);
+        for row in 0..4 {
+            assert_eq!(clean_copies.input(row), data.input(row % 2));
+        }
+        assert_eq!(clean_copies.input(4)[samples], 2.0);
     }
 
     #[test]
@@ -372,7 +388,7 @@ mod tests {
             .to_string()
         };
         assert!(bad(vec![], 1).contains("at least one level"));
-        assert!(bad(vec![-1.0], 1).contains("(0, 100]"));
+        assert!(bad(vec![-1.0], 1).contains("[0, 100]"));
         assert!(bad(vec![1.0], 0).contains("at least 1 copy"));
         assert!(bad(vec![1.0; 8], 9).contains("at most 64"));
         // A count whose product with the levels overflows is refused, not a panic.

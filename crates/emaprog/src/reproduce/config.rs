@@ -1049,6 +1049,21 @@ mod tests {
         assert!(plan.noise.as_ref().is_some_and(|n| n.level_input));
         let words = trainer_words(&c.train_config(plan), plan.noise.as_ref());
         assert!(words.contains("the noise level one more input"), "{words}");
+        // Clean copies (level 0, listed as often as they should weigh) are counted in words.
+        let weighted = with_level.replacen(
+            "noise_percent = [0.5, 1.0]",
+            "noise_percent = [0.0, 0.0, 0.5, 1.0]",
+            1,
+        );
+        let c = ReproduceConfig::from_toml(&weighted, "t").unwrap();
+        let plan = &c.networks()[4];
+        let words = trainer_words(&c.train_config(plan), plan.noise.as_ref());
+        assert!(
+            words.contains(
+                "every signal also 8 times clean, 4 times with noise at 0.5 %, 4 times with noise at 1 % of its RMS"
+            ),
+            "{words}"
+        );
     }
 
     #[test]

@@ -30,14 +30,39 @@ pub fn trainer_words(config: &TrainConfig, noise: Option<&NoiseAugmentation>) ->
 
 /// The noisy copies, in the report's words.
 fn noise_words(noise: &NoiseAugmentation) -> String {
-    let levels: Vec<String> = noise.percents.iter().map(|p| format!("{p} %")).collect();
+    let times = |n: usize| match n {
+        1 => "once".to_string(),
+        n => format!("{n} times"),
+    };
+    // Each level once with its copies in all: a level may be listed more than once, and 0 %
+    // stands for exact copies of the clean signals.
+    let mut counted: Vec<(f64, usize)> = Vec::new();
+    for &p in &noise.percents {
+        match counted.iter_mut().find(|(level, _)| *level == p) {
+            Some((_, n)) => *n += noise.copies,
+            None => counted.push((p, noise.copies)),
+        }
+    }
+    let plain = counted.iter().all(|&(p, n)| p > 0.0 && n == noise.copies);
+    let copies = if plain {
+        let levels: Vec<String> = counted.iter().map(|(p, _)| format!("{p} %")).collect();
+        format!(
+            "{} with noise at {}",
+            times(noise.copies),
+            levels.join(" and ")
+        )
+    } else {
+        let parts: Vec<String> = counted
+            .iter()
+            .map(|&(p, n)| match p == 0.0 {
+                true => format!("{} clean", times(n)),
+                false => format!("{} with noise at {p} %", times(n)),
+            })
+            .collect();
+        parts.join(", ")
+    };
     format!(
-        "every signal also {} with noise at {} of its RMS (seed {}{}){}",
-        match noise.copies {
-            1 => "once".to_string(),
-            n => format!("{n} times"),
-        },
-        levels.join(" and "),
+        "every signal also {copies} of its RMS (seed {}{}){}",
         noise.seed,
         if noise.every_epoch {
             ", drawn afresh every epoch"
