@@ -248,3 +248,21 @@ def test_load_refuses_what_is_not_a_model(tmp_path, model_dir):
     (broken / "model.safetensors").write_bytes(b"\0" * 64)
     with pytest.raises(ValueError, match="SHA-256|checksum|sha256"):
         emaprog.Model.load(broken)
+
+
+def test_a_network_that_reads_the_noise_level_answers_at_the_declared_one(cli, database, tmp_path):
+    out = tmp_path / "level"
+    cli("train", "--data", database, "--hidden", "4", "--epochs", "3", "--out", out,
+        "--noise-percent", "0,0.5,1", "--noise-level-input")
+    signal = emaprog.simulate({"k1": 0.3, "k2": 0.5, "k3": 0.72})
+    path = write_csv(tmp_path / "signal.csv", signal)
+    with pytest.raises(ValueError, match="--noise-percent"):
+        emaprog.Model.load(str(out)).predict(signal[None, :])
+    at_half = emaprog.Model.load(str(out), noise_percent=0.5)
+    assert at_half.n_inputs == 100
+    expected = json.loads(
+        cli("identify", "--model", out, "--signal", path, "--json", "--noise-percent", "0.5")
+    )
+    k = at_half.predict(signal[None, :])[0]
+    assert k == pytest.approx([expected["k"][n] for n in ("k1", "k2", "k3")], rel=1e-12, abs=1e-12)
+    assert without_timings(at_half.identify(signal)) == without_timings(expected)
