@@ -233,3 +233,52 @@ fn identify_evaluate_and_export_take_the_declared_level() {
         "{header:.400}"
     );
 }
+
+#[test]
+fn prognose_answers_at_a_scenario_files_own_level_or_the_declared_one() {
+    let model = fixture().1.to_str().unwrap();
+    let dir = fixture().1.parent().unwrap();
+    let scenarios = dir.join("scenario.parquet");
+    let generated = emaprog(&[
+        "scenario",
+        "generate",
+        "--faults",
+        "k1,k2,k3",
+        "--cycles",
+        "40",
+        "--scenarios",
+        "1",
+        "--noise-percent",
+        "0.5",
+        "--seed",
+        "2",
+        "--out",
+        scenarios.to_str().unwrap(),
+    ]);
+    assert!(
+        generated.status.success(),
+        "{}",
+        String::from_utf8_lossy(&generated.stderr)
+    );
+    let prognose = |extra: &[&str]| {
+        let base = ["prognose", "--model", model, "--history"];
+        emaprog(&[&base[..], &[scenarios.to_str().unwrap(), "--json"], extra].concat())
+    };
+    let own = prognose(&[]);
+    assert!(
+        own.status.success(),
+        "{}",
+        String::from_utf8_lossy(&own.stderr)
+    );
+    let declared = prognose(&["--noise-percent", "0.5"]);
+    let k_now = |out: &Output| {
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v["per_k"]["k1"]["k_now"].as_f64().unwrap()
+    };
+    assert_eq!(k_now(&own), k_now(&declared));
+    assert_ne!(k_now(&own), k_now(&prognose(&["--noise-percent", "0"])));
+    let refused = prognose(&["--noise-percent", "-1"]);
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(stderr.contains("noise level -1 %"), "{stderr}");
+}
