@@ -83,6 +83,16 @@ fn emaprog(args: &[&str]) -> Output {
         .expect("emaprog runs")
 }
 
+/// `out`, which must be a success (the test fails with its stderr otherwise).
+fn succeeded(out: Output) -> Output {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 #[test]
 fn the_declared_level_folds_into_the_first_layer() {
     let net = Network::load(&fixture().1).unwrap();
@@ -176,12 +186,7 @@ fn identify_evaluate_and_export_take_the_declared_level() {
     assert!(!refused.status.success());
     let stderr = String::from_utf8_lossy(&refused.stderr);
     assert!(stderr.contains("--noise-percent"), "{stderr}");
-    let answer = identify(&["--noise-percent", "0.5"]);
-    assert!(
-        answer.status.success(),
-        "{}",
-        String::from_utf8_lossy(&answer.stderr)
-    );
+    let answer = succeeded(identify(&["--noise-percent", "0.5"]));
     let v: serde_json::Value = serde_json::from_slice(&answer.stdout).unwrap();
     let expected = Network::load(&fixture().1)
         .unwrap()
@@ -193,7 +198,7 @@ fn identify_evaluate_and_export_take_the_declared_level() {
         assert!((v["k"][name].as_f64().unwrap() - e).abs() < 1e-12, "{name}");
     }
     // evaluate answers every noise level at that level.
-    let evaluated = emaprog(&[
+    succeeded(emaprog(&[
         "evaluate",
         "--model",
         model,
@@ -204,12 +209,7 @@ fn identify_evaluate_and_export_take_the_declared_level() {
         "--noise",
         "0,1",
         "--json",
-    ]);
-    assert!(
-        evaluated.status.success(),
-        "{}",
-        String::from_utf8_lossy(&evaluated.stderr)
-    );
+    ]));
     // export folds the level, and asks for one.
     let c = dir.join("net.h");
     let export = |extra: &[&str]| {
@@ -219,12 +219,7 @@ fn identify_evaluate_and_export_take_the_declared_level() {
     let refused = export(&[]);
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("--noise-percent"));
-    let written = export(&["--noise-percent", "1", "--json"]);
-    assert!(
-        written.status.success(),
-        "{}",
-        String::from_utf8_lossy(&written.stderr)
-    );
+    let written = succeeded(export(&["--noise-percent", "1", "--json"]));
     let v: serde_json::Value = serde_json::from_slice(&written.stdout).unwrap();
     assert_eq!(v["n_inputs"].as_u64().unwrap() as usize, signal().len());
     let header = std::fs::read_to_string(&c).unwrap();
@@ -239,7 +234,7 @@ fn prognose_answers_at_a_scenario_files_own_level_or_the_declared_one() {
     let model = fixture().1.to_str().unwrap();
     let dir = fixture().1.parent().unwrap();
     let scenarios = dir.join("scenario.parquet");
-    let generated = emaprog(&[
+    succeeded(emaprog(&[
         "scenario",
         "generate",
         "--faults",
@@ -254,22 +249,12 @@ fn prognose_answers_at_a_scenario_files_own_level_or_the_declared_one() {
         "2",
         "--out",
         scenarios.to_str().unwrap(),
-    ]);
-    assert!(
-        generated.status.success(),
-        "{}",
-        String::from_utf8_lossy(&generated.stderr)
-    );
+    ]));
     let prognose = |extra: &[&str]| {
         let base = ["prognose", "--model", model, "--history"];
         emaprog(&[&base[..], &[scenarios.to_str().unwrap(), "--json"], extra].concat())
     };
-    let own = prognose(&[]);
-    assert!(
-        own.status.success(),
-        "{}",
-        String::from_utf8_lossy(&own.stderr)
-    );
+    let own = succeeded(prognose(&[]));
     let declared = prognose(&["--noise-percent", "0.5"]);
     let k_now = |out: &Output| {
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
