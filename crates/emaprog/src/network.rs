@@ -299,11 +299,14 @@ impl Network {
 
     /// The noise levels the network was trained at, in words (0 % being the clean signals).
     fn trained_levels(&self) -> String {
-        let mut levels = vec!["0".to_string()];
+        let mut levels = vec![0.0];
         if let Some(noise) = &self.identity.noise_augmentation {
-            levels.extend(noise.percents.iter().map(|p| p.to_string()));
+            levels.extend(&noise.percents);
         }
-        format!("{} %", levels.join(", "))
+        levels.sort_by(f64::total_cmp);
+        levels.dedup();
+        let words: Vec<String> = levels.iter().map(f64::to_string).collect();
+        format!("{} %", words.join(", "))
     }
 
     /// The model that answers signals: the saved one, or for a network that reads the noise
