@@ -32,6 +32,10 @@ def load_network(model_dir):
         model = json.load(f)
     if model.get("format") != "ema-nn/shallow-tanh":
         raise SystemExit(f"{model_dir}: not a shallow tanh network")
+    noise = (model.get("data_identity") or {}).get("noise_augmentation") or {}
+    if noise.get("level_input"):
+        raise SystemExit(f"{model_dir}: the network reads the noise level as an input; "
+                         "this script reads networks of the signal alone")
     with open(os.path.join(model_dir, model["weights_file"]), "rb") as f:
         raw = f.read()
     (length,) = struct.unpack("<Q", raw[:8])
