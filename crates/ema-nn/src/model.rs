@@ -170,37 +170,24 @@ impl Model {
             });
         }
         let last = s.n_in - 1;
-        let mut scaled = [0.0];
-        let scaler = &self.input_scaler;
-        let last_scaler = MinMaxScaler {
-            x_min: vec![scaler.x_min[last]],
-            x_max: vec![scaler.x_max[last]],
-            x_offset: vec![scaler.x_offset[last]],
-            gain: vec![scaler.gain[last]],
-        };
-        last_scaler.transform_into(&[value], &mut scaled);
-        let w1 = self.network.w1();
+        let scaled = self.input_scaler.transform_feature(last, value);
         let mut b1 = self.network.b1();
-        let kept: Vec<f64> = w1
+        let kept: Vec<f64> = self
+            .network
+            .w1()
             .chunks_exact(s.n_in)
             .zip(&mut b1)
             .flat_map(|(row, b)| {
-                *b += row[last] * scaled[0];
-                row[..last].iter().copied()
+                *b += row[last] * scaled;
+                row[..last].to_vec()
             })
             .collect();
         let shape = Shape::new(last, s.n_hidden, s.n_out)?;
         let network =
             Network::from_layers(shape, &kept, &b1, &self.network.w2(), &self.network.b2())?;
-        let drop_last = |v: &[f64]| v[..last].to_vec();
         Ok(Model {
             network,
-            input_scaler: MinMaxScaler {
-                x_min: drop_last(&scaler.x_min),
-                x_max: drop_last(&scaler.x_max),
-                x_offset: drop_last(&scaler.x_offset),
-                gain: drop_last(&scaler.gain),
-            },
+            input_scaler: self.input_scaler.first_features(last),
             ..self.clone()
         })
     }

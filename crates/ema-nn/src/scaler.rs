@@ -175,6 +175,21 @@ impl MinMaxScaler {
         }
     }
 
+    /// Feature `f`'s value `v`, scaled.
+    pub fn transform_feature(&self, f: usize, v: f64) -> f64 {
+        (v - self.x_offset[f]) * self.gain[f] + Y_MIN
+    }
+
+    /// The scaling of the first `n` features alone.
+    pub fn first_features(&self, n: usize) -> Self {
+        Self {
+            x_min: self.x_min[..n].to_vec(),
+            x_max: self.x_max[..n].to_vec(),
+            x_offset: self.x_offset[..n].to_vec(),
+            gain: self.gain[..n].to_vec(),
+        }
+    }
+
     /// Maps one scaled sample back to original units.
     #[inline]
     pub fn inverse_into(&self, y: &[f64], out: &mut [f64]) {
