@@ -208,7 +208,10 @@ impl Model {
             let network = Network::load(&dir).map_err(value_error)?;
             let calibration = Calibration::load(&dir, &network).map_err(value_error)?;
             let network = match noise_percent {
-                Some(percent) => network.at_noise_level(percent).map_err(value_error)?,
+                Some(percent) => network
+                    .at_noise_level(percent)
+                    .map_err(value_error)?
+                    .into_owned(),
                 None => network,
             };
             Ok::<_, PyErr>((network, calibration))

@@ -167,13 +167,9 @@ impl<'a> Identifier<'a> {
             });
         }
         check_level(options.level)?;
-        let network = match network {
-            Some(net) if net.reads_noise_level() => {
-                let declared = options.noise_percent.or(net.answering_noise_level());
-                Some(Cow::Owned(net.at_declared_noise(declared)?))
-            }
-            other => other.map(Cow::Borrowed),
-        };
+        let network = network
+            .map(|net| net.at_declared_noise(options.noise_percent.or(net.answering_noise_level())))
+            .transpose()?;
         Ok(Self {
             network,
             calibration: None,

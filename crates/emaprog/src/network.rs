@@ -6,6 +6,7 @@ use crate::fault_box::FaultBox;
 use ema_nn::Model;
 use ema_sim::{Channel, Command, K_NAMES, MODEL_VERSION, Params, Sampling, Simulator, fault_index};
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::path::Path;
 
 /// The identity of a network's training database, stored in the model file's `data_identity`.
@@ -260,15 +261,15 @@ impl Network {
 
     /// The network answering signals with `percent` % measurement noise (of each channel's
     /// RMS). A network that reads the noise level gets it folded into its first layer, at most
-    /// the highest level it was trained at (it has not seen more); any other is returned as it is.
-    pub fn at_noise_level(&self, percent: f64) -> Result<Self, NetError> {
+    /// the highest level it was trained at (it has not seen more); any other is itself.
+    pub fn at_noise_level(&self, percent: f64) -> Result<Cow<'_, Self>, NetError> {
         let Some(noise) = self
             .identity
             .noise_augmentation
             .as_ref()
             .filter(|n| n.level_input)
         else {
-            return Ok(self.clone());
+            return Ok(Cow::Borrowed(self));
         };
         let highest = noise.percents.iter().copied().fold(0.0, f64::max);
         if !(percent.is_finite() && percent >= 0.0) {
@@ -279,21 +280,21 @@ impl Network {
         }
         let level = percent.min(highest);
         let folded = self.model.with_last_input_fixed(level)?;
-        Ok(Self {
+        Ok(Cow::Owned(Self {
             at_level: Some((level, folded)),
             ..self.clone()
-        })
+        }))
     }
 
     /// [`Network::at_noise_level`] at a level a user declared, which a network that reads the
-    /// noise level needs; any other network is returned as it is.
-    pub fn at_declared_noise(&self, percent: Option<f64>) -> Result<Self, NetError> {
+    /// noise level needs; any other network is itself.
+    pub fn at_declared_noise(&self, percent: Option<f64>) -> Result<Cow<'_, Self>, NetError> {
         match percent {
             Some(percent) => self.at_noise_level(percent),
             None if self.reads_noise_level() => Err(NetError::NoNoiseLevel {
                 trained: self.trained_levels(),
             }),
-            None => Ok(self.clone()),
+            None => Ok(Cow::Borrowed(self)),
         }
     }
 
@@ -416,6 +417,6 @@ impl Estimator for Network {
         if !self.reads_noise_level() {
             return Ok(None);
         }
-        Ok(Some(Box::new(self.at_noise_level(percent)?)))
+        Ok(Some(Box::new(self.at_noise_level(percent)?.into_owned())))
     }
 }

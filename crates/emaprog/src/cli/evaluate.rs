@@ -134,7 +134,7 @@ pub fn run(args: Args) -> Result<()> {
     let compared = tests.with_noise(args.search_noise, args.seed ^ SEARCH_NOISE_STREAM);
     let comparisons = compare_methods(
         &others,
-        &network.at_noise_level(args.search_noise)?,
+        &*network.at_noise_level(args.search_noise)?,
         &sim,
         &training_box,
         &compared,

@@ -34,7 +34,8 @@ pub struct Args {
 
 /// Runs `emaprog export`.
 pub fn run(args: Args) -> Result<()> {
-    let network = Network::load(&args.model)?.at_declared_noise(args.noise_percent)?;
+    let loaded = Network::load(&args.model)?;
+    let network = loaded.at_declared_noise(args.noise_percent)?;
     let model = network.answering_model()?;
     let about = About::of(&network, &args.model)?;
     let bytes = export(model, &about, args.format, args.float)?;
