@@ -23,9 +23,17 @@ pub trait Augment: Sync + std::fmt::Debug {
     /// What identifies the augmentation in checkpoints: a resume with other extra rows is
     /// refused.
     fn identity(&self) -> String;
+
+    /// How many times each clean row counts (1: once). An augmentation that would add exact
+    /// copies of the clean rows says so here instead, and the trainer weighs the clean rows by
+    /// it: the same training as with the copies, without their rows.
+    fn clean_weight(&self) -> f64 {
+        1.0
+    }
 }
 
-/// The first `keep` rows of `first` followed by every row of `second` (the same widths).
+/// The first `keep` rows of `first` followed by every row of `second` (the same widths), with
+/// their weights when either has any.
 pub(crate) fn join(first: &Dataset, keep: usize, second: &Dataset) -> Result<Dataset> {
     let (inputs, targets) = (keep * first.n_inputs(), keep * first.n_outputs());
     let mut x = Vec::with_capacity(inputs + second.inputs().len());
@@ -34,5 +42,10 @@ pub(crate) fn join(first: &Dataset, keep: usize, second: &Dataset) -> Result<Dat
     let mut y = Vec::with_capacity(targets + second.targets().len());
     y.extend_from_slice(&first.targets()[..targets]);
     y.extend_from_slice(second.targets());
-    Dataset::new(x, y, first.n_inputs(), first.n_outputs())
+    let weights = (first.weights().is_some() || second.weights().is_some()).then(|| {
+        let kept = (0..keep).map(|r| first.weight(r));
+        kept.chain((0..second.n_samples()).map(|r| second.weight(r)))
+            .collect()
+    });
+    Dataset::new(x, y, first.n_inputs(), first.n_outputs())?.with_weights(weights)
 }

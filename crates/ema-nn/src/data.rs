@@ -7,7 +7,11 @@ use rand_chacha::ChaCha8Rng;
 use crate::error::{NnError, Result, check_finite, invalid};
 
 /// A regression dataset: `n_samples` rows of `n_inputs` inputs and `n_outputs` targets, both
-/// row-major, all finite.
+/// row-major, all finite; optionally a weight per row.
+///
+/// A row of weight `w` counts in every sum of squared errors, gradient and curvature as `w`
+/// copies of it would, so an integer weight trains exactly as duplicated rows do, without their
+/// memory and passes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dataset {
     inputs: Vec<f64>,
@@ -15,6 +19,8 @@ pub struct Dataset {
     n_samples: usize,
     n_inputs: usize,
     n_outputs: usize,
+    /// `None`: every row weighs 1.
+    weights: Option<Vec<f64>>,
 }
 
 impl Dataset {
@@ -55,7 +61,46 @@ impl Dataset {
             n_samples,
             n_inputs,
             n_outputs,
+            weights: None,
         })
+    }
+
+    /// The same rows with a weight each (`weights.len() == n_samples`, every weight finite and
+    /// positive); `None` makes every row weigh 1 again.
+    pub fn with_weights(mut self, weights: Option<Vec<f64>>) -> Result<Self> {
+        if let Some(w) = &weights {
+            if w.len() != self.n_samples {
+                return Err(NnError::ShapeMismatch {
+                    what: "row weights (one per sample)".into(),
+                    expected: self.n_samples,
+                    got: w.len(),
+                });
+            }
+            if let Some(bad) = w.iter().find(|w| !(w.is_finite() && **w > 0.0)) {
+                return Err(invalid("row weight", bad, "finite and positive"));
+            }
+        }
+        self.weights = weights;
+        Ok(self)
+    }
+
+    /// The row weights; `None` when every row weighs 1.
+    pub fn weights(&self) -> Option<&[f64]> {
+        self.weights.as_deref()
+    }
+
+    /// The weight of sample `i` (1 without weights).
+    pub fn weight(&self, i: usize) -> f64 {
+        self.weights.as_ref().map_or(1.0, |w| w[i])
+    }
+
+    /// The sum of the row weights (`n_samples` without weights): the number of rows the
+    /// weighted set stands for, which normalises its mean squared error.
+    pub fn total_weight(&self) -> f64 {
+        match &self.weights {
+            Some(w) => w.iter().sum(),
+            None => self.n_samples as f64,
+        }
     }
 
     /// Number of samples.
@@ -101,10 +146,15 @@ impl Dataset {
             n_samples: rows.len(),
             n_inputs: self.n_inputs,
             n_outputs: self.n_outputs,
+            weights: self
+                .weights
+                .as_ref()
+                .map(|w| rows.iter().map(|&r| w[r]).collect()),
         }
     }
 
-    /// SHA-256 of the shapes and of every value's bits (hex), identifying the data in checkpoints.
+    /// SHA-256 of the shapes and of every value's bits (hex), the row weights' too when there
+    /// are any, identifying the data in checkpoints.
     pub fn fingerprint(&self) -> String {
         use sha2::{Digest, Sha256};
         let mut h = Sha256::new();
@@ -113,6 +163,12 @@ impl Dataset {
         }
         for v in self.inputs.iter().chain(&self.targets) {
             h.update(v.to_bits().to_le_bytes());
+        }
+        if let Some(weights) = &self.weights {
+            h.update(b"weights");
+            for w in weights {
+                h.update(w.to_bits().to_le_bytes());
+            }
         }
         hex(&h.finalize())
     }

@@ -75,7 +75,7 @@ impl GramWorkspace {
             "the Gram workspace was sized for {m} signals"
         );
         self.buf
-            .forward(s, params, data, Rows::Index(rows), 0, m, true, par);
+            .forward(s, params, data, Rows::Drawn(rows), 0, m, true, par);
         self.buf.backward(s, params, m, par);
         let xt = cm(&self.buf.xt, m, n_in + 1);
         let ht = cm(&self.buf.ht, m, n + 1);

@@ -82,19 +82,22 @@ pub(crate) enum Rows<'a> {
     All,
     /// The listed rows, in that order.
     Index(&'a [usize]),
+    /// The listed rows, in that order, drawn in proportion to their weights: each counts once,
+    /// whatever its weight.
+    Drawn(&'a [usize]),
 }
 
 impl Rows<'_> {
     fn len(&self, data: &Dataset) -> usize {
         match self {
             Rows::All => data.n_samples(),
-            Rows::Index(ix) => ix.len(),
+            Rows::Index(ix) | Rows::Drawn(ix) => ix.len(),
         }
     }
     fn get(&self, k: usize) -> usize {
         match self {
             Rows::All => k,
-            Rows::Index(ix) => ix[k],
+            Rows::Index(ix) | Rows::Drawn(ix) => ix[k],
         }
     }
 }
@@ -125,8 +128,13 @@ impl ChunkBuf {
     }
 
     /// Loads rows `[k0, k0 + c)` of the selection, runs the forward pass, leaves
-    /// `ht = [tanh(X̃ W1augᵀ), 1]` and `y = errors (output − target)` (or outputs when
-    /// `targets == false`). Returns the sum of squared errors.
+    /// `ht = [tanh(X̃ W1augᵀ), 1]`, `d = 1 − h²` and `y = errors (output − target)` (or outputs
+    /// when `targets == false`). Returns the sum of squared errors.
+    ///
+    /// On a weighted dataset (with `targets`, rows not [`Rows::Drawn`]) the rows of `xt`, `ht`
+    /// and `y` are then multiplied by `√w`: every Jacobian row and error the later passes form
+    /// from them carries `√w`, so sums of squared errors, gradients and JᵀJ weigh each row by
+    /// `w`.
     // Internal hot-path helper: the arguments are the chunk's coordinates, not a config.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
@@ -158,6 +166,9 @@ impl ChunkBuf {
             *v = v.tanh();
         }
         self.ht[n * c..(n + 1) * c].fill(1.0);
+        for (d, h) in self.d[..n * c].iter_mut().zip(&self.ht[..n * c]) {
+            *d = 1.0 - h * h;
+        }
         matmul(
             cm_mut(&mut self.y, c, k),
             Accum::Replace,
@@ -169,23 +180,40 @@ impl ChunkBuf {
         if !targets {
             return 0.0;
         }
-        let mut sse = 0.0;
         for o in 0..k {
             let col = &mut self.y[o * c..(o + 1) * c];
             for (r, v) in col.iter_mut().enumerate() {
                 *v -= data.targets()[rows.get(k0 + r) * k + o];
-                sse += *v * *v;
             }
         }
-        sse
+        if data.weights().is_some() && !matches!(rows, Rows::Drawn(_)) {
+            self.weigh_rows(s, data, rows, k0, c);
+        }
+        self.y[..k * c].iter().map(|v| v * v).sum()
     }
 
-    /// From `ht` and errors `y`, fills `d = 1 − h²` and `delta = d ∘ (E·W2)`.
+    /// Multiplies row `r` of `xt`, `ht` and `y` by `√w` of its dataset row.
+    fn weigh_rows(&mut self, s: Shape, data: &Dataset, rows: Rows<'_>, k0: usize, c: usize) {
+        let roots: Vec<f64> = (0..c)
+            .map(|r| data.weight(rows.get(k0 + r)).sqrt())
+            .collect();
+        let (xt, ht, y) = (
+            &mut self.xt[..(s.n_in + 1) * c],
+            &mut self.ht[..(s.n_hidden + 1) * c],
+            &mut self.y[..s.n_out * c],
+        );
+        for col in xt
+            .chunks_mut(c)
+            .chain(ht.chunks_mut(c))
+            .chain(y.chunks_mut(c))
+        {
+            col.iter_mut().zip(&roots).for_each(|(v, root)| *v *= root);
+        }
+    }
+
+    /// From errors `y` (and `d` of the forward pass), fills `delta = d ∘ (E·W2)`.
     pub(crate) fn backward(&mut self, s: Shape, p: &[f64], c: usize, par: Par) {
         let n = s.n_hidden;
-        for (d, h) in self.d[..n * c].iter_mut().zip(&self.ht[..n * c]) {
-            *d = 1.0 - h * h;
-        }
         let w2 = w2aug(s, p).subcols(0, n);
         matmul(
             cm_mut(&mut self.delta, c, n),
@@ -300,12 +328,19 @@ pub(crate) fn sse(
     total
 }
 
-/// Mean squared error over all samples and outputs of `data` (scaled units), as `mse` in MATLAB.
+/// Mean squared error over all samples and outputs of `data` (scaled units), as `mse` in MATLAB
+/// (of weighted rows, the weighted mean).
 pub(crate) fn mse(s: Shape, p: &[f64], data: &Dataset, chunk: usize, par: Par) -> f64 {
     if data.n_samples() == 0 {
         return f64::NAN;
     }
-    sse(s, p, data, Rows::All, chunk, par) / (data.n_samples() * data.n_outputs()) as f64
+    sse(s, p, data, Rows::All, chunk, par) / residual_count(data)
+}
+
+/// How many residuals `data` stands for: samples (their weights' sum) times outputs, the
+/// denominator of its mean squared error.
+pub(crate) fn residual_count(data: &Dataset) -> f64 {
+    data.total_weight() * data.n_outputs() as f64
 }
 
 /// Sum of squared errors and `grad = Jᵀe` (the gradient of ½·SSE) over the selected rows.

@@ -49,7 +49,8 @@ pub struct TrainingInfo {
 
 /// The random stream of LM's sub-sampled curvature: epoch e (1-based) built JᵀJ from `samples`
 /// training rows drawn without replacement by `rng` seeded with `seed` on stream
-/// `first_stream + e − 1`.
+/// `first_stream + e − 1` (with `by_weight`, with replacement and in proportion to the rows'
+/// weights: [`crate::train::curvature_rows_of`]).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SubsetStream {
     /// The generator (`ChaCha8`).
@@ -62,6 +63,9 @@ pub struct SubsetStream {
     pub samples: usize,
     /// Training rows they were drawn from.
     pub of_rows: usize,
+    /// Whether the rows were weighted and drawn in proportion to their weights.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub by_weight: bool,
 }
 
 /// A network with the scalings that map raw signals to it and its outputs back to k.

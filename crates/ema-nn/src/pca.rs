@@ -50,8 +50,14 @@ pub struct PcaInfo {
 
 impl InputPca {
     /// The principal axes of `inputs` (row-major, `n_in` per row) whose variance is at least
-    /// `min_fraction` of the total (at least one axis).
-    pub fn fit(inputs: &[f64], n_in: usize, min_fraction: f64) -> Result<Self> {
+    /// `min_fraction` of the total (at least one axis); with `weights`, of the inputs each
+    /// counted its row weight's times.
+    pub fn fit(
+        inputs: &[f64],
+        n_in: usize,
+        weights: Option<&[f64]>,
+        min_fraction: f64,
+    ) -> Result<Self> {
         let rows = inputs.len() / n_in.max(1);
         if rows < 2 {
             return Err(NnError::InvalidParam {
@@ -60,15 +66,20 @@ impl InputPca {
                 expected: "at least 2 training signals to find principal axes",
             });
         }
+        let weight = |r: usize| weights.map_or(1.0, |w| w[r]);
+        let total: f64 = weights.map_or(rows as f64, |w| w.iter().sum());
         let mut mean = vec![0.0; n_in];
-        for row in inputs.chunks_exact(n_in) {
+        for (r, row) in inputs.chunks_exact(n_in).enumerate() {
             for (m, x) in mean.iter_mut().zip(row) {
-                *m += x;
+                *m += weight(r) * x;
             }
         }
-        mean.iter_mut().for_each(|m| *m /= rows as f64);
-        let centred = Mat::from_fn(rows, n_in, |r, i| inputs[r * n_in + i] - mean[i]);
-        let covariance = centred.transpose() * &centred * (1.0 / rows as f64);
+        mean.iter_mut().for_each(|m| *m /= total);
+        // Rows scaled by √w, so that CᵀC sums w·(x − mean)(x − mean)ᵀ.
+        let centred = Mat::from_fn(rows, n_in, |r, i| {
+            (inputs[r * n_in + i] - mean[i]) * weight(r).sqrt()
+        });
+        let covariance = centred.transpose() * &centred * (1.0 / total);
         let eigen =
             covariance
                 .self_adjoint_eigen(Side::Lower)
@@ -124,7 +135,8 @@ impl InputPca {
                 out.push(axis.iter().zip(row).map(|(a, x)| a * x).sum());
             }
         }
-        Dataset::new(out, data.targets().to_vec(), r, data.n_outputs())
+        Dataset::new(out, data.targets().to_vec(), r, data.n_outputs())?
+            .with_weights(data.weights().map(<[f64]>::to_vec))
     }
 
     /// The network on the kept components that computes what `network` (on the raw inputs)
@@ -188,11 +200,11 @@ mod tests {
 
     #[test]
     fn keeps_the_axes_above_the_fraction_largest_first() {
-        let pca = InputPca::fit(&inputs(), 4, 1e-3).unwrap();
+        let pca = InputPca::fit(&inputs(), 4, None, 1e-3).unwrap();
         assert_eq!(pca.n_components(), 2);
         assert!(pca.variances[0] >= pca.variances[1]);
         assert!(pca.info().kept_variance > 0.999_999);
-        let all = InputPca::fit(&inputs(), 4, 1e-12).unwrap();
+        let all = InputPca::fit(&inputs(), 4, None, 1e-12).unwrap();
         assert_eq!(
             all.n_components(),
             3,
@@ -212,7 +224,7 @@ mod tests {
     #[test]
     fn the_folded_network_computes_what_the_projected_one_does() {
         let raw = inputs();
-        let pca = InputPca::fit(&raw, 4, 1e-3).unwrap();
+        let pca = InputPca::fit(&raw, 4, None, 1e-3).unwrap();
         let data = Dataset::new(raw.clone(), vec![0.0; 200 * 2], 4, 2).unwrap();
         let projected = pca.project(&data).unwrap();
         let shape = Shape::new(pca.n_components(), 3, 2).unwrap();
@@ -228,7 +240,7 @@ mod tests {
 
     #[test]
     fn restricting_then_folding_is_a_projection() {
-        let pca = InputPca::fit(&inputs(), 4, 1e-3).unwrap();
+        let pca = InputPca::fit(&inputs(), 4, None, 1e-3).unwrap();
         let full = Network::nguyen_widrow(Shape::new(4, 3, 2).unwrap(), 7).unwrap();
         let once = pca.fold(&pca.restrict(&full).unwrap()).unwrap();
         let twice = pca.fold(&pca.restrict(&once).unwrap()).unwrap();
@@ -247,6 +259,6 @@ mod tests {
 
     #[test]
     fn too_few_signals_are_refused() {
-        assert!(InputPca::fit(&[1.0, 2.0], 2, 1e-3).is_err());
+        assert!(InputPca::fit(&[1.0, 2.0], 2, None, 1e-3).is_err());
     }
 }

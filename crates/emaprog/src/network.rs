@@ -53,9 +53,9 @@ pub struct DataIdentity {
 /// or afresh every epoch with `every_epoch`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NoiseAugmentation {
-    /// Noise levels, % of each channel's RMS. A level of 0 adds exact copies of the clean
-    /// signals, so that they weigh more in the error trained on; a level listed twice adds its
-    /// copies twice.
+    /// Noise levels, % of each channel's RMS. A level of 0 stands for exact copies of the clean
+    /// signals, so that they weigh more in the error trained on (the trainer weighs the clean
+    /// rows instead of adding the copies); a level listed twice adds its copies twice.
     pub percents: Vec<f64>,
     /// Copies per level.
     pub copies: usize,

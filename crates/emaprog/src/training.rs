@@ -67,7 +67,7 @@ impl NoiseAugmentation {
     pub fn validate(&self) -> Result<(), TrainError> {
         let bad =
             |value: String, allowed: &'static str| Err(TrainError::Augmentation { value, allowed });
-        if self.percents.is_empty()
+        if self.percents.iter().all(|p| *p == 0.0)
             || self
                 .percents
                 .iter()
@@ -75,7 +75,7 @@ impl NoiseAugmentation {
         {
             return bad(
                 format!("noise levels {:?}", self.percents),
-                "at least one level, each a % in [0, 100] (0: exact copies of the clean signals)",
+                "each a % in [0, 100], at least one above 0 (0: the clean signals count once more)",
             );
         }
         let noisy_rows_per_row = self.copies.checked_mul(self.percents.len());
@@ -105,7 +105,8 @@ impl ema_nn::augment::Augment for NoisyCopies<'_> {
     /// Level after level and copy after copy, every row of `rows` with Gaussian noise of that
     /// level's % of each channel's RMS. The noise of (level ℓ, copy c, dataset row r, channel h)
     /// in draw d is the stream (((d·levels + ℓ)·copies + c)·rows + r)·channels + h of the seed,
-    /// so it is the same whatever the thread count or the split.
+    /// so it is the same whatever the thread count or the split. Levels of 0 add no rows: they
+    /// weigh the clean rows ([`Self::clean_weight`]).
     fn extra_rows(
         &self,
         data: &ema_nn::Dataset,
@@ -116,12 +117,16 @@ impl ema_nn::augment::Augment for NoisyCopies<'_> {
         let noise = self.noise;
         let (width, all_rows) = (data.n_inputs(), data.n_samples() as u64);
         let blocks = noise.percents.len() * noise.copies;
-        let mut inputs = vec![0.0; blocks * rows.len() * width];
+        // Level 0's copies would be the clean rows again: the trainer weighs those instead.
+        let noisy_blocks: Vec<usize> = (0..blocks)
+            .filter(|block| noise.percents[block / noise.copies] > 0.0)
+            .collect();
+        let mut inputs = vec![0.0; noisy_blocks.len() * rows.len() * width];
         inputs
             .par_chunks_mut(width)
             .enumerate()
             .for_each(|(i, noisy)| {
-                let (block, r) = (i / rows.len(), rows[i % rows.len()]);
+                let (block, r) = (noisy_blocks[i / rows.len()], rows[i % rows.len()]);
                 let percent = noise.percents[block / noise.copies];
                 noisy.copy_from_slice(data.input(r));
                 let (signal, level) = noisy.split_at_mut(self.channels * self.samples);
@@ -134,7 +139,8 @@ impl ema_nn::augment::Augment for NoisyCopies<'_> {
                 // The level input, when the network has one (the clean rows carry 0).
                 level.fill(percent);
             });
-        let targets: Vec<f64> = (0..blocks)
+        let targets: Vec<f64> = noisy_blocks
+            .iter()
             .flat_map(|_| rows.iter().flat_map(|&r| data.target(r)))
             .copied()
             .collect();
@@ -147,6 +153,12 @@ impl ema_nn::augment::Augment for NoisyCopies<'_> {
 
     fn identity(&self) -> String {
         serde_json::to_string(self.noise).unwrap_or_default()
+    }
+
+    /// Once, and once more for every copy at level 0.
+    fn clean_weight(&self) -> f64 {
+        let clean_levels = self.noise.percents.iter().filter(|p| **p == 0.0).count();
+        (1 + clean_levels * self.noise.copies) as f64
     }
 }
 
@@ -355,22 +367,26 @@ mod tests {
         for row in 0..4 {
             assert_eq!(&extra.input(row)[..samples], without.input(row));
         }
-        // A level of 0 gives exact copies of the clean rows, level input 0: weight, not noise.
-        let clean_copies = NoisyCopies {
-            noise: &NoiseAugmentation {
-                percents: vec![0.0, 0.0, 2.0],
-                ..noise.clone()
-            },
+        // Levels of 0 add no rows but weigh the clean ones: once more per copy.
+        let weighing = NoiseAugmentation {
+            percents: vec![0.0, 0.0, 2.0],
+            ..noise.clone()
+        };
+        let weighed = NoisyCopies {
+            noise: &weighing,
             channels: 1,
             samples,
+        };
+        let extra = weighed.extra_rows(&data, &[0, 1], 0).unwrap();
+        assert_eq!(extra.n_samples(), 2 * noise.copies);
+        assert_eq!(weighed.clean_weight(), (1 + 2 * noise.copies) as f64);
+        for row in 0..extra.n_samples() {
+            assert_eq!(extra.input(row)[samples], 2.0);
+            assert_ne!(
+                &extra.input(row)[..samples],
+                &data.input(row % 2)[..samples]
+            );
         }
-        .extra_rows(&data, &[0, 1], 0)
-        .unwrap();
-        assert_eq!(clean_copies.n_samples(), 6);
-        for row in 0..4 {
-            assert_eq!(clean_copies.input(row), data.input(row % 2));
-        }
-        assert_eq!(clean_copies.input(4)[samples], 2.0);
     }
 
     #[test]
@@ -387,7 +403,8 @@ mod tests {
             .unwrap_err()
             .to_string()
         };
-        assert!(bad(vec![], 1).contains("at least one level"));
+        assert!(bad(vec![], 1).contains("at least one above 0"));
+        assert!(bad(vec![0.0, 0.0], 1).contains("at least one above 0"));
         assert!(bad(vec![-1.0], 1).contains("[0, 100]"));
         assert!(bad(vec![1.0], 0).contains("at least 1 copy"));
         assert!(bad(vec![1.0; 8], 9).contains("at most 64"));

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{EpochContext, EpochOutcome, StopReason, Trainer};
 use crate::error::Result;
-use crate::kernels::{Rows, sse_grad};
+use crate::kernels::{Rows, residual_count, sse_grad};
 use crate::train::config::AdamParams;
 
 /// Adam's checkpointed state: the moment estimates and the step count.
@@ -79,7 +79,8 @@ impl Trainer for Adam {
                 ctx.par,
                 &mut self.grad,
             );
-            let scale = 2.0 / (batch.len() as f64 * k);
+            let batch_weight: f64 = batch.iter().map(|&r| ctx.train.weight(r)).sum();
+            let scale = 2.0 / (batch_weight * k);
             st.t += 1;
             let b1t = 1.0 - hp.beta1.powi(st.t.min(i32::MAX as u64) as i32);
             let b2t = 1.0 - hp.beta2.powi(st.t.min(i32::MAX as u64) as i32);
@@ -104,7 +105,7 @@ impl Trainer for Adam {
             ctx.par,
             &mut self.grad,
         );
-        let m = n as f64 * k;
+        let m = residual_count(ctx.train);
         let gnorm = 2.0 * self.grad.iter().map(|g| g * g).sum::<f64>().sqrt() / m;
         Ok(EpochOutcome {
             stepped: true,

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{EpochContext, EpochOutcome, StopReason, Trainer};
 use crate::error::Result;
-use crate::kernels::{Rows, sse_grad};
+use crate::kernels::{Rows, residual_count, sse_grad};
 use crate::train::config::LbfgsParams;
 
 /// L-BFGS's checkpointed state.
@@ -43,7 +43,7 @@ fn dotp(a: &[f64], b: &[f64]) -> f64 {
 /// MSE and its gradient over the whole training set.
 fn eval(ctx: &EpochContext<'_>, x: &[f64], g: &mut [f64]) -> f64 {
     let sse = sse_grad(ctx.shape, x, ctx.train, Rows::All, ctx.chunk, ctx.par, g);
-    let m = (ctx.train.n_samples() * ctx.shape.n_out) as f64;
+    let m = residual_count(ctx.train);
     for v in g.iter_mut() {
         *v *= 2.0 / m;
     }

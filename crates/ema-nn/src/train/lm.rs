@@ -8,14 +8,15 @@ use serde::{Deserialize, Serialize};
 
 use std::time::Instant;
 
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::{EpochContext, EpochOutcome, StopReason, Trainer};
 use crate::STREAM_CURVATURE_BASE;
+use crate::data::Dataset;
 use crate::error::Result;
 use crate::gram::GramWorkspace;
-use crate::kernels::{JtjForm, JtjStats, JtjWorkspace, Rows, mse, sse_grad};
+use crate::kernels::{JtjForm, JtjStats, JtjWorkspace, Rows, mse, residual_count, sse_grad};
 use crate::train::config::{LmParams, LmSolve};
 use crate::train::pcg::{CgVectors, GaussNewton, conjugate_gradients};
 
@@ -56,15 +57,52 @@ pub fn curvature_rows(n: usize, m: usize, seed: u64, epoch: usize) -> Option<Vec
     if m >= n {
         return None;
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(STREAM_CURVATURE_BASE + epoch as u64);
-    let mut rows = rand::seq::index::sample(&mut rng, n, m).into_vec();
+    let mut rows = rand::seq::index::sample(&mut curvature_rng(seed, epoch), n, m).into_vec();
     rows.sort_unstable();
     Some(rows)
 }
 
-/// Builds the epoch's JᵀJ into `ws`: over every row, or over `subset` scaled by `n / |subset|`,
-/// with the gradient Jᵀe and the SSE always over every row (into `ws.grad` and the stats).
+/// [`curvature_rows`] of a training set; of a weighted one, `m` draws with replacement, each
+/// row drawn with probability in proportion to its weight (in increasing order, a row as often
+/// as drawn): what uniform draws among copies of the rows would give, so the curvature of a
+/// row weighed 50 does not hang on whether that row happens to be drawn.
+pub fn curvature_rows_of(train: &Dataset, m: usize, seed: u64, epoch: usize) -> Option<Vec<usize>> {
+    let n = train.n_samples();
+    let Some(weights) = train.weights() else {
+        return curvature_rows(n, m, seed, epoch);
+    };
+    if m >= n {
+        return None;
+    }
+    let cumulative: Vec<f64> = weights
+        .iter()
+        .scan(0.0, |sum, w| {
+            *sum += w;
+            Some(*sum)
+        })
+        .collect();
+    let total = cumulative[n - 1];
+    let mut rng = curvature_rng(seed, epoch);
+    let mut rows: Vec<usize> = (0..m)
+        .map(|_| {
+            let u = rng.random::<f64>() * total;
+            cumulative.partition_point(|&c| c <= u).min(n - 1)
+        })
+        .collect();
+    rows.sort_unstable();
+    Some(rows)
+}
+
+fn curvature_rng(seed: u64, epoch: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(STREAM_CURVATURE_BASE + epoch as u64);
+    rng
+}
+
+/// Builds the epoch's JᵀJ into `ws`: over every row, or over `subset` (drawn by
+/// [`curvature_rows_of`], each row once as drawn) scaled by `n / |subset|` (the rows' total
+/// weight for `n`), with the gradient Jᵀe and the SSE always over every row (into `ws.grad` and
+/// the stats).
 pub(crate) fn build_curvature(
     ws: &mut JtjWorkspace,
     form: JtjForm,
@@ -76,8 +114,8 @@ pub(crate) fn build_curvature(
         return ws.build(form, params, ctx.train, ctx.par);
     };
     let t0 = Instant::now();
-    let mut stats = ws.build_rows(form, params, ctx.train, Rows::Index(rows), ctx.par);
-    let factor = ctx.train.n_samples() as f64 / rows.len() as f64;
+    let mut stats = ws.build_rows(form, params, ctx.train, Rows::Drawn(rows), ctx.par);
+    let factor = ctx.train.total_weight() / rows.len() as f64;
     ws.scale_jtj(factor);
     stats.f32_rounding *= factor;
     stats.sse = sse_grad(
@@ -227,7 +265,7 @@ impl Lm {
         let (dim, source, shift) = if dual {
             let ws = self.dual.as_ref().expect("built this epoch");
             let m = ws.dim() / s.n_out;
-            let scale = ctx.train.n_samples() as f64 / m as f64;
+            let scale = ctx.train.total_weight() / m as f64;
             (ws.dim(), &ws.gram, nu / scale)
         } else {
             let ws = self.primal.as_ref().expect("built this epoch");
@@ -341,7 +379,7 @@ impl Lm {
         let subset = self
             .params
             .curvature_samples
-            .and_then(|m| curvature_rows(n, m, ctx.seed, ctx.epoch));
+            .and_then(|m| curvature_rows_of(ctx.train, m, ctx.seed, ctx.epoch));
         let stats = build_curvature(
             self.primal_workspace(ctx),
             form,
@@ -361,7 +399,7 @@ impl Lm {
         let sse = gn.linearize(params, ctx.train, ctx.par, &mut self.grad);
         let start = Start::new(
             sse,
-            n * s.n_out,
+            residual_count(ctx.train),
             self.params.weight_decay,
             params,
             &self.grad,
@@ -492,8 +530,7 @@ struct Start {
 }
 
 impl Start {
-    fn new(sse: f64, residuals: usize, decay: f64, params: &[f64], grad: &[f64]) -> Self {
-        let residuals = residuals as f64;
+    fn new(sse: f64, residuals: f64, decay: f64, params: &[f64], grad: &[f64]) -> Self {
         let train_mse = sse / residuals;
         let mut start = Self {
             residuals,
@@ -581,7 +618,7 @@ impl Trainer for Lm {
         let subset = self
             .params
             .curvature_samples
-            .and_then(|m| curvature_rows(n, m, ctx.seed, ctx.epoch));
+            .and_then(|m| curvature_rows_of(ctx.train, m, ctx.seed, ctx.epoch));
         let dual = subset.as_ref().is_some_and(|rows| uses_dual(s, rows.len()));
         let (stats, form) = self.build(ctx, params, state, subset.as_deref());
         self.last_jtj = Some(stats);
@@ -592,7 +629,7 @@ impl Trainer for Lm {
         }
         let start = Start::new(
             stats.sse,
-            n * s.n_out,
+            residual_count(ctx.train),
             self.params.weight_decay,
             params,
             &self.grad,
@@ -719,6 +756,56 @@ mod tests {
         assert_ne!(a, curvature_rows(1000, 100, 8, 3).unwrap());
         assert_eq!(curvature_rows(1000, 1000, 7, 3), None);
         assert_eq!(curvature_rows(1000, 5000, 7, 3), None);
+    }
+
+    #[test]
+    fn a_weighted_sets_curvature_rows_are_drawn_by_weight_and_count_once() {
+        let (shape, data, net) = setup(400, 9, 6, 4);
+        assert_eq!(
+            curvature_rows_of(&data, 70, 11, 2),
+            curvature_rows(400, 70, 11, 2)
+        );
+        // Rows weighing 1, 2, 3 and 4 in turn: drawn about in proportion.
+        let weights: Vec<f64> = (0..400).map(|r| (1 + r % 4) as f64).collect();
+        let weighed = data.clone().with_weights(Some(weights)).unwrap();
+        let mut drawn = [0usize; 4];
+        for epoch in 0..50 {
+            let rows = curvature_rows_of(&weighed, 200, 3, epoch).unwrap();
+            assert_eq!(rows.len(), 200);
+            assert!(rows.windows(2).all(|w| w[0] <= w[1]), "sorted");
+            rows.iter().for_each(|r| drawn[r % 4] += 1);
+        }
+        for (class, &count) in drawn.iter().enumerate() {
+            let expected = 10_000.0 * (class + 1) as f64 / 10.0;
+            assert!(
+                (count as f64 - expected).abs() < 0.05 * expected,
+                "{drawn:?}"
+            );
+        }
+        // Each drawn row counts once, the whole scaled to the set's total weight (1,000).
+        let ctx = ctx(shape, &weighed, 50);
+        let rows = curvature_rows_of(&weighed, 70, 11, 2).unwrap();
+        let mut ws = JtjWorkspace::new(shape, JtjForm::Structured, 50);
+        build_curvature(
+            &mut ws,
+            JtjForm::Structured,
+            net.params(),
+            &ctx,
+            Some(&rows),
+        );
+        let own = data.select(&rows);
+        let mut reference = JtjWorkspace::new(shape, JtjForm::Structured, 50);
+        reference.build(JtjForm::Structured, net.params(), &own, par(1));
+        let p = shape.n_params();
+        let (mut worst, mut largest) = (0.0f64, 0.0f64);
+        for c in 0..p {
+            for r in c..p {
+                let want = 1000.0 / 70.0 * reference.jtj[c * p + r];
+                worst = worst.max((ws.jtj[c * p + r] - want).abs());
+                largest = largest.max(want.abs());
+            }
+        }
+        assert!(worst <= 1e-10 * largest, "{worst} vs {largest}");
     }
 
     #[test]

@@ -27,7 +27,7 @@ pub use config::{
     TrainConfig,
 };
 pub use lbfgs::{Lbfgs, LbfgsState};
-pub use lm::{F32_SAFETY, Lm, LmState, curvature_rows, epoch_form};
+pub use lm::{F32_SAFETY, Lm, LmState, curvature_rows, curvature_rows_of, epoch_form};
 
 use crate::augment::{Augment, join};
 use crate::balance::OutputBalance;
@@ -850,7 +850,7 @@ fn train_in_pool(
         training: Some(TrainingInfo {
             config: config.clone(),
             summary: out.summary.clone(),
-            curvature_subsets: curvature_subsets(config, sets.train.n_samples()),
+            curvature_subsets: curvature_subsets(config, &sets.train),
             input_pca: pca.as_ref().map(InputPca::info),
         }),
         input_scaler: sets.in_scaler,
@@ -887,6 +887,10 @@ impl ScaledSplit {
         let sp = split(data.n_samples(), config.val_fraction, config.seed)?;
         let with_extra_rows = |rows: &[usize]| -> Result<Dataset> {
             let clean = data.select(rows);
+            let clean = match augment.map(|a| a.clean_weight()) {
+                Some(w) if w != 1.0 => clean.with_weights(Some(vec![w; rows.len()]))?,
+                _ => clean,
+            };
             match augment {
                 Some(a) if !rows.is_empty() => {
                     join(&clean, clean.n_samples(), &a.extra_rows(data, rows, 0)?)
@@ -932,7 +936,8 @@ impl ScaledSplit {
     /// Replaces the scaled inputs of both sets by their coordinates on the principal axes of
     /// the training inputs that carry at least `fraction` of their variance.
     fn project_onto_principal_axes(&mut self, fraction: f64) -> Result<InputPca> {
-        let pca = InputPca::fit(self.train.inputs(), self.train.n_inputs(), fraction)?;
+        let train = &self.train;
+        let pca = InputPca::fit(train.inputs(), train.n_inputs(), train.weights(), fraction)?;
         self.train = pca.project(&self.train)?;
         if let Some(v) = &self.validation {
             self.validation = Some(pca.project(v)?);
@@ -960,7 +965,8 @@ fn scaled(
         scaled_targets,
         raw.n_inputs(),
         raw.n_outputs(),
-    )
+    )?
+    .with_weights(raw.weights().map(<[f64]>::to_vec))
 }
 
 /// The training sets of an augmentation that draws afresh every epoch: the clean training rows
@@ -987,19 +993,20 @@ impl EpochTrainingSet for Redrawn<'_> {
     }
 }
 
-/// Where LM's sub-sampled curvature rows of a run on `rows` training rows came from, so that
-/// they can be drawn again; `None` when every epoch used every row.
-fn curvature_subsets(config: &TrainConfig, rows: usize) -> Option<SubsetStream> {
+/// Where LM's sub-sampled curvature rows of a run on `train` came from, so that they can be
+/// drawn again; `None` when every epoch used every row.
+fn curvature_subsets(config: &TrainConfig, train: &Dataset) -> Option<SubsetStream> {
     let Method::Lm(lm) = &config.method else {
         return None;
     };
     lm.curvature_samples
-        .filter(|&m| m < rows)
+        .filter(|&m| m < train.n_samples())
         .map(|samples| SubsetStream {
             rng: "ChaCha8".into(),
             seed: config.seed,
             first_stream: crate::STREAM_CURVATURE_BASE,
             samples,
-            of_rows: rows,
+            of_rows: train.n_samples(),
+            by_weight: train.weights().is_some(),
         })
 }
