@@ -71,7 +71,8 @@ pub struct Args {
     #[arg(long, value_name = "S,...")]
     error_scales: Option<String>,
     /// Also train on noisy copies of every signal at these levels, % of each channel's RMS,
-    /// comma-separated (the model records them).
+    /// comma-separated (the model records them). A level of 0 weighs the clean signals once
+    /// more per copy instead (no rows added); list it as often as they should weigh.
     #[arg(long, value_name = "P,...")]
     noise_percent: Option<String>,
     /// With --noise-percent: noisy copies per level.
