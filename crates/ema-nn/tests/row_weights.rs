@@ -2,13 +2,15 @@
 
 mod common;
 
+use common::train_quietly;
+
 use std::ops::ControlFlow;
 
 use ema_nn::augment::Augment;
 use ema_nn::kernels::par;
 use ema_nn::{
     Dataset, JtjForm, JtjWorkspace, LbfgsParams, LmParams, LmSolve, Method, ModelMeta, Network,
-    RunOptions, Shape, TrainConfig, TrainOutput, train, train_augmented,
+    RunOptions, Shape, TrainConfig, TrainOutput, train_augmented,
 };
 
 /// Row `r` of `data` repeated `weights[r]` times.
@@ -75,17 +77,6 @@ fn no_validation(method: Method, epochs: usize) -> TrainConfig {
     }
 }
 
-fn quiet(config: &TrainConfig, data: &Dataset) -> TrainOutput {
-    train(
-        config,
-        data,
-        ModelMeta::default(),
-        &RunOptions::default(),
-        &mut |_| ControlFlow::Continue(()),
-    )
-    .unwrap()
-}
-
 fn assert_same_training(a: &TrainOutput, b: &TrainOutput, what: &str) {
     assert_eq!(a.history.len(), b.history.len(), "{what}");
     for (x, y) in a.history.iter().zip(&b.history) {
@@ -119,7 +110,11 @@ fn training_on_weighted_rows_follows_training_on_their_copies() {
         ("lbfgs", Method::Lbfgs(LbfgsParams::default())),
     ] {
         let config = no_validation(method, 5);
-        assert_same_training(&quiet(&config, &weighed), &quiet(&config, &copies), what);
+        assert_same_training(
+            &train_quietly(&config, &weighed),
+            &train_quietly(&config, &copies),
+            what,
+        );
     }
 }
 

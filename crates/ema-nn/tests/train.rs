@@ -4,7 +4,7 @@ mod common;
 
 use std::ops::ControlFlow;
 
-use common::weight_bits;
+use common::{train_quietly, weight_bits};
 use ema_nn::kernels::par;
 use ema_nn::train::{Lm, LoopSetup, run_loop};
 use ema_nn::{
@@ -22,21 +22,10 @@ fn lm_config(hidden: usize, epochs: usize) -> TrainConfig {
     }
 }
 
-fn go(config: &TrainConfig, data: &Dataset) -> ema_nn::TrainOutput {
-    train(
-        config,
-        data,
-        ModelMeta::default(),
-        &RunOptions::default(),
-        &mut |_| ControlFlow::Continue(()),
-    )
-    .unwrap()
-}
-
 #[test]
 fn lm_decreases_training_error_on_every_accepted_step() {
     let data = common::latent_dataset(300, 20, 1);
-    let out = go(&lm_config(6, 25), &data);
+    let out = train_quietly(&lm_config(6, 25), &data);
     assert!(!out.history.is_empty());
     for w in out.history.windows(2) {
         assert!(
@@ -54,7 +43,7 @@ fn lm_decreases_training_error_on_every_accepted_step() {
 #[test]
 fn curvature_from_every_signal_is_plain_lm_bit_for_bit() {
     let data = common::latent_dataset(300, 20, 1);
-    let plain = go(&lm_config(6, 8), &data);
+    let plain = train_quietly(&lm_config(6, 8), &data);
     let n_train = 285; // 95 % of 300
     for m in [n_train, n_train + 1, 10_000] {
         let mut c = lm_config(6, 8);
@@ -62,7 +51,7 @@ fn curvature_from_every_signal_is_plain_lm_bit_for_bit() {
             curvature_samples: Some(m),
             ..LmParams::default()
         });
-        let out = go(&c, &data);
+        let out = train_quietly(&c, &data);
         assert_eq!(weight_bits(&out), weight_bits(&plain), "M = {m}");
         assert!(
             out.history
@@ -76,7 +65,7 @@ fn curvature_from_every_signal_is_plain_lm_bit_for_bit() {
 fn subsampled_lm_learns_in_both_forms_and_logs_its_subset() {
     // P = 6·21 + 5·7 = 161: 60 signals × 5 outputs are solved in the primal form, 20 in the dual.
     let data = common::latent_dataset(600, 20, 1);
-    let plain = go(&lm_config(6, 15), &data);
+    let plain = train_quietly(&lm_config(6, 15), &data);
     for m in [60, 20] {
         let mut c = lm_config(6, 15);
         c.method = Method::Lm(LmParams {
@@ -84,7 +73,7 @@ fn subsampled_lm_learns_in_both_forms_and_logs_its_subset() {
             jtj: ema_nn::JtjForm::Adaptive,
             ..LmParams::default()
         });
-        let out = go(&c, &data);
+        let out = train_quietly(&c, &data);
         for w in out.history.windows(2) {
             assert!(w[1].train_mse < w[0].train_mse, "M = {m}");
         }
@@ -108,7 +97,7 @@ fn conjugate_gradients_with_a_fresh_exact_factor_follow_trainlm() {
     // Refreshed every epoch from every signal, the preconditioner is the first trial's exact
     // factor; the later trials converge to 1e-10. The trajectory is trainlm's up to rounding.
     let data = common::latent_dataset(300, 20, 1);
-    let plain = go(&lm_config(6, 10), &data);
+    let plain = train_quietly(&lm_config(6, 10), &data);
     let mut c = lm_config(6, 10);
     c.method = Method::Lm(LmParams {
         solve: LmSolve::Pcg {
@@ -117,7 +106,7 @@ fn conjugate_gradients_with_a_fresh_exact_factor_follow_trainlm() {
         },
         ..LmParams::default()
     });
-    let cg = go(&c, &data);
+    let cg = train_quietly(&c, &data);
     assert_eq!(cg.history.len(), plain.history.len());
     for (a, b) in cg.history.iter().zip(&plain.history) {
         assert_eq!(a.mu, b.mu, "epoch {}", a.epoch);
@@ -145,14 +134,14 @@ fn a_loose_tolerance_still_learns_with_one_factorisation_per_epoch() {
         },
         ..LmParams::default()
     });
-    let out = go(&c, &data);
+    let out = train_quietly(&c, &data);
     for w in out.history.windows(2) {
         assert!(w[1].train_mse < w[0].train_mse);
     }
     let first = out.history[0].train_mse;
     let last = out.history.last().unwrap().train_mse;
     assert!(last < 0.1 * first, "{first} -> {last}");
-    let plain = go(&lm_config(6, 20), &data);
+    let plain = train_quietly(&lm_config(6, 20), &data);
     assert!(last < 2.0 * plain.history.last().unwrap().train_mse);
     assert!(
         out.history
@@ -166,7 +155,7 @@ fn stops_at_max_epochs() {
     let data = common::latent_dataset(200, 10, 2);
     let mut c = lm_config(4, 3);
     c.val_fraction = 0.0;
-    let out = go(&c, &data);
+    let out = train_quietly(&c, &data);
     assert_eq!(out.summary.stop_reason, StopReason::MaxEpochs);
     assert_eq!(out.summary.epochs, 3);
     assert_eq!(out.history.len(), 3);
@@ -180,7 +169,7 @@ fn stops_on_min_grad() {
         min_grad: 1e3,
         ..LmParams::default()
     });
-    let out = go(&c, &data);
+    let out = train_quietly(&c, &data);
     assert_eq!(out.summary.stop_reason, StopReason::MinGrad);
     assert_eq!(out.summary.epochs, 0);
 }
@@ -197,7 +186,7 @@ fn stops_on_mu_max() {
         mu_max: 1e3,
         ..LmParams::default()
     });
-    let out = go(&c, &data);
+    let out = train_quietly(&c, &data);
     assert_eq!(out.summary.stop_reason, StopReason::MuMax);
     assert!(out.summary.epochs < 1000);
 }
@@ -270,11 +259,11 @@ fn same_seed_same_threads_same_weights() {
     ] {
         let mut c = lm_config(5, 6);
         c.method = method;
-        let a = go(&c, &data);
-        let b = go(&c, &data);
+        let a = train_quietly(&c, &data);
+        let b = train_quietly(&c, &data);
         assert_eq!(weight_bits(&a), weight_bits(&b));
         c.seed = 99;
-        let d = go(&c, &data);
+        let d = train_quietly(&c, &data);
         assert_ne!(weight_bits(&a), weight_bits(&d));
     }
 }
@@ -349,7 +338,7 @@ fn lm_beats_linear_least_squares_by_100x() {
     let held_out = common::latent_dataset(200, 100, 8);
     let mut c = lm_config(12, 60);
     c.chunk_size = 256;
-    let out = go(&c, &data);
+    let out = train_quietly(&c, &data);
     let pred = out.model.predict_batch(held_out.inputs(), 2).unwrap();
     let nn_mse = pred
         .iter()
@@ -379,7 +368,7 @@ fn first_order_trainers_learn() {
         let mut c = lm_config(8, 60);
         c.method = method;
         c.max_fail = 60;
-        let out = go(&c, &data);
+        let out = train_quietly(&c, &data);
         let first = out.history.first().unwrap().train_mse;
         assert!(
             out.summary.train_mse < 0.2 * first,
@@ -460,7 +449,7 @@ fn weight_decay_shrinks_the_weights_and_zero_is_plain_lm() {
             weight_decay,
             ..LmParams::default()
         });
-        go(&c, &data)
+        train_quietly(&c, &data)
     };
     let norm = |out: &ema_nn::TrainOutput| {
         out.model
@@ -470,7 +459,7 @@ fn weight_decay_shrinks_the_weights_and_zero_is_plain_lm() {
             .map(|w| w * w)
             .sum::<f64>()
     };
-    let plain = go(
+    let plain = train_quietly(
         &TrainConfig {
             val_fraction: 0.0,
             ..lm_config(8, 15)
@@ -494,12 +483,12 @@ fn input_pca_trains_on_fewer_inputs_and_saves_a_network_on_the_raw_ones() {
     // 20 inputs that are smooth functions of two latent variables: a handful of principal axes
     // carry nearly all their variance.
     let data = common::latent_dataset(300, 20, 4);
-    let plain = go(&lm_config(6, 15), &data);
+    let plain = train_quietly(&lm_config(6, 15), &data);
     let config = TrainConfig {
         input_pca: Some(1e-4),
         ..lm_config(6, 15)
     };
-    let reduced = go(&config, &data);
+    let reduced = train_quietly(&config, &data);
     let info = reduced.model.training.as_ref().unwrap().input_pca.clone();
     let info = info.expect("the model records its input processing");
     assert!(info.components < 20 && info.components >= 2, "{info:?}");
@@ -543,12 +532,12 @@ fn balanced_errors_trade_the_other_outputs_for_the_one_given_a_small_scale() {
         }
         sums.map(|s| (s / data.n_samples() as f64).sqrt())
     };
-    let plain = go(&lm_config(3, 30), &data);
+    let plain = train_quietly(&lm_config(3, 30), &data);
     let config = TrainConfig {
         error_scales: Some(vec![1.0, 1.0, 1.0, 1.0, 0.01]),
         ..lm_config(3, 30)
     };
-    let balanced = go(&config, &data);
+    let balanced = train_quietly(&config, &data);
     let (p, b) = (
         rmse_per_output(&plain.model),
         rmse_per_output(&balanced.model),

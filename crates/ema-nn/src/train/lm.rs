@@ -716,32 +716,10 @@ mod tests {
         let rows = curvature_rows(data.n_samples(), 70, 11, 2).unwrap();
         assert_eq!(rows.len(), 70);
         assert!(rows.windows(2).all(|w| w[0] < w[1]), "distinct and sorted");
-        let mut ws = JtjWorkspace::new(shape, JtjForm::Structured, 50);
-        build_curvature(
-            &mut ws,
-            JtjForm::Structured,
-            net.params(),
-            &ctx,
-            Some(&rows),
-        );
-        // The subset as a dataset of its own, through the plain structured build.
-        let own = data.select(&rows);
-        let mut reference = JtjWorkspace::new(shape, JtjForm::Structured, 50);
-        reference.build(JtjForm::Structured, net.params(), &own, par(1));
-        let p = shape.n_params();
-        let scale = 400.0 / 70.0;
-        let mut worst: f64 = 0.0;
-        let mut largest: f64 = 0.0;
-        for c in 0..p {
-            for r in c..p {
-                let want = scale * reference.jtj[c * p + r];
-                worst = worst.max((ws.jtj[c * p + r] - want).abs());
-                largest = largest.max(want.abs());
-            }
-        }
-        assert!(worst <= 1e-10 * largest, "{worst} vs {largest}");
+        let (ws, error) = subset_curvature_error(&ctx, &net, &data.select(&rows), &rows, 400.0);
+        assert!(error <= 1e-10, "JᵀJ relative error {error}");
         // The gradient is the full set's, not the subset's.
-        let mut full = vec![0.0; p];
+        let mut full = vec![0.0; shape.n_params()];
         sse_grad(shape, net.params(), &data, Rows::All, 50, par(1), &mut full);
         for (g, f) in ws.grad.iter().zip(&full) {
             assert!((g - f).abs() <= 1e-10 * f.abs().max(1.0));
@@ -785,27 +763,36 @@ mod tests {
         // Each drawn row counts once, the whole scaled to the set's total weight (1,000).
         let ctx = ctx(shape, &weighed, 50);
         let rows = curvature_rows_of(&weighed, 70, 11, 2).unwrap();
+        let (_, error) = subset_curvature_error(&ctx, &net, &data.select(&rows), &rows, 1000.0);
+        assert!(error <= 1e-10, "JᵀJ relative error {error}");
+    }
+
+    /// The curvature `build_curvature` makes of `rows` against the plain structured JᵀJ of
+    /// `own` (those rows as a dataset of their own, unweighted) scaled by `total / |rows|`: the
+    /// workspace and the largest difference relative to the largest entry.
+    fn subset_curvature_error(
+        ctx: &EpochContext<'_>,
+        net: &Network,
+        own: &Dataset,
+        rows: &[usize],
+        total: f64,
+    ) -> (JtjWorkspace, f64) {
+        let shape = ctx.shape;
         let mut ws = JtjWorkspace::new(shape, JtjForm::Structured, 50);
-        build_curvature(
-            &mut ws,
-            JtjForm::Structured,
-            net.params(),
-            &ctx,
-            Some(&rows),
-        );
-        let own = data.select(&rows);
+        build_curvature(&mut ws, JtjForm::Structured, net.params(), ctx, Some(rows));
         let mut reference = JtjWorkspace::new(shape, JtjForm::Structured, 50);
-        reference.build(JtjForm::Structured, net.params(), &own, par(1));
+        reference.build(JtjForm::Structured, net.params(), own, par(1));
         let p = shape.n_params();
+        let scale = total / rows.len() as f64;
         let (mut worst, mut largest) = (0.0f64, 0.0f64);
         for c in 0..p {
             for r in c..p {
-                let want = 1000.0 / 70.0 * reference.jtj[c * p + r];
+                let want = scale * reference.jtj[c * p + r];
                 worst = worst.max((ws.jtj[c * p + r] - want).abs());
                 largest = largest.max(want.abs());
             }
         }
-        assert!(worst <= 1e-10 * largest, "{worst} vs {largest}");
+        (ws, worst / largest)
     }
 
     #[test]

@@ -1,7 +1,9 @@
 //! Shared helpers for the integration tests.
 #![allow(dead_code)]
 
-use ema_nn::{Dataset, TrainOutput};
+use std::ops::ControlFlow;
+
+use ema_nn::{Dataset, ModelMeta, RunOptions, TrainConfig, TrainOutput, train};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -47,4 +49,16 @@ pub fn weight_bits(o: &TrainOutput) -> Vec<u64> {
         .iter()
         .map(|v| v.to_bits())
         .collect()
+}
+
+/// `train` without a log, checkpoints or an observer.
+pub fn train_quietly(config: &TrainConfig, data: &Dataset) -> TrainOutput {
+    train(
+        config,
+        data,
+        ModelMeta::default(),
+        &RunOptions::default(),
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap()
 }
