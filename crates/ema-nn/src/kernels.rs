@@ -114,6 +114,8 @@ pub(crate) struct ChunkBuf {
     /// `1 − h²`, `c × N`.
     pub(crate) d: Vec<f64>,
     delta: Vec<f64>,
+    /// `√w` of each row of a weighted dataset.
+    roots: Vec<f64>,
 }
 
 impl ChunkBuf {
@@ -124,6 +126,7 @@ impl ChunkBuf {
             y: vec![0.0; cap * s.n_out],
             d: vec![0.0; cap * s.n_hidden],
             delta: vec![0.0; cap * s.n_hidden],
+            roots: vec![0.0; cap],
         }
     }
 
@@ -194,9 +197,10 @@ impl ChunkBuf {
 
     /// Multiplies row `r` of `xt`, `ht` and `y` by `√w` of its dataset row.
     fn weigh_rows(&mut self, s: Shape, data: &Dataset, rows: Rows<'_>, k0: usize, c: usize) {
-        let roots: Vec<f64> = (0..c)
-            .map(|r| data.weight(rows.get(k0 + r)).sqrt())
-            .collect();
+        let roots = &mut self.roots[..c];
+        for (r, root) in roots.iter_mut().enumerate() {
+            *root = data.weight(rows.get(k0 + r)).sqrt();
+        }
         let (xt, ht, y) = (
             &mut self.xt[..(s.n_in + 1) * c],
             &mut self.ht[..(s.n_hidden + 1) * c],
@@ -207,7 +211,7 @@ impl ChunkBuf {
             .chain(ht.chunks_mut(c))
             .chain(y.chunks_mut(c))
         {
-            col.iter_mut().zip(&roots).for_each(|(v, root)| *v *= root);
+            col.iter_mut().zip(&*roots).for_each(|(v, root)| *v *= root);
         }
     }
 
