@@ -887,16 +887,14 @@ impl ScaledSplit {
         let sp = split(data.n_samples(), config.val_fraction, config.seed)?;
         let with_extra_rows = |rows: &[usize]| -> Result<Dataset> {
             let clean = data.select(rows);
-            let clean = match augment.map(|a| a.clean_weight()) {
-                Some(w) if w != 1.0 => clean.with_weights(Some(vec![w; rows.len()]))?,
-                _ => clean,
+            let Some(a) = augment.filter(|_| !rows.is_empty()) else {
+                return Ok(clean);
             };
-            match augment {
-                Some(a) if !rows.is_empty() => {
-                    join(&clean, clean.n_samples(), &a.extra_rows(data, rows, 0)?)
-                }
-                _ => Ok(clean),
-            }
+            let clean = match a.clean_weight() {
+                1.0 => clean,
+                w => clean.with_weights(Some(vec![w; rows.len()]))?,
+            };
+            join(&clean, clean.n_samples(), &a.extra_rows(data, rows, 0)?)
         };
         let train_raw = with_extra_rows(&sp.train)?;
         let val_raw = with_extra_rows(&sp.validation)?;
