@@ -52,8 +52,7 @@ pub fn reproduce(
     let config_text = run::write_config(config, out)?;
     let design = config.design()?;
     let plans = config.networks();
-    let databases = run::databases(config, &design, &plans, out, reporter)?;
-    let trained = run::networks(config, &plans, &databases, out, reporter)?;
+    let (databases, trained) = run::networks(config, &design, &plans, out, reporter)?;
     let mut evaluator = run::Evaluator::new(config, &design);
     let mut networks = BTreeMap::new();
     for net in &trained {

@@ -63,24 +63,6 @@ pub(super) fn write_config(config: &ReproduceConfig, out: &Path) -> Result<Strin
     Ok(config_text)
 }
 
-/// Every database the networks train on, once each, by [`super::DatabasePlan::key`].
-pub(super) fn databases(
-    config: &ReproduceConfig,
-    design: &Design,
-    networks: &[NetworkPlan],
-    out: &Path,
-    reporter: &mut dyn Reporter,
-) -> Result<BTreeMap<String, DatabaseRecord>, ReproduceError> {
-    let mut databases = BTreeMap::new();
-    for plan in networks.iter().map(|n| &n.database) {
-        if let Entry::Vacant(slot) = databases.entry(plan.key()) {
-            let design = plan.design(design)?;
-            slot.insert(database(config, &design, plan, out, reporter)?);
-        }
-    }
-    Ok(databases)
-}
-
 /// The database of `plan`'s signal, generated unless an identical one is already complete.
 fn database(
     config: &ReproduceConfig,
@@ -128,21 +110,30 @@ fn database(
     })
 }
 
-/// Every network of the study, in training order.
+/// Every network of the study, in training order, and the databases they train on. Each
+/// database is made (or found complete) just before the first network that trains on it, so that
+/// an interrupted study of many signals leaves finished networks behind, not only databases.
 pub(super) fn networks<'a>(
     config: &ReproduceConfig,
+    design: &Design,
     plans: &'a [NetworkPlan],
-    databases: &BTreeMap<String, DatabaseRecord>,
     out: &Path,
     reporter: &mut dyn Reporter,
-) -> Result<Vec<Trained<'a>>, ReproduceError> {
+) -> Result<(BTreeMap<String, DatabaseRecord>, Vec<Trained<'a>>), ReproduceError> {
+    let mut databases = BTreeMap::new();
     let mut trained = Vec::new();
     for (i, plan) in plans.iter().enumerate() {
-        let db = &databases[&plan.database.key()];
+        let db = match databases.entry(plan.database.key()) {
+            Entry::Occupied(slot) => slot.into_mut(),
+            Entry::Vacant(slot) => {
+                let design = plan.database.design(design)?;
+                slot.insert(database(config, &design, &plan.database, out, reporter)?)
+            }
+        };
         let position = format!("{}/{}", i + 1, plans.len());
         trained.push(network(config, plan, &position, db, out, reporter)?);
     }
-    Ok(trained)
+    Ok((databases, trained))
 }
 
 /// The trained network, loaded from its folder when an identical training already finished.
