@@ -382,6 +382,15 @@ impl RawSignal {
             });
         }
         let samples = (1..=spec.samples).map(|n| n as f64 * spec.period);
+        // Samples already at the model's instants (as `simulate --csv` writes them) pass through
+        // as they are, rather than through an interpolation that would round them.
+        if t.len() == spec.samples
+            && t.iter()
+                .zip(samples.clone())
+                .all(|(&ti, tn)| (ti - tn).abs() <= tolerance)
+        {
+            return Ok(values.to_vec());
+        }
         Ok(match spec.sampling {
             Sampling::Point => samples.map(|tn| interpolate(t, values, tn)).collect(),
             Sampling::Hall | Sampling::WindowHall => unreachable!("refused above"),

@@ -121,6 +121,61 @@ fn identify_answers_with_k_zones_and_latency() {
     assert_eq!(kinds, ["not_calibrated"]);
 }
 
+#[test]
+fn simulate_writes_a_signal_file_that_identify_reads_as_the_same_signal() {
+    let path = model_dir().parent().unwrap().join("simulated.csv");
+    let out = emaprog(&[
+        "simulate",
+        "--k",
+        "0.3,0.5,0.72,0,0,0,0.5,0.5",
+        "--csv",
+        path.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.starts_with("# model = mm-1\n# command = step(0.1)\n# sampling = point\nt,i\n"));
+    let values: Vec<f64> = text
+        .lines()
+        .skip(4)
+        .map(|row| row.split(',').nth(1).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(values, simulated_signal());
+    let by_hand = write_signal(
+        "by_hand.csv",
+        "current",
+        simulated_signal().into_iter().map(|v| v.to_string()),
+    );
+    assert_eq!(
+        identify_json(&path, &[])["k"],
+        identify_json(&by_hand, &[])["k"]
+    );
+    // A window-mean signal declares its sampling, so this point-sample network refuses it.
+    let window = model_dir().parent().unwrap().join("window.csv");
+    let out = emaprog(&[
+        "simulate",
+        "--k",
+        "0.3,0.5,0.72,0,0,0,0.5,0.5",
+        "--sampling",
+        "window",
+        "--csv",
+        window.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let refused = emaprog(&[
+        "identify",
+        "--model",
+        model_dir().to_str().unwrap(),
+        "--signal",
+        window.to_str().unwrap(),
+    ]);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("sampling"));
+}
+
 /// A copy of the test network's weights in a folder of its own.
 fn model_copy(name: &str) -> PathBuf {
     let dir = model_dir().parent().unwrap().join(name);

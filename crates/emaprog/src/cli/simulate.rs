@@ -45,6 +45,11 @@ pub struct Args {
     /// Seed of the measurement noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Also write the samples to this CSV file: the format `identify --signal` reads (`t` unless
+    /// the sampling has commutation intervals, one column per channel, and `#` lines declaring
+    /// the model, command and sampling, which identify checks against the network's).
+    #[arg(long, value_name = "FILE.csv")]
+    csv: Option<PathBuf>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -101,6 +106,9 @@ pub fn run(args: Args) -> Result<()> {
             // The per-window samples only: the Hall ones have no fixed time.
             fine_and_coarse_chart(k, sim, &fine, &t, &coarse[..t.len()]).save(path)?;
         }
+    }
+    if let Some(path) = &args.csv {
+        write_samples_csv(path, &simulation)?;
     }
     if simulation.channels != [Channel::I] {
         print_channels(args.json, k, &simulation, &t);
@@ -193,6 +201,32 @@ fn sample_labels(sim: &ema_sim::Simulator) -> Vec<String> {
     let times = sim.sample_times().into_iter().map(|t| format!("{t:.3}"));
     let intervals = (1..=sim.sampling().hall_intervals()).map(|m| format!("hall{m:02}"));
     times.chain(intervals).collect()
+}
+
+/// Writes the samples as the signal file `identify` reads, durably. Values are written in full
+/// (shortest round-trip form), so the file holds exactly what was simulated.
+fn write_samples_csv(path: &Path, simulation: &Simulation) -> Result<()> {
+    let sim = &simulation.sim;
+    // The commutation-interval means have no time; identify refuses `t` for those models.
+    let t = (sim.sampling().hall_intervals() == 0).then(|| sim.sample_times());
+    let mut text = format!(
+        "# model = {MODEL_VERSION}\n# command = {}\n# sampling = {}\n",
+        sim.command().label(),
+        sim.sampling().as_str()
+    );
+    let names = simulation.channels.iter().map(|c| c.name());
+    let header: Vec<&str> = t.iter().map(|_| "t").chain(names).collect();
+    text.push_str(&header.join(","));
+    text.push('\n');
+    let samples = simulation.channel(0).len();
+    for s in 0..samples {
+        let times = t.iter().map(|t| t[s].to_string());
+        let values = (0..simulation.channels.len()).map(|c| simulation.channel(c)[s].to_string());
+        text.push_str(&times.chain(values).collect::<Vec<_>>().join(","));
+        text.push('\n');
+    }
+    ema_nn::durable::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("--csv {}", path.display()))
 }
 
 /// Writes every step of the fine trace as CSV, durably.
