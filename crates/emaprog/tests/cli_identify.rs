@@ -121,21 +121,23 @@ fn identify_answers_with_k_zones_and_latency() {
     assert_eq!(kinds, ["not_calibrated"]);
 }
 
-#[test]
-fn simulate_writes_a_signal_file_that_identify_reads_as_the_same_signal() {
-    let path = model_dir().parent().unwrap().join("simulated.csv");
-    let out = emaprog(&[
-        "simulate",
-        "--k",
-        "0.3,0.5,0.72,0,0,0,0.5,0.5",
-        "--csv",
-        path.to_str().unwrap(),
-    ]);
+/// `emaprog simulate --csv` of the test signal's fault vector with `sampling`: the file.
+fn simulated_csv(name: &str, sampling: &str) -> PathBuf {
+    let path = model_dir().parent().unwrap().join(name);
+    let k = "0.3,0.5,0.72,0,0,0,0.5,0.5";
+    let csv = path.to_str().unwrap();
+    let out = emaprog(&["simulate", "--k", k, "--sampling", sampling, "--csv", csv]);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    path
+}
+
+#[test]
+fn simulate_writes_a_signal_file_that_identify_reads_as_the_same_signal() {
+    let path = simulated_csv("simulated.csv", "point");
     let text = std::fs::read_to_string(&path).unwrap();
     assert!(text.starts_with("# model = mm-1\n# command = step(0.1)\n# sampling = point\nt,i\n"));
     let values: Vec<f64> = text
@@ -154,21 +156,12 @@ fn simulate_writes_a_signal_file_that_identify_reads_as_the_same_signal() {
         identify_json(&by_hand, &[])["k"]
     );
     // A window-mean signal declares its sampling, so this point-sample network refuses it.
-    let window = model_dir().parent().unwrap().join("window.csv");
-    let out = emaprog(&[
-        "simulate",
-        "--k",
-        "0.3,0.5,0.72,0,0,0,0.5,0.5",
-        "--sampling",
-        "window",
-        "--csv",
-        window.to_str().unwrap(),
-    ]);
-    assert!(out.status.success());
+    let window = simulated_csv("window.csv", "window");
+    let model = model_dir().to_str().unwrap();
     let refused = emaprog(&[
         "identify",
         "--model",
-        model_dir().to_str().unwrap(),
+        model,
         "--signal",
         window.to_str().unwrap(),
     ]);
