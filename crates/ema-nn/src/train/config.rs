@@ -162,7 +162,8 @@ pub enum SolveKind {
     #[default]
     Cholesky,
     /// One Cholesky per epoch; the further damping trials by conjugate gradients on the exact
-    /// Gauss–Newton system, preconditioned by it.
+    /// Gauss–Newton system, preconditioned by it. With a sub-sampled JᵀJ even the first trial
+    /// needs CG over every signal (on 751,094: 60-100 products, 5x the epoch's time).
     Pcg,
 }
 
