@@ -163,7 +163,7 @@ pub enum SolveKind {
     Cholesky,
     /// One Cholesky per epoch; the further damping trials by conjugate gradients on the exact
     /// Gauss–Newton system, preconditioned by it. With a sub-sampled JᵀJ even the first trial
-    /// needs CG over every signal (on 751,094: 60-100 products, 5x the epoch's time).
+    /// needs CG over every signal (on 751,094 signals: 60-100 products, epochs 5x as long).
     Pcg,
 }
 
