@@ -535,7 +535,7 @@ impl ReproduceConfig {
     }
 
     /// The noisy copies a section's networks train on, seeded by `[training]`'s seed.
-    fn noise_of(&self, section: &ExtraSection) -> Option<NoiseAugmentation> {
+    pub(super) fn noise_of(&self, section: &ExtraSection) -> Option<NoiseAugmentation> {
         (!section.noise_percent.is_empty()).then(|| NoiseAugmentation {
             percents: section.noise_percent.clone(),
             copies: section.noise_copies.unwrap_or(1),
