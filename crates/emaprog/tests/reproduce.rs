@@ -341,8 +341,8 @@ fn a_signal_study_trains_and_tests_each_network_on_its_own_signal() {
     for needle in [
         "What each signal teaches",
         "`-ab`: window samples of i_a,i_b, every 10 ms",
-        "`-hall`: hall samples of i,omega_m, the design topped up with 8 Sobol points, and 1 \
-         noisy copy of every signal per level (1 % of its RMS)",
+        "`-hall`: hall samples of i,omega_m, the design topped up with 8 Sobol points, every \
+         signal also once with noise at 1 % of its RMS (seed 0)",
         "| N = 3-ab | window i_a,i_b, 10 ms | 100 |",
         "| Cramér–Rao bound |",
         // Each signal's bound study by its own key, not by a sampling two signals may share.

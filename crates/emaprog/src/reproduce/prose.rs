@@ -233,7 +233,7 @@ fn introduction(doc: &mut Document, results: &StudyResults) {
         let topup = topped_up_words(entry.sobol);
         let copies = c
             .noise_of(entry)
-            .map_or(String::new(), |n| noisy_copies_words(&n));
+            .map_or(String::new(), |n| format!(", {}", noise_words(&n)));
         suffixes.push(format!(
             "`-{name}`: {sampling} samples of {channels}{period}{topup}{copies}"
         ));
@@ -249,23 +249,6 @@ fn topped_up_words(sobol: u64) -> String {
         0 => String::new(),
         n => format!(", the design topped up with {n} Sobol points"),
     }
-}
-
-/// ", and 1 noisy copy of every signal per level (0.5, 1 % of its RMS)": the copies a section's
-/// networks train on.
-fn noisy_copies_words(noise: &NoiseAugmentation) -> String {
-    let copies = noise.copies;
-    let plural = if copies == 1 { "copy" } else { "copies" };
-    let levels: Vec<String> = noise.percents.iter().map(f64::to_string).collect();
-    let levels = levels.join(", ");
-    let level_input = if noise.level_input {
-        ", the level an input"
-    } else {
-        ""
-    };
-    format!(
-        ", and {copies} noisy {plural} of every signal per level ({levels} % of its RMS){level_input}"
-    )
 }
 
 /// Each network's max |error| per k, with the paper's row under each network of the main
