@@ -233,6 +233,121 @@ fn a_damaged_spool_chunk_is_recomputed() {
     assert_eq!(std::fs::read(&out).unwrap(), reference);
 }
 
+/// `small_spec`'s design without its Sobol and random parts: its first 49 points.
+fn base_of_small_spec() -> DatasetSpec {
+    let mut spec = small_spec();
+    let d = &spec.design;
+    spec.design = Design::new(
+        "small-base",
+        d.faults().to_vec(),
+        d.lo().to_vec(),
+        d.hi().to_vec(),
+        d.parts()[..2].to_vec(),
+    )
+    .unwrap();
+    spec
+}
+
+#[test]
+fn a_topped_up_design_copies_the_rows_it_shares_and_ends_with_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = small_spec();
+    let fresh = gen_file(&spec, &dir.path().join("fresh.parquet"), &opts(2));
+    let base = dir.path().join("base.parquet");
+    gen_file(&base_of_small_spec(), &base, &opts(2));
+
+    // 49 shared points: chunks 0..48 of 16 rows are copied, 48..64 (one shared row) and 64..75
+    // are simulated.
+    let out = dir.path().join("reused.parquet");
+    let reusing = GenerateOptions {
+        reuse: Some(base.clone()),
+        ..opts(1)
+    };
+    let report = complete(dataset::generate(&spec, &out, &reusing).unwrap());
+    assert_eq!((report.chunks_copied, report.chunks_computed), (3, 2));
+    assert_eq!(report.chunks_reused, 0);
+    assert_eq!(std::fs::read(&out).unwrap(), fresh);
+
+    // Another seed draws other LHS points, so only rows of the grid would match: no chunk is
+    // whole, nothing is copied, and the output is still the design's.
+    let mut reseeded = base_of_small_spec();
+    reseeded.seed = 12;
+    let other_points = dir.path().join("other-points.parquet");
+    gen_file(&reseeded, &other_points, &opts(2));
+    let out = dir.path().join("not-copied.parquet");
+    let options = GenerateOptions {
+        reuse: Some(other_points),
+        ..opts(2)
+    };
+    let report = complete(dataset::generate(&spec, &out, &options).unwrap());
+    assert_eq!((report.chunks_copied, report.chunks_computed), (0, 5));
+    assert_eq!(std::fs::read(&out).unwrap(), fresh);
+
+    // A resumed run keeps its own chunks and copies the rest.
+    let out = dir.path().join("resumed.parquet");
+    let first_two = GenerateOptions {
+        max_chunks: Some(2),
+        ..opts(2)
+    };
+    assert!(matches!(
+        dataset::generate(&spec, &out, &first_two).unwrap(),
+        GenerateOutcome::Interrupted { .. }
+    ));
+    let report = complete(dataset::generate(&spec, &out, &reusing).unwrap());
+    assert_eq!(
+        (
+            report.chunks_reused,
+            report.chunks_copied,
+            report.chunks_computed
+        ),
+        (2, 1, 2)
+    );
+    assert_eq!(std::fs::read(&out).unwrap(), fresh);
+}
+
+#[test]
+fn rows_of_other_signals_or_of_a_damaged_file_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = small_spec();
+    let attempt = |reuse: &Path, name: &str| {
+        let options = GenerateOptions {
+            reuse: Some(reuse.to_path_buf()),
+            ..opts(2)
+        };
+        let err = dataset::generate(&spec, &dir.path().join(name), &options).unwrap_err();
+        assert!(matches!(err, DatasetError::Reuse { .. }), "{err}");
+        err.to_string()
+    };
+    let mut windows = base_of_small_spec();
+    windows.sampling = Sampling::Window;
+    let window_base = dir.path().join("window-base.parquet");
+    gen_file(&windows, &window_base, &opts(2));
+    let message = attempt(&window_base, "a.parquet");
+    assert!(message.contains("sampling"), "{message}");
+    assert!(message.contains("window-base.parquet"), "{message}");
+
+    let mut longer_period = base_of_small_spec();
+    longer_period.params.dt_sample = 0.01;
+    let coarse = dir.path().join("coarse.parquet");
+    gen_file(&longer_period, &coarse, &opts(2));
+    let message = attempt(&coarse, "b.parquet");
+    assert!(message.contains("parameter set"), "{message}");
+
+    let base = dir.path().join("base.parquet");
+    let bytes = gen_file(&base_of_small_spec(), &base, &opts(2));
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 2] ^= 0x01;
+    std::fs::write(&base, flipped).unwrap();
+    let message = attempt(&base, "c.parquet");
+    assert!(
+        message.contains("not the one its manifest records"),
+        "{message}"
+    );
+    // A refused run writes nothing, not even its resume directory.
+    assert!(!dir.path().join("c.parquet").exists());
+    assert!(!spool_path(&dir.path().join("c.parquet")).exists());
+}
+
 fn copy_with_manifest(from: &Path, to: &Path) {
     std::fs::copy(from, to).unwrap();
     std::fs::copy(manifest_path(from), manifest_path(to)).unwrap();
@@ -365,6 +480,38 @@ fn cli_generates_inspects_and_verifies() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("k2, k8"));
     let o = emaprog(&["dataset", "verify", s(&out)]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // The same design with 10 LHS points more, in chunks of 8 rows: the first 40 rows are
+    // copied from the 40-row database of the same chunk size, the other 10 simulated.
+    let generate_in_eights = |design: &Path, out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "dataset",
+            "generate",
+            "--design",
+            s(design),
+            "--out",
+            s(out),
+        ];
+        args.extend(["--chunk-rows", "8", "--json"]);
+        args.extend(extra);
+        let o = emaprog(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    };
+    let base = dir.path().join("base.parquet");
+    generate_in_eights(&design, &base, &[]);
+    let longer = dir.path().join("longer.toml");
+    let text = std::fs::read_to_string(&design).unwrap();
+    std::fs::write(&longer, text + "[[parts]]\nkind = \"lhs\"\ncount = 10\n").unwrap();
+    let report = generate_in_eights(
+        &longer,
+        &dir.path().join("longer.parquet"),
+        &["--reuse", s(&base)],
+    );
+    assert_eq!(report["rows"], 50);
+    assert_eq!(report["chunks_copied"], 5);
+    assert_eq!(report["chunks_computed"], 2);
+    assert_eq!(report["simulated_rows"], 10);
 
     let mut bytes = std::fs::read(&out).unwrap();
     bytes[200] ^= 0xff;

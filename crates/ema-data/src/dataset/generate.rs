@@ -6,6 +6,8 @@
 //! assembled from them in index order (streaming, one row group at a time), renamed into
 //! place with its manifest, and the spool is removed. A run interrupted at any point and
 //! restarted with the same arguments reuses the finished chunks and ends with the same bytes.
+//! Chunks that another database of the same signals already holds can be copied into the spool
+//! first ([`GenerateOptions::reuse`], `reuse.rs`).
 
 use super::table::{TableWriter, hex};
 use super::verify::Manifest;
@@ -64,6 +66,10 @@ pub struct GenerateOptions {
     pub progress: Option<Arc<Progress>>,
     /// Overwrite an existing output that is not this run's.
     pub force: bool,
+    /// A finished database of the same signals whose rows are copied wherever it holds this
+    /// run's design point at the same index, instead of simulated (a topped-up design then
+    /// simulates only its new points); the output is the same bytes either way.
+    pub reuse: Option<PathBuf>,
 }
 
 /// A finished generation.
@@ -81,6 +87,8 @@ pub struct GenerateReport {
     pub chunks_computed: u64,
     /// Chunks reused from an interrupted run.
     pub chunks_reused: u64,
+    /// Chunks copied from the `reuse` database.
+    pub chunks_copied: u64,
     /// Wall time simulating, s.
     pub simulate_seconds: f64,
     /// Wall time assembling the Parquet file, s.
@@ -128,10 +136,17 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError
 /// Simulations per work item inside a chunk (a multiple of the simulator's lane count, 4).
 const BATCH: usize = 64;
 
-struct Chunk {
-    id: u64,
-    start: u64,
-    end: u64,
+pub(super) struct Chunk {
+    pub(super) id: u64,
+    pub(super) start: u64,
+    pub(super) end: u64,
+}
+
+impl Chunk {
+    /// Bytes of its spool file: `n` values a row, then the SHA-256.
+    pub(super) fn saved_len(&self, n: usize) -> u64 {
+        (self.end - self.start) * n as u64 * 8 + 32
+    }
 }
 
 fn chunks(meta: &Metadata) -> Vec<Chunk> {
@@ -150,7 +165,7 @@ fn chunks(meta: &Metadata) -> Vec<Chunk> {
     out
 }
 
-fn chunk_path(spool: &Path, chunk: &Chunk) -> PathBuf {
+pub(super) fn chunk_path(spool: &Path, chunk: &Chunk) -> PathBuf {
     spool.join(format!("chunk-{:09}.f64", chunk.id))
 }
 
@@ -189,6 +204,7 @@ pub fn generate(
                     sha256: m.sha256,
                     chunks_computed: 0,
                     chunks_reused: 0,
+                    chunks_copied: 0,
                     simulate_seconds: 0.0,
                     write_seconds: 0.0,
                     up_to_date: true,
@@ -212,6 +228,12 @@ pub fn generate(
         }
     }
 
+    // Checked before anything is written, so that a refused source leaves nothing behind.
+    let source = options
+        .reuse
+        .as_deref()
+        .map(|path| super::reuse::Source::open(path, &meta))
+        .transpose()?;
     let identity_path = spool.join("identity.json");
     if spool.exists() {
         let previous = std::fs::read_to_string(&identity_path).unwrap_or_default();
@@ -244,12 +266,16 @@ pub fn generate(
         })?;
     let sampler = meta.design.sampler(meta.seed);
     let all = chunks(&meta);
-    let (mut computed, mut reused) = (0u64, 0u64);
+    let copied = match &source {
+        Some(source) => source.copy_chunks(&meta, &sampler, &all, &spool)?,
+        None => 0,
+    };
     let t0 = Instant::now();
+    let (mut computed, mut reused) = (0u64, 0u64);
     for chunk in &all {
         let rows = chunk.end - chunk.start;
         let path = chunk_path(&spool, chunk);
-        if file_len(&path) == Some(rows * n as u64 * 8 + 32) {
+        if file_len(&path) == Some(chunk.saved_len(n)) {
             reused += 1;
             progress.done.fetch_add(rows, Ordering::Relaxed);
             progress.reused.fetch_add(rows, Ordering::Relaxed);
@@ -267,13 +293,7 @@ pub fn generate(
             });
         }
         let signals = simulate(&sim, &spec.channels, &sampler, chunk, &pool, &progress)?;
-        let mut bytes = Vec::with_capacity(signals.len() * 8 + 32);
-        for v in &signals {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-        let digest = Sha256::digest(&bytes);
-        bytes.extend_from_slice(&digest);
-        write_atomic(&path, &bytes)?;
+        save_chunk(&path, &signals)?;
         computed += 1;
     }
     let simulate_seconds = t0.elapsed().as_secs_f64();
@@ -304,15 +324,27 @@ pub fn generate(
         bytes: digest.bytes,
         sha256: digest.sha256,
         chunks_computed: computed,
-        chunks_reused: reused,
+        chunks_reused: reused - copied,
+        chunks_copied: copied,
         simulate_seconds,
         write_seconds: t1.elapsed().as_secs_f64(),
         up_to_date: false,
     }))
 }
 
-fn file_len(path: &Path) -> Option<u64> {
+pub(super) fn file_len(path: &Path) -> Option<u64> {
     std::fs::metadata(path).ok().map(|m| m.len())
+}
+
+/// Saves a chunk's signals to the spool: the values little-endian, then their SHA-256.
+pub(super) fn save_chunk(path: &Path, signals: &[f64]) -> Result<(), DatasetError> {
+    let mut bytes = Vec::with_capacity(signals.len() * 8 + 32);
+    for v in signals {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    let digest = Sha256::digest(&bytes);
+    bytes.extend_from_slice(&digest);
+    write_atomic(path, &bytes)
 }
 
 fn simulate(

@@ -19,6 +19,7 @@
 //! count, byte size, SHA-256 and the same metadata.
 
 mod generate;
+mod reuse;
 mod table;
 mod verify;
 
@@ -166,6 +167,14 @@ pub enum DatasetError {
         /// The `.partial` directory.
         path: String,
         /// Which setting differs.
+        message: String,
+    },
+    /// A `reuse` database whose rows cannot be this run's.
+    #[error("{path}: its rows cannot be reused: {message}")]
+    Reuse {
+        /// The database offered for reuse.
+        path: String,
+        /// What differs, or what is wrong with it.
         message: String,
     },
     /// Shard files that do not join into one database.

@@ -81,7 +81,7 @@ pub struct VerifyReport {
     pub sha256: String,
 }
 
-fn sha256_file(path: &Path) -> Result<(u64, String), DatasetError> {
+pub(super) fn sha256_file(path: &Path) -> Result<(u64, String), DatasetError> {
     let mut file = std::fs::File::open(path).map_err(|e| DatasetError::io(path, e))?;
     let mut hasher = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];

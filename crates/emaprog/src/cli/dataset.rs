@@ -77,6 +77,12 @@ pub struct GenerateArgs {
     /// Stop after simulating this many chunks; rerun the same command to continue.
     #[arg(long, value_name = "N")]
     max_chunks: Option<u64>,
+    /// A finished database of the same signals (sampling, channels, period, command) whose
+    /// rows are copied wherever it holds this design's point at the same index, instead of
+    /// simulated: a design topped up with new points then simulates only those. The output is
+    /// the same bytes as without it.
+    #[arg(long, value_name = "FILE.parquet")]
+    reuse: Option<PathBuf>,
     /// Rows per chunk and Parquet row group (part of the file's identity).
     #[arg(long, default_value_t = dataset::DEFAULT_CHUNK_ROWS, hide = true)]
     chunk_rows: u64,
@@ -191,6 +197,7 @@ fn generate(args: GenerateArgs) -> Result<()> {
         cancel: None,
         progress: Some(progress.clone()),
         force: args.force,
+        reuse: args.reuse.clone(),
     };
     let threads = if args.threads == 0 {
         rayon::current_num_threads()
@@ -240,6 +247,7 @@ fn generate(args: GenerateArgs) -> Result<()> {
                     "up_to_date": report.up_to_date,
                     "chunks_computed": report.chunks_computed,
                     "chunks_reused": report.chunks_reused,
+                    "chunks_copied": report.chunks_copied,
                     "simulated_rows": computed_rows,
                     "simulate_seconds": report.simulate_seconds,
                     "write_seconds": report.write_seconds,
@@ -258,7 +266,7 @@ fn generate(args: GenerateArgs) -> Result<()> {
                 );
             } else {
                 println!(
-                    "wrote {}: {} rows, {:.1} MB, sha256 {} ({} chunks simulated at {:.0} rows/s, {} reused; {:.1} s simulating, {:.1} s writing, {:.1} s total)",
+                    "wrote {}: {} rows, {:.1} MB, sha256 {} ({} chunks simulated at {:.0} rows/s, {} reused, {} copied; {:.1} s simulating, {:.1} s writing, {:.1} s total)",
                     report.path.display(),
                     report.rows,
                     report.bytes as f64 / 1e6,
@@ -266,6 +274,7 @@ fn generate(args: GenerateArgs) -> Result<()> {
                     report.chunks_computed,
                     rate,
                     report.chunks_reused,
+                    report.chunks_copied,
                     report.simulate_seconds,
                     report.write_seconds,
                     seconds

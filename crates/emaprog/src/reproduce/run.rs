@@ -26,7 +26,6 @@ use crate::training::train_with_noise;
 use ema_nn::{EpochRecord, HistorySummary};
 use ema_sim::{MODEL_VERSION, Params, Simulator};
 use std::collections::BTreeMap;
-use std::collections::btree_map::Entry;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -63,11 +62,13 @@ pub(super) fn write_config(config: &ReproduceConfig, out: &Path) -> Result<Strin
     Ok(config_text)
 }
 
-/// The database of `plan`'s signal, generated unless an identical one is already complete.
+/// The database of `plan`'s signal, generated unless an identical one is already complete;
+/// rows that `base` (a database of the same signal) holds are copied from it, not simulated.
 fn database(
     config: &ReproduceConfig,
     design: &Design,
     plan: &DatabasePlan,
+    base: Option<&DatabaseRecord>,
     out: &Path,
     reporter: &mut dyn Reporter,
 ) -> Result<DatabaseRecord, ReproduceError> {
@@ -88,6 +89,7 @@ fn database(
     let progress = Arc::new(Progress::new());
     let options = GenerateOptions {
         progress: Some(progress.clone()),
+        reuse: base.map(|db| PathBuf::from(&db.path)),
         ..GenerateOptions::default()
     };
     let clock = Instant::now();
@@ -123,15 +125,27 @@ pub(super) fn networks<'a>(
     let mut databases = BTreeMap::new();
     let mut trained = Vec::new();
     for (i, plan) in plans.iter().enumerate() {
-        let db = match databases.entry(plan.database.key()) {
-            Entry::Occupied(slot) => slot.into_mut(),
-            Entry::Vacant(slot) => {
-                let design = plan.database.design(design)?;
-                slot.insert(database(config, &design, &plan.database, out, reporter)?)
-            }
-        };
+        let key = plan.database.key();
+        if !databases.contains_key(&key) {
+            let db_design = plan.database.design(design)?;
+            // A topped-up design begins with the study's design: the rows of that database,
+            // when the study has made it, are copied instead of simulated again.
+            let base = match plan.database.topup_sobol {
+                0 => None,
+                _ => databases.get(&plan.database.signal_key()),
+            };
+            let record = database(config, &db_design, &plan.database, base, out, reporter)?;
+            databases.insert(key.clone(), record);
+        }
         let position = format!("{}/{}", i + 1, plans.len());
-        trained.push(network(config, plan, &position, db, out, reporter)?);
+        trained.push(network(
+            config,
+            plan,
+            &position,
+            &databases[&key],
+            out,
+            reporter,
+        )?);
     }
     Ok((databases, trained))
 }
