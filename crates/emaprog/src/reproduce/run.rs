@@ -80,8 +80,11 @@ fn database(
         ..DatasetSpec::new(design.clone())
     };
     let path = database_path(out, &spec);
+    let copies = base.map_or(String::new(), |db| {
+        format!("; the rows {} holds are copied from it", db.path)
+    });
     reporter.stage(&format!(
-        "database {} ({} simulations, {} signals)",
+        "database {} ({} simulations, {} signals{copies})",
         path.display(),
         design.len(),
         plan.signal_key()
