@@ -323,7 +323,7 @@ fn rows_of_other_signals_or_of_a_damaged_file_are_refused() {
     let window_base = dir.path().join("window-base.parquet");
     gen_file(&windows, &window_base, &opts(2));
     let message = attempt(&window_base, "a.parquet");
-    assert!(message.contains("sampling"), "{message}");
+    assert!(message.contains("emaprog.sampling"), "{message}");
     assert!(message.contains("window-base.parquet"), "{message}");
 
     let mut longer_period = base_of_small_spec();
@@ -331,7 +331,7 @@ fn rows_of_other_signals_or_of_a_damaged_file_are_refused() {
     let coarse = dir.path().join("coarse.parquet");
     gen_file(&longer_period, &coarse, &opts(2));
     let message = attempt(&coarse, "b.parquet");
-    assert!(message.contains("parameter set"), "{message}");
+    assert!(message.contains("emaprog.params_hash"), "{message}");
 
     let base = dir.path().join("base.parquet");
     let bytes = gen_file(&base_of_small_spec(), &base, &opts(2));

@@ -14,9 +14,10 @@
 use super::generate::{Chunk, chunk_path, file_len, save_chunk};
 use super::table::for_each_batch;
 use super::verify::{Manifest, sha256_file};
-use super::{DatasetError, Metadata};
+use super::{DatasetError, Metadata, keys};
 use crate::doe::Sampler;
 use ema_sim::N_FAULTS;
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// A finished database whose rows a run may copy: checked whole against its manifest (size
@@ -104,36 +105,37 @@ impl<'a> Source<'a> {
     }
 }
 
-/// Whether rows of a database with metadata `theirs` are rows of `ours`: the same signal for
-/// the same fault vector, cut into the same chunks (so the simulator's batches are too).
+/// What makes a row's signal for a given fault vector, and how rows are cut into the
+/// simulator's batches: the metadata two databases must share for rows to move between them.
+const SIGNAL_KEYS: [&str; 8] = [
+    keys::FORMAT,
+    keys::MODEL_VERSION,
+    keys::PARAMS_HASH,
+    keys::PARAMS,
+    keys::COMMAND_JSON,
+    keys::SAMPLING,
+    keys::CHANNELS,
+    keys::CHUNK_ROWS,
+];
+
+/// Whether rows of a database with metadata `theirs` are rows of `ours`.
 fn same_signals(theirs: &Metadata, ours: &Metadata) -> Result<(), String> {
-    let differs = |what: &str, a: &dyn std::fmt::Debug, b: &dyn std::fmt::Debug| {
-        Err(format!(
-            "its {what} is {a:?}, this run's {b:?}; only a database of the same signals can be reused"
-        ))
+    let (theirs, ours) = (theirs.to_map(), ours.to_map());
+    let value = |map: &BTreeMap<String, String>, key: &str| {
+        map.get(key)
+            .map_or("none".to_string(), |v| format!("{v:?}"))
     };
-    if theirs.format != ours.format {
-        return differs("format", &theirs.format, &ours.format);
+    match SIGNAL_KEYS
+        .iter()
+        .find(|&&key| theirs.get(key) != ours.get(key))
+    {
+        None => Ok(()),
+        Some(key) => Err(format!(
+            "its {key} is {}, this run's {}; only a database of the same signals can be reused",
+            value(&theirs, key),
+            value(&ours, key)
+        )),
     }
-    if theirs.model_version != ours.model_version {
-        return differs("model version", &theirs.model_version, &ours.model_version);
-    }
-    if theirs.params != ours.params {
-        return differs("parameter set", &theirs.params_hash, &ours.params_hash);
-    }
-    if theirs.command != ours.command {
-        return differs("command", &theirs.command.label(), &ours.command.label());
-    }
-    if theirs.sampling != ours.sampling {
-        return differs("sampling", &theirs.sampling, &ours.sampling);
-    }
-    if theirs.channels != ours.channels {
-        return differs("channel list", &theirs.channels, &ours.channels);
-    }
-    if theirs.chunk_rows != ours.chunk_rows {
-        return differs("chunk size", &theirs.chunk_rows, &ours.chunk_rows);
-    }
-    Ok(())
 }
 
 /// The chunk being gathered: its rows so far, in index order.
