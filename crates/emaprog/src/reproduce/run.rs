@@ -80,11 +80,8 @@ fn database(
         ..DatasetSpec::new(design.clone())
     };
     let path = database_path(out, &spec);
-    let copies = base.map_or(String::new(), |db| {
-        format!("; the rows {} holds are copied from it", db.path)
-    });
     reporter.stage(&format!(
-        "database {} ({} simulations, {} signals{copies})",
+        "database {} ({} simulations, {} signals)",
         path.display(),
         design.len(),
         plan.signal_key()
@@ -103,6 +100,12 @@ fn database(
         GenerateOutcome::Complete(report) => report,
         GenerateOutcome::Interrupted { .. } => return Err(ReproduceError::Interrupted),
     };
+    if let Some(base) = base.filter(|_| report.chunks_copied > 0) {
+        reporter.stage(&format!(
+            "{} chunks of {} rows copied from {}, not simulated",
+            report.chunks_copied, spec.chunk_rows, base.path
+        ));
+    }
     let timing_path = path.with_extension("timing.json");
     let elapsed = clock.elapsed().as_secs_f64();
     let generation_seconds = generation_seconds(&timing_path, report.up_to_date, elapsed)?;
