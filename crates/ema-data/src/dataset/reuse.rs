@@ -1,15 +1,14 @@
 //! Rows copied from another database instead of simulated.
 //!
-//! A signal depends only on its fault vector and on what the metadata records of the signal
-//! (model version, parameters, command, sampling, channels), never on its neighbours: each row
-//! is one simulation, and the simulator's lanes are independent. So wherever another finished
-//! database of the same signal holds, at the same index, exactly this run's design point, its
-//! row is the row this run would simulate. A design topped up with new points (grid + LHS, then
+//! Each row is one simulation of its fault vector, and what else makes the signal (model
+//! version, parameters, command, sampling, channels) is in the metadata. A chunk of this run
+//! whose every row another database of the same signals and chunk size holds, at the same index
+//! with exactly this run's design point, was simulated there in the same batches: its rows are
+//! the rows this run would simulate. A design topped up with new points (grid + LHS, then
 //! Sobol) thus re-simulates only the new ones, and the file it ends with is the same bytes.
 //!
-//! Only whole chunks are copied (every row of the chunk present and matching), into the spool
-//! in the format simulated chunks are saved in, so everything after (resume, assembly) is
-//! unchanged.
+//! Copied chunks go into the spool in the format simulated chunks are saved in, so everything
+//! after (resume, assembly) is unchanged.
 
 use super::generate::{Chunk, chunk_path, file_len, save_chunk};
 use super::table::for_each_batch;
