@@ -1090,21 +1090,26 @@ mod tests {
         let simple = ReproduceConfig::embedded_signals().networks();
         let c = ReproduceConfig::embedded_signals_complete();
         let plans = c.networks();
+        // The same networks; the complete study trains its cheapest entries first.
         let labels = |p: &[NetworkPlan]| -> Vec<String> {
-            p.iter()
+            let mut labels: Vec<String> = p
+                .iter()
                 .map(|n| format!("{} {}", n.label, n.database.signal_key()))
-                .collect()
+                .collect();
+            labels.sort();
+            labels
         };
         assert_eq!(labels(&plans), labels(&simple));
         assert_eq!(c.case, Case::Complete);
-        let topped = plans[7].database.design(&c.design().unwrap()).unwrap();
-        assert_eq!(topped.len(), 790_625 + 262_144);
+        let plan = |label: &str| plans.iter().find(|n| n.label == label).unwrap();
+        let topped = plan("80-hall_topup").database.design(&c.design().unwrap());
+        assert_eq!(topped.unwrap().len(), 790_625 + 262_144);
         // At 751,094 training signals the curvature is sub-sampled for every network.
         assert!(plans.iter().all(|n| n.curvature_samples == Some(16_384)
             && n.jtj == JtjForm::Adaptive
             && n.weight_decay == 3e-3
             && n.max_epochs == 100));
-        let noise = plans[8].noise.as_ref().unwrap();
+        let noise = plan("80-hall_noise").noise.as_ref().unwrap();
         assert_eq!(
             (noise.percents.as_slice(), noise.copies),
             (&[0.5, 1.0][..], 1)
