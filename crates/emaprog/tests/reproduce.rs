@@ -382,3 +382,29 @@ fn a_signal_study_trains_and_tests_each_network_on_its_own_signal() {
     .unwrap();
     assert_eq!(config_back, config);
 }
+
+#[test]
+fn print_config_prints_the_embedded_study_and_refuses_a_config_file() {
+    let emaprog = env!("CARGO_BIN_EXE_emaprog");
+    let printed = std::process::Command::new(emaprog)
+        .args(["reproduce", "--case", "signals-complete", "--print-config"])
+        .output()
+        .unwrap();
+    assert!(printed.status.success());
+    assert_eq!(
+        String::from_utf8(printed.stdout).unwrap(),
+        emaprog::reproduce::SIGNALS_COMPLETE_CONFIG
+    );
+    // With a file it printed the embedded simple study, which is not the one the file runs.
+    let refused = std::process::Command::new(emaprog)
+        .args(["reproduce", "--config", "study.toml", "--print-config"])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(refused.stdout.is_empty());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains("--print-config") && err.contains("--config"),
+        "{err}"
+    );
+}

@@ -26,8 +26,9 @@ pub struct Args {
     /// Results folder; re-running into the same folder reuses its databases and models.
     #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
-    /// Print the embedded configuration of --case and exit.
-    #[arg(long)]
+    /// Print the embedded configuration of --case and exit (a --config file is already text:
+    /// the two together are refused, rather than printing a study that would not run).
+    #[arg(long, conflicts_with = "config")]
     print_config: bool,
 }
 
