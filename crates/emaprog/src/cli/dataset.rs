@@ -313,27 +313,33 @@ pub fn show_progress(progress: &Progress, stop: &AtomicBool, quiet: bool) {
         );
         bar
     });
-    let t0 = Instant::now();
     let mut last_print = Instant::now();
-    let mut base = None;
+    // The rate counts only rows simulated by this run, from the first one on: rows resumed from
+    // a spool or copied from another database arrive in bursts and would inflate it.
+    let mut first_simulated = None;
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(200));
         let (done, total) = (progress.done(), progress.total());
+        let simulated = done.saturating_sub(progress.reused());
+        if simulated > 0 {
+            first_simulated.get_or_insert_with(Instant::now);
+        }
         if let Some(bar) = &bar {
             bar.set_length(total);
             bar.set_position(done);
         } else if last_print.elapsed() >= Duration::from_secs(10) && total > 0 {
             last_print = Instant::now();
-            let reused = progress.reused();
-            let (t_base, d_base) = *base.get_or_insert((0.0, reused));
-            let elapsed = t0.elapsed().as_secs_f64() - t_base;
-            let rate = (done.saturating_sub(d_base)) as f64 / elapsed.max(1e-9);
-            let eta = (total - done.min(total)) as f64 / rate.max(1e-9);
-            eprintln!(
-                "progress: {done}/{total} simulations ({:.1} %), {rate:.0}/s, ETA {:.0} s",
-                100.0 * done as f64 / total as f64,
-                eta
-            );
+            let percent = 100.0 * done as f64 / total as f64;
+            match first_simulated.map(|t| t.elapsed().as_secs_f64()) {
+                Some(seconds) if seconds > 0.0 => {
+                    let rate = simulated as f64 / seconds;
+                    let eta = total.saturating_sub(done) as f64 / rate;
+                    eprintln!(
+                        "progress: {done}/{total} simulations ({percent:.1} %), {rate:.0}/s, ETA {eta:.0} s"
+                    );
+                }
+                _ => eprintln!("progress: {done}/{total} simulations ({percent:.1} %)"),
+            }
         }
     }
     if let Some(bar) = bar {
