@@ -317,16 +317,22 @@ pub fn show_progress(progress: &Progress, stop: &AtomicBool, quiet: bool) {
     // The rate counts only rows simulated by this run, from the first one on: rows resumed from
     // a spool or copied from another database arrive in bursts and would inflate it.
     let mut first_simulated = None;
+    let mut last_reused = 0;
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(200));
-        let (done, total) = (progress.done(), progress.total());
-        let simulated = done.saturating_sub(progress.reused());
+        let (done, total, reused) = (progress.done(), progress.total(), progress.reused());
+        let simulated = done.saturating_sub(reused);
         if simulated > 0 {
             first_simulated.get_or_insert_with(Instant::now);
         }
         if let Some(bar) = &bar {
             bar.set_length(total);
             bar.set_position(done);
+            if reused != last_reused {
+                // Record the jump, then restart the bar's rate estimate after it.
+                bar.tick();
+                bar.reset_eta();
+            }
         } else if last_print.elapsed() >= Duration::from_secs(10) && total > 0 {
             last_print = Instant::now();
             let percent = 100.0 * done as f64 / total as f64;
@@ -341,6 +347,7 @@ pub fn show_progress(progress: &Progress, stop: &AtomicBool, quiet: bool) {
                 _ => eprintln!("progress: {done}/{total} simulations ({percent:.1} %)"),
             }
         }
+        last_reused = reused;
     }
     if let Some(bar) = bar {
         bar.finish_and_clear();
