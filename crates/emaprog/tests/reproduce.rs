@@ -347,6 +347,9 @@ fn a_signal_study_trains_and_tests_each_network_on_its_own_signal() {
         "| Cramér–Rao bound |",
         // Each signal's bound study by its own key, not by a sampling two signals may share.
         "`window-i_a+i_b-10ms`: between steps",
+        // The conclusion names a network, noiseless and at the study's highest noise.
+        "**Which signal to record.** Noiseless, N = ",
+        "At 1 % noise, N = ",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");
     }

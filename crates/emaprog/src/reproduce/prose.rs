@@ -3,9 +3,11 @@
 
 use super::{BOUND_NOISE_PERCENT, Case, DatabasePlan, NetworkRecord, StudyResults};
 use crate::document::Document;
+use crate::evaluate::PerK;
 use crate::identifiability::Identifiability;
 use crate::network::NoiseAugmentation;
 use crate::report::num;
+use crate::stats::ErrorStats;
 use ema_nn::{JtjForm, LmSolve, Method, TrainConfig};
 use ema_sim::{Channel, MODEL_VERSION, Params};
 
@@ -417,13 +419,18 @@ fn signal_section(doc: &mut Document, results: &StudyResults) {
     header.extend(names.iter().cloned());
     let mut rows = Vec::new();
     // In the configuration's order (the paper's signal first), not the labels' alphabetical one.
-    let in_study_order = results.config.networks().into_iter().filter_map(|plan| {
-        results
-            .networks
-            .get_key_value(&plan.label)
-            .map(|(label, net)| (label.clone(), net))
-    });
-    for (label, net) in in_study_order {
+    let in_study_order: Vec<(String, &NetworkRecord)> = results
+        .config
+        .networks()
+        .into_iter()
+        .filter_map(|plan| {
+            results
+                .networks
+                .get_key_value(&plan.label)
+                .map(|(label, net)| (label.clone(), net))
+        })
+        .collect();
+    for &(ref label, net) in &in_study_order {
         let bound = signal_bound(results, net);
         let measures: [(&str, Vec<Option<f64>>); 3] = [
             (
@@ -457,6 +464,130 @@ fn signal_section(doc: &mut Document, results: &StudyResults) {
         }
     }
     doc.table(header, rows);
+    if let Some(words) = signal_verdict(results, &names, &in_study_order) {
+        doc.paragraph(words);
+    }
+}
+
+/// The study's conclusion: noiseless (held-out RMSE) and at its highest noise level (RMSE over
+/// the test signals), which network errs least — the lowest geometric mean of its per-k errors
+/// — on how many k it is the lowest, how far below the study's first network (the paper's
+/// signal) it is, and what its signal costs in inputs and latency.
+fn signal_verdict(
+    results: &StudyResults,
+    names: &[String],
+    nets: &[(String, &NetworkRecord)],
+) -> Option<String> {
+    let noiseless: Vec<Vec<f64>> = nets
+        .iter()
+        .map(|(_, net)| per_k_values(names, &net.evaluation.heldout, |s| s.rmse))
+        .collect();
+    let mut words = vec![format!(
+        "**Which signal to record.** Noiseless, {}",
+        verdict_words(nets, names.len(), &noiseless, "held-out RMSE")?
+    )];
+    let noisiest = nets
+        .iter()
+        .flat_map(|(_, net)| net.evaluation.robustness.iter().map(|l| l.percent_of_rms))
+        .fold(0.0, f64::max);
+    if noisiest > 0.0 {
+        let noisy: Vec<Vec<f64>> = nets
+            .iter()
+            .map(|(_, net)| {
+                net.evaluation
+                    .robustness
+                    .iter()
+                    .find(|l| l.percent_of_rms == noisiest)
+                    .map_or_else(Vec::new, |l| per_k_values(names, &l.per_k, |s| s.rmse))
+            })
+            .collect();
+        let measure = format!(
+            "RMSE over the {} test signals",
+            results.config.evaluation.tests
+        );
+        if let Some(noisy_words) = verdict_words(nets, names.len(), &noisy, &measure) {
+            words.push(format!("At {noisiest} % noise, {noisy_words}"));
+        }
+    }
+    Some(words.join(" "))
+}
+
+/// `value` of each k's statistics, NaN where a k is missing.
+fn per_k_values(names: &[String], per_k: &PerK, value: impl Fn(&ErrorStats) -> f64) -> Vec<f64> {
+    names
+        .iter()
+        .map(|k| per_k.get(k).map_or(f64::NAN, &value))
+        .collect()
+}
+
+/// One sentence of [`signal_verdict`] for one measure (`errors[i]`: network i's per k).
+fn verdict_words(
+    nets: &[(String, &NetworkRecord)],
+    k_count: usize,
+    errors: &[Vec<f64>],
+    measure: &str,
+) -> Option<String> {
+    let least = least_error(errors)?;
+    let (best_label, best) = &nets[least.network];
+    let (first_label, first) = &nets[0];
+    let comparison = match least.network {
+        0 => "; it is the study's first network".to_string(),
+        _ => format!(
+            ", its geometric mean over k {:.1}× below N = {first_label}'s ({})",
+            1.0 / least.against_first,
+            cost_words(first)
+        ),
+    };
+    Some(format!(
+        "N = {best_label} ({}) has the lowest {measure} on {} of the {k_count} k{comparison}.",
+        cost_words(best),
+        least.lowest_on,
+    ))
+}
+
+/// A network's signal and what it costs: `window i, 100 inputs, 1.6 µs a signal`.
+fn cost_words(net: &NetworkRecord) -> String {
+    format!(
+        "{}, {} inputs, {:.1} µs a signal",
+        signal_words(net),
+        net.inputs,
+        net.evaluation.latency_us.median
+    )
+}
+
+/// Which of several networks errs least, by [`least_error`].
+#[derive(Debug, PartialEq)]
+struct LeastError {
+    /// The index of the network with the lowest geometric mean of its per-k errors.
+    network: usize,
+    /// On how many k its error is the lowest of all.
+    lowest_on: usize,
+    /// Its geometric mean over the first network's.
+    against_first: f64,
+}
+
+/// Of the networks' per-k errors (one row per network, the same k in each), the one with the
+/// lowest geometric mean over k (a ratio that weighs every k alike, whatever its scale). `None`
+/// with fewer than two networks or when any error is missing, zero or not finite, so that no
+/// verdict rests on a network measured on fewer k.
+fn least_error(errors: &[Vec<f64>]) -> Option<LeastError> {
+    let k_count = errors.first()?.len();
+    let measured =
+        |row: &Vec<f64>| row.len() == k_count && row.iter().all(|&e| e.is_finite() && e > 0.0);
+    if errors.len() < 2 || k_count == 0 || !errors.iter().all(measured) {
+        return None;
+    }
+    let log_mean = |row: &Vec<f64>| row.iter().map(|e| e.ln()).sum::<f64>() / k_count as f64;
+    let means: Vec<f64> = errors.iter().map(log_mean).collect();
+    let network = (0..errors.len()).min_by(|&a, &b| means[a].total_cmp(&means[b]))?;
+    let lowest_on = (0..k_count)
+        .filter(|&k| errors.iter().all(|row| errors[network][k] <= row[k]))
+        .count();
+    Some(LeastError {
+        network,
+        lowest_on,
+        against_first: (means[network] - means[0]).exp(),
+    })
 }
 
 /// A network's signal in a few words: `window i_a,i_b,i_c`, `window i, 1 ms`.
@@ -562,6 +693,25 @@ fn provenance_section(doc: &mut Document, results: &StudyResults, config_text: &
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_least_error_weighs_every_k_alike_and_counts_where_it_is_lowest() {
+        // The second network is 10× lower than the first on k1 and 2× higher on k2: its
+        // geometric mean is √0.2 of the first's. The third is the lowest on k2 alone.
+        let errors = vec![vec![0.01, 0.001], vec![0.001, 0.002], vec![0.02, 0.0005]];
+        let least = least_error(&errors).expect("every error measured");
+        assert_eq!(least.network, 1);
+        assert_eq!(least.lowest_on, 1);
+        assert!((least.against_first - (0.2f64).sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn no_verdict_rests_on_a_missing_or_zero_error() {
+        assert_eq!(least_error(&[vec![0.01, 0.02]]), None);
+        assert_eq!(least_error(&[vec![0.01, 0.02], vec![0.01, f64::NAN]]), None);
+        assert_eq!(least_error(&[vec![0.01, 0.02], vec![0.0, 0.01]]), None);
+        assert_eq!(least_error(&[vec![0.01, 0.02], vec![0.01]]), None);
+    }
 
     #[test]
     fn the_papers_rows_have_one_value_per_k_of_their_case() {
