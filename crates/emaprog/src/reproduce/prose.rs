@@ -430,7 +430,7 @@ fn signal_section(doc: &mut Document, results: &StudyResults) {
                 .map(|(label, net)| (label.clone(), net))
         })
         .collect();
-    for &(ref label, net) in &in_study_order {
+    for (label, net) in &in_study_order {
         let bound = signal_bound(results, net);
         let measures: [(&str, Vec<Option<f64>>); 3] = [
             (
