@@ -7,7 +7,6 @@ use crate::evaluate::PerK;
 use crate::identifiability::Identifiability;
 use crate::network::NoiseAugmentation;
 use crate::report::num;
-use crate::stats::ErrorStats;
 use ema_nn::{JtjForm, LmSolve, Method, TrainConfig};
 use ema_sim::{Channel, MODEL_VERSION, Params};
 
@@ -480,11 +479,11 @@ fn signal_verdict(
 ) -> Option<String> {
     let noiseless: Vec<Vec<f64>> = nets
         .iter()
-        .map(|(_, net)| per_k_values(names, &net.evaluation.heldout, |s| s.rmse))
+        .map(|(_, net)| rmse_by_k(names, &net.evaluation.heldout))
         .collect();
     let mut words = vec![format!(
         "**Which signal to record.** Noiseless, {}",
-        verdict_words(nets, names.len(), &noiseless, "held-out RMSE")?
+        verdict_words(nets, &noiseless, "held-out RMSE")?
     )];
     let noisiest = nets
         .iter()
@@ -498,36 +497,36 @@ fn signal_verdict(
                     .robustness
                     .iter()
                     .find(|l| l.percent_of_rms == noisiest)
-                    .map_or_else(Vec::new, |l| per_k_values(names, &l.per_k, |s| s.rmse))
+                    .map_or_else(Vec::new, |l| rmse_by_k(names, &l.per_k))
             })
             .collect();
         let measure = format!(
             "RMSE over the {} test signals",
             results.config.evaluation.tests
         );
-        if let Some(noisy_words) = verdict_words(nets, names.len(), &noisy, &measure) {
+        if let Some(noisy_words) = verdict_words(nets, &noisy, &measure) {
             words.push(format!("At {noisiest} % noise, {noisy_words}"));
         }
     }
     Some(words.join(" "))
 }
 
-/// `value` of each k's statistics, NaN where a k is missing.
-fn per_k_values(names: &[String], per_k: &PerK, value: impl Fn(&ErrorStats) -> f64) -> Vec<f64> {
-    names
-        .iter()
-        .map(|k| per_k.get(k).map_or(f64::NAN, &value))
+/// The RMSE of each k in `names`, NaN where a k is missing (so that [`least_error`] refuses it).
+fn rmse_by_k(names: &[String], per_k: &PerK) -> Vec<f64> {
+    by_k(names, |k| per_k.get(k).map(|s| s.rmse))
+        .into_iter()
+        .map(|v| v.unwrap_or(f64::NAN))
         .collect()
 }
 
 /// One sentence of [`signal_verdict`] for one measure (`errors[i]`: network i's per k).
 fn verdict_words(
     nets: &[(String, &NetworkRecord)],
-    k_count: usize,
     errors: &[Vec<f64>],
     measure: &str,
 ) -> Option<String> {
     let least = least_error(errors)?;
+    let k_count = errors[0].len();
     let (best_label, best) = &nets[least.network];
     let (first_label, first) = &nets[0];
     let comparison = match least.network {
