@@ -353,10 +353,14 @@ fn a_signal_study_trains_and_tests_each_network_on_its_own_signal() {
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}");
     }
-    // The signal table follows the configuration (ab, then hall), not the labels' order.
+    // Every table follows the configuration (ab, then hall), not the labels' order.
     let section = &md[md.find("What each signal teaches").unwrap()..];
     let row = |label: &str| section.find(&format!("| N = {label} |")).unwrap();
     assert!(row("3-ab") < row("2-hall"));
+    let first = |a: &str, b: &str| md.find(a).unwrap() < md.find(b).unwrap();
+    assert!(first("| ours N = 3-ab |", "| ours N = 2-hall |"));
+    assert!(first("| training N = 3-ab (", "| training N = 2-hall ("));
+    assert!(md.contains("N = 3-ab, N = 2-hall trained with"));
     // The models record their channels and period; the noise network its copies.
     let models: Vec<serde_json::Value> = out
         .join("models")

@@ -186,13 +186,17 @@ fn introduction(doc: &mut Document, results: &StudyResults) {
         Case::Custom => "custom",
     };
     doc.heading(1, format!("emaprog reproduce — the {case} case"));
+    let labels: Vec<String> = in_study_order(results)
+        .iter()
+        .map(|(label, _)| format!("N = {label}"))
+        .collect();
     doc.paragraph(format!(
         "Monitoring model `{}` (parameter hash `{}`), {} sampling for the main networks, {} trained with {}; \
          {} test signals with k uniform in the design box, the same for every network. Error = estimated − true.",
         MODEL_VERSION,
         Params::default().hash(),
         c.sampling,
-        results.networks.keys().map(|label| format!("N = {label}")).collect::<Vec<_>>().join(", "),
+        labels.join(", "),
         c.training.method.label(),
         c.evaluation.tests
     ));
@@ -260,7 +264,7 @@ fn error_table(doc: &mut Document, results: &StudyResults) {
     let mut header = vec!["network".to_string()];
     header.extend(names.iter().cloned());
     let mut rows = Vec::new();
-    for (label, net) in &results.networks {
+    for (label, net) in in_study_order(results) {
         let mut row = vec![format!("ours N = {label}")];
         row.extend(names.iter().map(|k| {
             net.evaluation
@@ -297,7 +301,7 @@ fn cost_table(doc: &mut Document, results: &StudyResults) {
             ]
         })
         .collect();
-    for (label, net) in &results.networks {
+    for (label, net) in in_study_order(results) {
         rows.extend(network_costs(label, net));
     }
     rows.push(vec![
@@ -376,11 +380,32 @@ fn bound_section(doc: &mut Document, results: &StudyResults) {
             folds.join("; "),
         ));
     }
-    for (label, net) in &results.networks {
+    for (label, net) in in_study_order(results) {
         if let Some(bound) = signal_bound(results, net) {
             bound_table(doc, label, net, bound);
         }
     }
+}
+
+/// The study's networks in the order it trains them (the configuration's: the paper's signal
+/// first), not the labels' alphabetical one, so that every table lists them alike; a network
+/// the configuration does not name (none, in a study's own results) comes last.
+fn in_study_order(results: &StudyResults) -> Vec<(&str, &NetworkRecord)> {
+    let planned: Vec<String> = results
+        .config
+        .networks()
+        .into_iter()
+        .map(|plan| plan.label)
+        .collect();
+    let position = |label: &str| planned.iter().position(|p| p == label);
+    let mut nets: Vec<(&str, &NetworkRecord)> = results
+        .networks
+        .iter()
+        .map(|(label, net)| (label.as_str(), net))
+        .collect();
+    // Stable: the unplanned keep their alphabetical order after the planned ones.
+    nets.sort_by_key(|(label, _)| position(label).unwrap_or(usize::MAX));
+    nets
 }
 
 /// The bounds of the signal a network reads (by sampling for a record that predates signals).
@@ -417,19 +442,8 @@ fn signal_section(doc: &mut Document, results: &StudyResults) {
     ];
     header.extend(names.iter().cloned());
     let mut rows = Vec::new();
-    // In the configuration's order (the paper's signal first), not the labels' alphabetical one.
-    let in_study_order: Vec<(String, &NetworkRecord)> = results
-        .config
-        .networks()
-        .into_iter()
-        .filter_map(|plan| {
-            results
-                .networks
-                .get_key_value(&plan.label)
-                .map(|(label, net)| (label.clone(), net))
-        })
-        .collect();
-    for (label, net) in &in_study_order {
+    let nets = in_study_order(results);
+    for &(label, net) in &nets {
         let bound = signal_bound(results, net);
         let measures: [(&str, Vec<Option<f64>>); 3] = [
             (
@@ -463,7 +477,7 @@ fn signal_section(doc: &mut Document, results: &StudyResults) {
         }
     }
     doc.table(header, rows);
-    if let Some(words) = signal_verdict(results, &names, &in_study_order) {
+    if let Some(words) = signal_verdict(results, &names, &nets) {
         doc.paragraph(words);
     }
 }
@@ -475,7 +489,7 @@ fn signal_section(doc: &mut Document, results: &StudyResults) {
 fn signal_verdict(
     results: &StudyResults,
     names: &[String],
-    nets: &[(String, &NetworkRecord)],
+    nets: &[(&str, &NetworkRecord)],
 ) -> Option<String> {
     let noiseless: Vec<Vec<f64>> = nets
         .iter()
@@ -521,7 +535,7 @@ fn rmse_by_k(names: &[String], per_k: &PerK) -> Vec<f64> {
 
 /// One sentence of [`signal_verdict`] for one measure (`errors[i]`: network i's per k).
 fn verdict_words(
-    nets: &[(String, &NetworkRecord)],
+    nets: &[(&str, &NetworkRecord)],
     errors: &[Vec<f64>],
     measure: &str,
 ) -> Option<String> {
