@@ -51,28 +51,26 @@ pub(super) fn database_path(out: &Path, spec: &DatasetSpec) -> PathBuf {
 
 /// The seconds a database took to generate. A generated one's are `elapsed`, recorded in
 /// `timing_path` beside it; a reused one's are read back from there, since the report shows
-/// the cost of the study, not of this run.
+/// the cost of the study, not of this run. `None`: a reused database whose time was lost.
 pub(super) fn generation_seconds(
     timing_path: &Path,
     reused: bool,
     elapsed: f64,
-) -> Result<f64, ReportError> {
-    let recorded = if reused {
-        std::fs::read_to_string(timing_path)
+) -> Result<Option<f64>, ReportError> {
+    if reused {
+        let recorded = std::fs::read_to_string(timing_path)
             .ok()
-            .and_then(|t| t.trim().parse().ok())
-    } else {
-        None
-    };
-    if let Some(seconds) = recorded {
-        return Ok(seconds);
+            .and_then(|t| t.trim().parse::<f64>().ok());
+        if let Some(seconds) = recorded {
+            return Ok(seconds.is_finite().then_some(seconds));
+        }
     }
     // A reused database without a time is one whose run was killed after the database was
     // complete but before its time was recorded: the time is lost. The file says so (NaN)
     // rather than staying missing, so the study's files are those of an uninterrupted run.
     let seconds = if reused { f64::NAN } else { elapsed };
     write_atomic(timing_path, format!("{seconds}\n").as_bytes())?;
-    Ok(seconds)
+    Ok(seconds.is_finite().then_some(seconds))
 }
 
 /// How the noisy copies of a noise-trained network are split: with their clean signals
@@ -127,5 +125,22 @@ mod tests {
     fn the_parts_of_a_hash_cannot_run_into_each_other() {
         assert_eq!(short_hash(&["ab", "c"]).len(), 12);
         assert_ne!(short_hash(&["ab", "c"]), short_hash(&["a", "bc"]));
+    }
+
+    #[test]
+    fn a_database_time_is_kept_across_reuse_and_lost_only_when_never_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let timing = dir.path().join("db.timing.json");
+        // Generated: its time is written down, and a reuse reads it back.
+        assert_eq!(
+            generation_seconds(&timing, false, 12.5).unwrap(),
+            Some(12.5)
+        );
+        assert_eq!(generation_seconds(&timing, true, 0.1).unwrap(), Some(12.5));
+        // Reused with no time on file (its run was killed in between): lost, and says so.
+        let lost = dir.path().join("lost.timing.json");
+        assert_eq!(generation_seconds(&lost, true, 0.1).unwrap(), None);
+        assert_eq!(std::fs::read_to_string(&lost).unwrap(), "NaN\n");
+        assert_eq!(generation_seconds(&lost, true, 0.1).unwrap(), None);
     }
 }

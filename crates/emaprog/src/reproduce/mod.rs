@@ -152,8 +152,9 @@ pub struct DatabaseRecord {
     pub rows: u64,
     /// SHA-256.
     pub sha256: String,
-    /// Seconds it took to generate (when it was generated; kept across reuse).
-    pub generation_seconds: f64,
+    /// Seconds it took to generate (when it was generated; kept across reuse). `None` (null in
+    /// `results.json`): lost, the run that finished it was killed before it wrote them down.
+    pub generation_seconds: Option<f64>,
     /// Whether this run reused it.
     pub reused: bool,
 }

@@ -292,7 +292,10 @@ fn cost_table(doc: &mut Document, results: &StudyResults) {
         .map(|(sampling, db)| {
             vec![
                 format!("database ({sampling}, {} rows)", db.rows),
-                format!("{:.1} s", db.generation_seconds),
+                db.generation_seconds.map_or_else(
+                    || "not recorded (its run was interrupted)".into(),
+                    |seconds| format!("{seconds:.1} s"),
+                ),
                 if db.reused {
                     "reused".into()
                 } else {
