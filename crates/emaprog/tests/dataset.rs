@@ -186,8 +186,12 @@ fn an_interrupted_run_resumes_to_the_same_bytes() {
         .unwrap(),
         GenerateOutcome::Interrupted { chunks_done: 3, .. }
     ));
+    // The spool keeps the seconds its three chunks took over both calls; the end reports them.
+    let recorded = spool_seconds(&out).expect("the spool records its simulation time");
+    assert!(recorded.is_finite() && recorded > 0.0, "{recorded}");
     let report = complete(dataset::generate(&spec, &out, &opts(2)).unwrap());
     assert_eq!((report.chunks_reused, report.chunks_computed), (3, 2));
+    assert_eq!(report.earlier_simulate_seconds, Some(recorded));
     assert_eq!(std::fs::read(&out).unwrap(), reference);
     assert!(
         !spool_path(&out).exists(),
@@ -209,6 +213,35 @@ fn an_interrupted_run_resumes_to_the_same_bytes() {
         ..opts(2)
     };
     assert!(!complete(dataset::generate(&seed, &out, &forced).unwrap()).up_to_date);
+}
+
+/// The seconds a generation's spool records for the chunks in it.
+fn spool_seconds(out: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(spool_path(out).join("simulated_seconds")).ok()?;
+    text.trim().parse().ok()
+}
+
+#[test]
+fn the_time_of_a_resumed_generation_is_unknown_only_without_its_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = small_spec();
+    let fresh =
+        complete(dataset::generate(&spec, &dir.path().join("fresh.parquet"), &opts(2)).unwrap());
+    assert_eq!(fresh.earlier_simulate_seconds, Some(0.0));
+    // A spool without the record, as a build before it left them: the earlier time is unknown.
+    let out = dir.path().join("old-spool.parquet");
+    let stop = GenerateOptions {
+        max_chunks: Some(2),
+        ..opts(2)
+    };
+    assert!(matches!(
+        dataset::generate(&spec, &out, &stop).unwrap(),
+        GenerateOutcome::Interrupted { .. }
+    ));
+    std::fs::remove_file(spool_path(&out).join("simulated_seconds")).unwrap();
+    let report = complete(dataset::generate(&spec, &out, &opts(2)).unwrap());
+    assert_eq!(report.chunks_reused, 2);
+    assert_eq!(report.earlier_simulate_seconds, None);
 }
 
 #[test]

@@ -91,6 +91,11 @@ pub struct GenerateReport {
     pub chunks_copied: u64,
     /// Wall time simulating, s.
     pub simulate_seconds: f64,
+    /// Wall time earlier, interrupted calls spent simulating the chunks this one resumed from
+    /// (`chunks_reused`), as they recorded it in the spool, s: 0 for a fresh start, `None` for
+    /// a spool that holds no such record (one of a build before it was kept). The chunk in
+    /// flight when a call was killed is lost, and its time with it.
+    pub earlier_simulate_seconds: Option<f64>,
     /// Wall time assembling the Parquet file, s.
     pub write_seconds: f64,
     /// The output already existed with this run's manifest; nothing was done.
@@ -165,6 +170,9 @@ fn chunks(meta: &Metadata) -> Vec<Chunk> {
     out
 }
 
+/// The spool's record of the seconds spent simulating the chunks saved in it, over every call.
+const SPOOL_SECONDS: &str = "simulated_seconds";
+
 pub(super) fn chunk_path(spool: &Path, chunk: &Chunk) -> PathBuf {
     spool.join(format!("chunk-{:09}.f64", chunk.id))
 }
@@ -206,6 +214,7 @@ pub fn generate(
                     chunks_reused: 0,
                     chunks_copied: 0,
                     simulate_seconds: 0.0,
+                    earlier_simulate_seconds: Some(0.0),
                     write_seconds: 0.0,
                     up_to_date: true,
                 }));
@@ -253,6 +262,7 @@ pub fn generate(
         }
         std::fs::create_dir_all(&fresh).map_err(|e| DatasetError::io(&fresh, e))?;
         write_atomic(&fresh.join("identity.json"), identity.as_bytes())?;
+        write_atomic(&fresh.join(SPOOL_SECONDS), b"0\n")?;
         ema_nn::durable::rename_durably(&fresh, &spool).map_err(|e| DatasetError::io(&spool, e))?;
     }
 
@@ -270,6 +280,13 @@ pub fn generate(
         Some(source) => source.copy_chunks(&meta, &sampler, &all, &spool)?,
         None => 0,
     };
+    // Every spool starts with the record at 0; one without it (made by a build before the
+    // record was kept) has an unknown time, which stays unknown (NaN) through later calls.
+    let seconds_path = spool.join(SPOOL_SECONDS);
+    let recorded_seconds = std::fs::read_to_string(&seconds_path)
+        .ok()
+        .and_then(|text| text.trim().parse::<f64>().ok())
+        .unwrap_or(f64::NAN);
     let t0 = Instant::now();
     let (mut computed, mut reused) = (0u64, 0u64);
     for chunk in &all {
@@ -295,8 +312,17 @@ pub fn generate(
         let signals = simulate(&sim, &spec.channels, &sampler, chunk, &pool, &progress)?;
         save_chunk(&path, &signals)?;
         computed += 1;
+        // After the chunk, so the record never counts a chunk the spool lacks.
+        let spent = recorded_seconds + t0.elapsed().as_secs_f64();
+        write_atomic(&seconds_path, format!("{spent}\n").as_bytes())?;
     }
     let simulate_seconds = t0.elapsed().as_secs_f64();
+    let resumed = reused - copied;
+    let earlier_simulate_seconds = if resumed == 0 {
+        Some(0.0)
+    } else {
+        Some(recorded_seconds).filter(|s| s.is_finite())
+    };
 
     let t1 = Instant::now();
     let mut writer = TableWriter::create(out, &meta)?;
@@ -327,6 +353,7 @@ pub fn generate(
         chunks_reused: reused - copied,
         chunks_copied: copied,
         simulate_seconds,
+        earlier_simulate_seconds,
         write_seconds: t1.elapsed().as_secs_f64(),
         up_to_date: false,
     }))

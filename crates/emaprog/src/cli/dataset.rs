@@ -250,6 +250,7 @@ fn generate(args: GenerateArgs) -> Result<()> {
                     "chunks_copied": report.chunks_copied,
                     "simulated_rows": computed_rows,
                     "simulate_seconds": report.simulate_seconds,
+                    "earlier_simulate_seconds": report.earlier_simulate_seconds,
                     "write_seconds": report.write_seconds,
                     "total_seconds": seconds,
                     "rows_per_second": rate,

@@ -49,13 +49,14 @@ pub(super) fn database_path(out: &Path, spec: &DatasetSpec) -> PathBuf {
         .join(format!("{}-{sampling}-{identity}.parquet", design.name()))
 }
 
-/// The seconds a database took to generate. A generated one's are `elapsed`, recorded in
+/// The seconds a database took to generate. A generated one's are `elapsed` (over every start
+/// of an interrupted generation; `None` if an earlier start's are unknown), recorded in
 /// `timing_path` beside it; a reused one's are read back from there, since the report shows
-/// the cost of the study, not of this run. `None`: a reused database whose time was lost.
+/// the cost of the study, not of this run. `None`: a time that was lost.
 pub(super) fn generation_seconds(
     timing_path: &Path,
     reused: bool,
-    elapsed: f64,
+    elapsed: Option<f64>,
 ) -> Result<Option<f64>, ReportError> {
     if reused {
         let recorded = std::fs::read_to_string(timing_path)
@@ -68,7 +69,7 @@ pub(super) fn generation_seconds(
     // A reused database without a time is one whose run was killed after the database was
     // complete but before its time was recorded: the time is lost. The file says so (NaN)
     // rather than staying missing, so the study's files are those of an uninterrupted run.
-    let seconds = if reused { f64::NAN } else { elapsed };
+    let seconds = elapsed.filter(|_| !reused).unwrap_or(f64::NAN);
     write_atomic(timing_path, format!("{seconds}\n").as_bytes())?;
     Ok(seconds.is_finite().then_some(seconds))
 }
@@ -132,15 +133,20 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let timing = dir.path().join("db.timing.json");
         // Generated: its time is written down, and a reuse reads it back.
+        let generated = generation_seconds(&timing, false, Some(12.5)).unwrap();
+        assert_eq!(generated, Some(12.5));
         assert_eq!(
-            generation_seconds(&timing, false, 12.5).unwrap(),
+            generation_seconds(&timing, true, Some(0.1)).unwrap(),
             Some(12.5)
         );
-        assert_eq!(generation_seconds(&timing, true, 0.1).unwrap(), Some(12.5));
         // Reused with no time on file (its run was killed in between): lost, and says so.
         let lost = dir.path().join("lost.timing.json");
-        assert_eq!(generation_seconds(&lost, true, 0.1).unwrap(), None);
+        assert_eq!(generation_seconds(&lost, true, Some(0.1)).unwrap(), None);
         assert_eq!(std::fs::read_to_string(&lost).unwrap(), "NaN\n");
-        assert_eq!(generation_seconds(&lost, true, 0.1).unwrap(), None);
+        assert_eq!(generation_seconds(&lost, true, Some(0.1)).unwrap(), None);
+        // Generated, but an earlier start's time is unknown: unknown too, and stays so.
+        let unknown = dir.path().join("unknown.timing.json");
+        assert_eq!(generation_seconds(&unknown, false, None).unwrap(), None);
+        assert_eq!(generation_seconds(&unknown, true, Some(0.1)).unwrap(), None);
     }
 }

@@ -107,7 +107,10 @@ fn database(
         ));
     }
     let timing_path = path.with_extension("timing.json");
-    let elapsed = clock.elapsed().as_secs_f64();
+    // This call's time, and what earlier, interrupted calls spent simulating its chunks.
+    let elapsed = report
+        .earlier_simulate_seconds
+        .map(|earlier| earlier + clock.elapsed().as_secs_f64());
     let generation_seconds = generation_seconds(&timing_path, report.up_to_date, elapsed)?;
     Ok(DatabaseRecord {
         path: path.display().to_string(),
