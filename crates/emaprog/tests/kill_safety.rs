@@ -201,11 +201,13 @@ fn json_value_len(s: &str) -> usize {
 }
 
 /// A report (Markdown or HTML) with what describes this run's clock masked: every number
-/// followed by ` s` or ` µs` (the computational-cost table, the latency sentences), and the
-/// cost table's "this run" cells (`generated`/`trained` against `reused`).
+/// followed by ` s` or ` µs` (the computational-cost table, the latency sentences), a
+/// database time lost to a kill, and the cost table's "this run" cells (`generated`/`trained`
+/// against `reused`).
 fn mask_report(text: &str) -> String {
+    let text = text.replace(LOST_TIME, "# s");
     let mut masked = String::with_capacity(text.len());
-    let mut rest = text;
+    let mut rest = text.as_str();
     while !rest.is_empty() {
         let number = rest
             .find(|c: char| !(c.is_ascii_digit() || c == '.' || c == '-'))
@@ -246,6 +248,9 @@ fn mask_report(text: &str) -> String {
     }
     masked
 }
+
+/// The cost table's time of a database whose run was killed before it wrote its time down.
+const LOST_TIME: &str = "not recorded (its run was interrupted)";
 
 /// What a file must be compared as.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -1024,5 +1029,9 @@ fn temporaries_and_masks_are_recognised() {
     assert_eq!(
         mask_report("| database | 1.5 s | generated |\nmedian 2.25 µs, 3 signals, 0.5 s"),
         "| database | # s | # |\nmedian # µs, 3 signals, # s"
+    );
+    assert_eq!(
+        mask_report(&format!("| database | {LOST_TIME} | reused |")),
+        "| database | # s | # |"
     );
 }

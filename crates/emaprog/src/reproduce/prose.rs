@@ -292,6 +292,7 @@ fn cost_table(doc: &mut Document, results: &StudyResults) {
         .map(|(sampling, db)| {
             vec![
                 format!("database ({sampling}, {} rows)", db.rows),
+                // tests/kill_safety.rs masks this phrase as it masks a time.
                 db.generation_seconds.map_or_else(
                     || "not recorded (its run was interrupted)".into(),
                     |seconds| format!("{seconds:.1} s"),
