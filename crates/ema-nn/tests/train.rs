@@ -124,49 +124,6 @@ fn conjugate_gradients_with_a_fresh_exact_factor_follow_trainlm() {
 }
 
 #[test]
-fn conjugate_gradients_on_a_curvature_subset_follow_its_cholesky_steps() {
-    // With a subset's JᵀJ, CG solves that subset's Gauss–Newton system (scaled to the full
-    // set), which each Cholesky of the plain sub-sampled LM solves: the same trajectory up to
-    // rounding, with one factorisation an epoch. (Before, CG solved every signal's system,
-    // another trajectory, at 60-100 products a solve.)
-    let data = common::latent_dataset(300, 20, 1);
-    let subsampled = |solve| {
-        let mut c = lm_config(6, 12);
-        c.method = Method::Lm(LmParams {
-            curvature_samples: Some(120),
-            solve,
-            ..LmParams::default()
-        });
-        train_quietly(&c, &data)
-    };
-    let plain = subsampled(LmSolve::Cholesky);
-    let cg = subsampled(LmSolve::Pcg {
-        tolerance: 1e-10,
-        max_iterations: 200,
-    });
-    assert_eq!(cg.history.len(), plain.history.len());
-    let mut later_trials = 0;
-    for (a, b) in cg.history.iter().zip(&plain.history) {
-        assert_eq!(a.mu, b.mu, "epoch {}", a.epoch);
-        assert_eq!(a.curvature_samples, Some(120));
-        let gap = (a.train_mse - b.train_mse).abs() / b.train_mse;
-        assert!(
-            gap < 1e-7,
-            "epoch {}: {} vs {}",
-            a.epoch,
-            a.train_mse,
-            b.train_mse
-        );
-        // One product for the factor's own trial; more only for a later trial's.
-        later_trials += usize::from(a.cg_iterations.is_some_and(|n| n > 1));
-    }
-    assert!(
-        later_trials > 0,
-        "no epoch needed a second trial: the test tests nothing"
-    );
-}
-
-#[test]
 fn a_loose_tolerance_still_learns_with_one_factorisation_per_epoch() {
     let data = common::latent_dataset(600, 20, 1);
     let mut c = lm_config(6, 20);

@@ -184,8 +184,7 @@ pub enum LmSolve {
     /// One Cholesky factorisation of the epoch's JᵀJ per damping trial, as trainlm.
     #[default]
     Cholesky,
-    /// Conjugate gradients on the exact Gauss–Newton system of the signals the epoch's JᵀJ
-    /// was built from (every training signal, or the curvature subset scaled to the full set),
+    /// Conjugate gradients on the exact Gauss–Newton system over every training signal,
     /// preconditioned by the epoch's first (and usually only) Cholesky factor: the first
     /// trial's step is trainlm's, the further trials (mu·10, …) cost a few Gauss–Newton
     /// products each instead of a factorisation. A solve that misses the tolerance within

@@ -361,12 +361,11 @@ struct CgSettings {
 impl Lm {
     /// One epoch with the conjugate-gradient solve: trainlm's JᵀJ, damping trials and
     /// acceptance, but only the first trial pays for a Cholesky factorisation. Every trial's step
-    /// is solved by CG on the exact Gauss–Newton system of the signals the JᵀJ was built from
-    /// (every training signal, or the epoch's curvature subset scaled to the full set),
-    /// preconditioned by that factor: at the factor's own damping (and with JᵀJ in f64) CG ends
-    /// after one product with trainlm's step; at mu·10 the preconditioned system's eigenvalues
-    /// lie in [1, 10] and CG needs a few. A solve that misses the tolerance gets a factorisation
-    /// of its own, trainlm's cost.
+    /// is solved by CG on the exact Gauss–Newton system over every training signal,
+    /// preconditioned by that factor: at the factor's own damping (and with JᵀJ from every
+    /// signal) CG ends after one product with trainlm's step; at mu·10 the preconditioned
+    /// system's eigenvalues lie in [1, 10] and CG needs a few. A solve that misses the tolerance
+    /// gets a factorisation of its own, trainlm's cost.
     fn next_epoch_pcg(
         &mut self,
         ctx: &EpochContext<'_>,
@@ -394,23 +393,10 @@ impl Lm {
         self.last_dual = false;
         self.last_trials = 0;
         self.grad.resize(s.n_params(), 0.0);
-        // The system CG solves is the one trainlm's Cholesky would: JᵀJ of the signals it was
-        // built from (so that a factor made from every signal in f64 is exact).
-        let rows = subset.as_ref().map_or(n, Vec::len);
-        let gn = match &mut self.gauss_newton {
-            Some(gn) if gn.n_rows() == rows => gn,
-            slot => slot.insert(GaussNewton::new(s, rows, ctx.chunk)),
-        };
-        let sse = match &subset {
-            None => gn.linearize(params, ctx.train, ctx.par, &mut self.grad),
-            Some(drawn) => {
-                let scale = ctx.train.total_weight() / drawn.len() as f64;
-                gn.linearize_drawn(params, ctx.train, drawn, scale, ctx.par);
-                let ws = self.primal.as_ref().expect("built this epoch");
-                self.grad.copy_from_slice(&ws.grad);
-                stats.sse
-            }
-        };
+        let gn = self
+            .gauss_newton
+            .get_or_insert_with(|| GaussNewton::new(s, n, ctx.chunk));
+        let sse = gn.linearize(params, ctx.train, ctx.par, &mut self.grad);
         let start = Start::new(
             sse,
             residual_count(ctx.train),

@@ -17,15 +17,11 @@ use crate::data::Dataset;
 use crate::kernels::{ChunkBuf, Rows, cm, cm_mut, scatter_grad, w2aug};
 use crate::network::Shape;
 
-/// The activations of the signals of an epoch's curvature at one parameter vector (every
-/// training signal, or a drawn subset), and `v ↦ JᵀJ·v` there (the subset's scaled to the full
-/// set, as LM's sub-sampled JᵀJ is).
+/// Every training signal's activations at one parameter vector, and `v ↦ JᵀJ·v` there.
 #[derive(Debug)]
 pub(crate) struct GaussNewton {
     shape: Shape,
     chunks: Vec<(usize, ChunkBuf)>,
-    /// The factor of every product: 1, or a subset's `N / M`.
-    scale: f64,
     /// `D ∘ (X̃·b1ᵀ)` of one chunk, `c × N`.
     v: Vec<f64>,
     gh: Vec<f64>,
@@ -46,16 +42,10 @@ impl GaussNewton {
         Self {
             shape,
             chunks,
-            scale: 1.0,
             v: vec![0.0; chunk * shape.n_hidden],
             gh: vec![0.0; shape.n_hidden_params()],
             go: vec![0.0; shape.n_out * (shape.n_hidden + 1)],
         }
-    }
-
-    /// The number of signals it was made for.
-    pub(crate) fn n_rows(&self) -> usize {
-        self.chunks.iter().map(|(c, _)| c).sum()
     }
 
     /// Runs every row of `data` forward at `params` and keeps the activations for
@@ -67,7 +57,6 @@ impl GaussNewton {
         par: Par,
         grad: &mut [f64],
     ) -> f64 {
-        self.scale = 1.0;
         let s = self.shape;
         self.gh.fill(0.0);
         self.go.fill(0.0);
@@ -81,35 +70,6 @@ impl GaussNewton {
         }
         scatter_grad(s, &self.gh, &self.go, grad);
         sse
-    }
-
-    /// Runs the drawn rows `rows` of `data` (an epoch's curvature subset, each counted once,
-    /// as LM's sub-sampled JᵀJ counts them) forward at `params` and keeps their activations for
-    /// [`GaussNewton::apply`], whose products it then multiplies by `scale`.
-    pub(crate) fn linearize_drawn(
-        &mut self,
-        params: &[f64],
-        data: &Dataset,
-        rows: &[usize],
-        scale: f64,
-        par: Par,
-    ) {
-        debug_assert_eq!(rows.len(), self.n_rows());
-        self.scale = scale;
-        let mut k0 = 0;
-        for (c, buf) in &mut self.chunks {
-            buf.forward(
-                self.shape,
-                params,
-                data,
-                Rows::Drawn(rows),
-                k0,
-                *c,
-                false,
-                par,
-            );
-            k0 += *c;
-        }
     }
 
     /// `out = JᵀJ·v` at the parameters of the last [`GaussNewton::linearize`] (`params`).
@@ -152,9 +112,6 @@ impl GaussNewton {
             buf.add_grad(s, c, &mut self.gh, &mut self.go, par);
         }
         scatter_grad(s, &self.gh, &self.go, out);
-        if self.scale != 1.0 {
-            out.iter_mut().for_each(|o| *o *= self.scale);
-        }
     }
 }
 
