@@ -644,7 +644,8 @@ fn check_chunk(reference: &Path, database: &Path, chunk: &str, bytes: &[u8]) {
     );
 }
 
-/// A spool file: a chunk, or `identity.json`, which must be the reference database's metadata.
+/// A spool file: a chunk; `identity.json`, which must be the reference database's metadata; or
+/// `simulated_seconds`, the wall-clock time its chunks took, which must be a time.
 fn check_spool(reference: &Path, rel: &Path, bytes: &[u8], progress: &mut Progress) -> bool {
     let Some(spool) = rel.parent() else {
         return false;
@@ -657,6 +658,15 @@ fn check_spool(reference: &Path, rel: &Path, bytes: &[u8], progress: &mut Progre
         return false;
     };
     let name = rel.file_name().unwrap().to_string_lossy();
+    if name == "simulated_seconds" {
+        let text = String::from_utf8_lossy(bytes);
+        let seconds: f64 = text
+            .strip_suffix('\n')
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("{}: not a time: {text:?}", rel.display()));
+        assert!(seconds >= 0.0, "{}: {seconds} s", rel.display());
+        return true;
+    }
     if name == "identity.json" {
         let manifest = Manifest::read(&reference.join(&database)).unwrap();
         assert_eq!(
