@@ -215,6 +215,18 @@ fn an_interrupted_run_resumes_to_the_same_bytes() {
     assert!(!complete(dataset::generate(&seed, &out, &forced).unwrap()).up_to_date);
 }
 
+/// Generates `spec` into `out` but stops after `chunks` chunks, leaving its spool.
+fn interrupt_after(spec: &DatasetSpec, out: &Path, chunks: u64) {
+    let options = GenerateOptions {
+        max_chunks: Some(chunks),
+        ..opts(2)
+    };
+    assert!(matches!(
+        dataset::generate(spec, out, &options).unwrap(),
+        GenerateOutcome::Interrupted { .. }
+    ));
+}
+
 /// The seconds a generation's spool records for the chunks in it.
 fn spool_seconds(out: &Path) -> Option<f64> {
     let text = std::fs::read_to_string(spool_path(out).join("simulated_seconds")).ok()?;
@@ -230,14 +242,7 @@ fn the_time_of_a_resumed_generation_is_unknown_only_without_its_record() {
     assert_eq!(fresh.earlier_simulate_seconds, Some(0.0));
     // A spool without the record, as a build before it left them: the earlier time is unknown.
     let out = dir.path().join("old-spool.parquet");
-    let stop = GenerateOptions {
-        max_chunks: Some(2),
-        ..opts(2)
-    };
-    assert!(matches!(
-        dataset::generate(&spec, &out, &stop).unwrap(),
-        GenerateOutcome::Interrupted { .. }
-    ));
+    interrupt_after(&spec, &out, 2);
     std::fs::remove_file(spool_path(&out).join("simulated_seconds")).unwrap();
     let report = complete(dataset::generate(&spec, &out, &opts(2)).unwrap());
     assert_eq!(report.chunks_reused, 2);
@@ -250,14 +255,7 @@ fn a_damaged_spool_chunk_is_recomputed() {
     let spec = small_spec();
     let reference = gen_file(&spec, &dir.path().join("reference.parquet"), &opts(2));
     let out = dir.path().join("damaged.parquet");
-    let options = GenerateOptions {
-        max_chunks: Some(3),
-        ..opts(2)
-    };
-    assert!(matches!(
-        dataset::generate(&spec, &out, &options).unwrap(),
-        GenerateOutcome::Interrupted { .. }
-    ));
+    interrupt_after(&spec, &out, 3);
     let chunk = spool_path(&out).join("chunk-000000001.f64");
     let mut bytes = std::fs::read(&chunk).unwrap();
     bytes[100] ^= 0x40;
