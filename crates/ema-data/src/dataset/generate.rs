@@ -350,7 +350,7 @@ pub fn generate(
         bytes: digest.bytes,
         sha256: digest.sha256,
         chunks_computed: computed,
-        chunks_reused: reused - copied,
+        chunks_reused: resumed,
         chunks_copied: copied,
         simulate_seconds,
         earlier_simulate_seconds,
