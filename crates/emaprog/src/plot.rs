@@ -80,13 +80,19 @@ pub struct Chart {
     pub series: Vec<Series>,
 }
 
-const PALETTE: [RGBColor; 6] = [
+/// Ten distinct colours, so that the complete case's k1..k8 get eight (the first six were the
+/// palette's before the complete case's eight-series plots, whose k7 and k8 took k1's and k2's).
+const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
     RGBColor(255, 127, 14),
     RGBColor(148, 103, 189),
     RGBColor(23, 190, 207),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
 ];
 
 impl Chart {
@@ -283,6 +289,22 @@ mod tests {
         let png = dir.path().join("a.png");
         chart().save(&png).unwrap();
         assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    }
+
+    #[test]
+    fn eight_series_get_eight_colours() {
+        let x = [0.0, 1.0];
+        let series = (0..8)
+            .map(|k| Series::new(format!("k{}", k + 1), &x, &[0.0, k as f64], Mark::Line))
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let svg = dir.path().join("k.svg");
+        Chart { series, ..chart() }.save(&svg).unwrap();
+        let text = std::fs::read_to_string(&svg).unwrap().to_ascii_uppercase();
+        for RGBColor(r, g, b) in &PALETTE[..8] {
+            let hex = format!("#{r:02X}{g:02X}{b:02X}");
+            assert!(text.contains(&hex), "no series drawn in {hex}");
+        }
     }
 
     #[test]
