@@ -80,8 +80,8 @@ pub struct Chart {
     pub series: Vec<Series>,
 }
 
-/// Ten distinct colours, so that the complete case's k1..k8 get eight (the first six were the
-/// palette's before the complete case's eight-series plots, whose k7 and k8 took k1's and k2's).
+/// Ten distinct colours, since the complete case's plots have a series per k1..k8; the first six
+/// are the original palette, so figures of up to six series look as they did.
 const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
